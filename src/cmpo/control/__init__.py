@@ -1,0 +1,1 @@
+"""Classical control: the gain-scheduled PID of Eq. 29, fixed-gain PID and sliding mode (SPEC §5)."""

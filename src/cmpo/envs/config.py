@@ -1,0 +1,132 @@
+"""Configuration of the tracking task (SPEC §1-3), a frozen dataclass validated on creation."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from cmpo.control.gains import GainRanges
+from cmpo.envs.dynamics import ArmParams
+from cmpo.envs.presets import arm_params
+from cmpo.envs.trajectory import SinusoidTrajectory
+
+TRAINING_DURATION = 50.0
+"""Seconds of one training episode (5000 steps, Section 7.1)."""
+EVALUATION_DURATION = 30.0
+"""Seconds of the evaluation "checkpoint simulation" (3000 steps, Section 7.1)."""
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Everything that defines one tracking task; defaults are SPEC §1-3's.
+
+    Attributes:
+        variant: Arm variant (``basic``, ``small-change``, ``large-change``).
+        params: Physical parameters overriding the variant's, e.g. your own arm.
+        dt: Control and integration step [s].
+        duration: Episode length [s]; the time limit truncates, never terminates.
+        tau_min: Lower torque limit of Eq. 12 [N·m].
+        tau_max: Upper torque limit of Eq. 12 [N·m].
+        disturbance_prob: Probability ``p_d`` that a joint is disturbed at a step.
+        disturbance_bound: Disturbance magnitude bound: ``d ~ U(−bound, bound)`` [N·m].
+        q0: Initial joint angles [rad].
+        qd0: Initial joint velocities [rad/s].
+        trajectory: Desired trajectory.
+        gains: Ranges of the log-scaled gain action.
+        integral: ``trapezoid`` (SPEC §2's reading of Eq. 29) or ``literal`` (as printed).
+        delta: Weight δ of the previous error in Eq. 29.
+        anti_windup: Conditional integration (freeze a saturating joint's integral).
+        sigma: Reward threshold σ of Eq. 27 [rad].
+        varsigma: Reward sensitivity ς of Eq. 27 [1/rad].
+        velocity_weight: Matrix ``A`` of Eq. 27's velocity term.
+        velocity_limit: ``|q̇|`` above which the state counts as diverged [rad/s].
+        position_bound: Bound of the angles in the observation box [rad].
+    """
+
+    variant: str = "basic"
+    params: ArmParams | None = None
+    dt: float = 0.01
+    duration: float = TRAINING_DURATION
+    tau_min: float = -60.0
+    tau_max: float = 60.0
+    disturbance_prob: float = 0.75
+    disturbance_bound: float = 2.0
+    q0: tuple[float, float] = (-0.5, -0.5)
+    qd0: tuple[float, float] = (0.0, 0.0)
+    trajectory: SinusoidTrajectory = field(default_factory=SinusoidTrajectory)
+    gains: GainRanges = field(default_factory=GainRanges)
+    integral: Literal["trapezoid", "literal"] = "trapezoid"
+    delta: float = 0.5
+    anti_windup: bool = True
+    sigma: float = 0.35
+    varsigma: float = 2.0
+    velocity_weight: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (0.0, 0.0))
+    velocity_limit: float = 50.0
+    position_bound: float = 32.0
+
+    def __post_init__(self) -> None:
+        if self.params is None:
+            arm_params(self.variant)  # raises on an unknown variant
+        elif not isinstance(self.params, ArmParams):
+            raise ValueError(f"params={self.params!r}: expected an ArmParams")
+        _positive(self, "dt", "duration", "disturbance_bound", "varsigma", "sigma")
+        _positive(self, "velocity_limit", "position_bound")
+        if self.duration < self.dt:
+            raise ValueError(
+                f"duration={self.duration!r}: expected at least one step of dt={self.dt!r} s"
+            )
+        if not (math.isfinite(self.tau_min) and math.isfinite(self.tau_max)):
+            raise ValueError(f"torque limits ({self.tau_min!r}, {self.tau_max!r}): expected finite")
+        if not self.tau_min < self.tau_max:
+            raise ValueError(
+                f"torque limits ({self.tau_min!r}, {self.tau_max!r}): expected tau_min < tau_max"
+            )
+        if not (isinstance(self.disturbance_prob, int | float) and 0 <= self.disturbance_prob <= 1):
+            raise ValueError(f"disturbance_prob={self.disturbance_prob!r}: expected in [0, 1]")
+        if self.integral not in ("trapezoid", "literal"):
+            raise ValueError(f"integral={self.integral!r}: expected 'trapezoid' or 'literal'")
+        if not 0 <= self.delta <= 1:
+            raise ValueError(f"delta={self.delta!r}: expected in [0, 1]")
+        for name in ("q0", "qd0"):
+            value = getattr(self, name)
+            if len(value) != 2 or not all(math.isfinite(v) for v in value):
+                raise ValueError(f"{name}={value!r}: expected two finite numbers")
+        a = self.velocity_weight
+        flat = [v for row in a for v in row]
+        if len(a) != 2 or len(flat) != 4 or not all(math.isfinite(v) for v in flat):
+            raise ValueError(f"velocity_weight={a!r}: expected a finite 2x2 matrix")
+        # Positive semi-definite (Eq. 27): symmetric part with non-negative eigenvalues.
+        s11, s22, s12 = a[0][0], a[1][1], 0.5 * (a[0][1] + a[1][0])
+        if s11 < 0 or s22 < 0 or s11 * s22 - s12 * s12 < -1e-12:
+            raise ValueError(f"velocity_weight={a!r}: expected positive semi-definite")
+
+    @property
+    def arm(self) -> ArmParams:
+        """The physical parameters in force (``params`` or the variant's)."""
+        return self.params if self.params is not None else arm_params(self.variant)
+
+    @property
+    def episode_steps(self) -> int:
+        """Number of steps of one episode, ``round(duration / dt)``."""
+        return max(1, round(self.duration / self.dt))
+
+    @property
+    def reward_lower_bound(self) -> float:
+        """The reward's lower bound; a diverged step gets it (SPEC §1)."""
+        a = self.velocity_weight
+        # |ė| ≤ velocity_limit + max desired speed per joint while not diverged.
+        speed = self.velocity_limit + self.trajectory.max_speed()
+        return -1.0 - speed * speed * sum(abs(v) for row in a for v in row)
+
+    def replace(self, **changes: object) -> TrackingConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+
+def _positive(config: TrackingConfig, *names: str) -> None:
+    for name in names:
+        value = getattr(config, name)
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name}={value!r}: expected a finite number > 0")

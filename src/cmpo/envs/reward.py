@@ -1,0 +1,35 @@
+"""The extrinsic tracking reward (paper Eq. 27 in SPEC §3's bounded form)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+
+def tracking_reward(
+    e1: Any,
+    e2: Any,
+    ed1: Any,
+    ed2: Any,
+    sigma: float,
+    varsigma: float,
+    velocity_weight: tuple[tuple[float, float], tuple[float, float]],
+    tanh: Callable[[Any], Any] = math.tanh,
+    absolute: Callable[[Any], Any] = abs,
+) -> Any:
+    """Extrinsic reward ``r^e = mean_j tanh(ς(σ − |e_j|)/2) − ėᵀAė`` (Eq. 27, SPEC §3).
+
+    The printed ``1 − 2/exp(−ς(e − σ))`` is unbounded below and rewards large negative errors;
+    SPEC §3 takes the bounded logistic form that the text describes (σ is the error at which
+    the reward changes sign). Range ``(−1, tanh(ςσ/2)]`` when ``A = 0``.
+
+    >>> round(tracking_reward(0.0, 0.35, 0.0, 0.0, 0.35, 2.0, ((0, 0), (0, 0))), 6)
+    0.168187
+    """
+    (a11, a12), (a21, a22) = velocity_weight
+    position = 0.5 * (tanh(0.5 * varsigma * (sigma - absolute(e1)))
+                      + tanh(0.5 * varsigma * (sigma - absolute(e2))))  # fmt: skip
+    if a11 == a12 == a21 == a22 == 0.0:
+        return position
+    return position - (ed1 * (a11 * ed1 + a12 * ed2) + ed2 * (a21 * ed1 + a22 * ed2))

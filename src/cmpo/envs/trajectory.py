@@ -1,0 +1,62 @@
+"""Desired joint trajectories (SPEC §1: ``q_d = (sin t, cos t)``)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+Trig = Callable[[Any], Any]
+
+
+@dataclass(frozen=True)
+class SinusoidTrajectory:
+    """Per-joint sinusoid ``q_d,j(t) = offset_j + amplitude_j · sin(frequency_j · t + phase_j)``.
+
+    The default is the paper's ``q_d = (sin t, cos t)`` (Section 7.1), with ``cos t`` written as
+    ``sin(t + π/2)``.
+
+    Attributes:
+        amplitude: Amplitude per joint [rad].
+        frequency: Angular frequency per joint [rad/s].
+        phase: Phase per joint [rad].
+        offset: Constant offset per joint [rad].
+
+    >>> traj = SinusoidTrajectory()
+    >>> [round(v, 6) for v in traj.position(0.0)]
+    [0.0, 1.0]
+    """
+
+    amplitude: tuple[float, float] = (1.0, 1.0)
+    frequency: tuple[float, float] = (1.0, 1.0)
+    phase: tuple[float, float] = (0.0, math.pi / 2)
+    offset: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        for name in ("amplitude", "frequency", "phase", "offset"):
+            value = getattr(self, name)
+            if len(value) != 2 or not all(math.isfinite(v) for v in value):
+                raise ValueError(f"trajectory {name}={value!r}: expected two finite numbers")
+
+    def position(self, t: Any, sin: Trig = math.sin) -> tuple[Any, Any]:
+        """Desired angles ``q_d(t)``; ``t`` may be a float or an array (pass ``np.sin``)."""
+        a, w, ph, o = self.amplitude, self.frequency, self.phase, self.offset
+        return o[0] + a[0] * sin(w[0] * t + ph[0]), o[1] + a[1] * sin(w[1] * t + ph[1])
+
+    def velocity(self, t: Any, cos: Trig = math.cos) -> tuple[Any, Any]:
+        """Desired velocities ``q̇_d(t)``."""
+        a, w, ph = self.amplitude, self.frequency, self.phase
+        return a[0] * w[0] * cos(w[0] * t + ph[0]), a[1] * w[1] * cos(w[1] * t + ph[1])
+
+    def acceleration(self, t: Any, sin: Trig = math.sin) -> tuple[Any, Any]:
+        """Desired accelerations ``q̈_d(t)`` (used by the sliding-mode controller)."""
+        a, w, ph = self.amplitude, self.frequency, self.phase
+        return (
+            -a[0] * w[0] ** 2 * sin(w[0] * t + ph[0]),
+            -a[1] * w[1] ** 2 * sin(w[1] * t + ph[1]),
+        )
+
+    def max_speed(self) -> float:
+        """Largest desired joint speed ``max_j |amplitude_j · frequency_j|``."""
+        return max(abs(a * w) for a, w in zip(self.amplitude, self.frequency, strict=True))

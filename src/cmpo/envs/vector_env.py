@@ -1,0 +1,204 @@
+"""N arms at once: the numpy-batched vector version of ``cmpo/ManipulatorTracking-v0``.
+
+The step is :mod:`cmpo.envs.closed_loop`'s, run on arrays, so the vector env has the single
+env's semantics exactly: with ``reset(seed=s)`` sub-env ``i`` is seeded ``s + i`` (as
+Gymnasium's ``SyncVectorEnv`` does) and reproduces ``ManipulatorTrackingEnv`` seeded ``s + i``,
+autoresets included (``NEXT_STEP``: the step after an episode ends resets that arm, ignores
+its action and returns reward 0).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from cmpo.envs.closed_loop import NUMPY_OPS, LoopConstants, LoopState, desired_table
+from cmpo.envs.closed_loop import pid_command, plant_step
+from cmpo.envs.config import TrackingConfig
+from cmpo.envs.tracking_env import (
+    check_actions,
+    gain_action_space,
+    initial_state,
+    make_config,
+    observation_space,
+)
+
+
+class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
+    """``num_envs`` independent arms stepped as numpy arrays (see the single env's docstring).
+
+    Infos follow Gymnasium's vector convention: ``info[key]`` is an array over arms and
+    ``info["_key"]`` masks the arms that carry it (arms that were autoreset carry only ``t``).
+
+    >>> import gymnasium as gym, cmpo
+    >>> envs = gym.make_vec("cmpo/ManipulatorTracking-v0", num_envs=4,
+    ...                     vectorization_mode="vector_entry_point")
+    >>> obs, info = envs.reset(seed=0)
+    >>> obs.shape
+    (4, 8)
+    """
+
+    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP}  # noqa: RUF012
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: TrackingConfig | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs={num_envs!r}: expected an integer >= 1")
+        if render_mode is not None:
+            raise ValueError(f"render_mode={render_mode!r}: this env renders nothing (None)")
+        overrides.pop("max_episode_steps", None)  # the env truncates itself after `duration`
+        self.config = make_config(config, overrides)
+        self.num_envs = num_envs
+        self._c = LoopConstants.from_config(self.config)
+        self._table = np.ascontiguousarray(desired_table(self.config).T)
+        self._steps = self.config.episode_steps
+        self.single_action_space = gain_action_space()
+        self.single_observation_space = observation_space(self.config)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        ranges = self.config.gains
+        self._gain_lo = ranges.low[:, None]
+        self._gain_log_ratio = np.log(ranges.high / ranges.low)[:, None]
+        self._rngs: list[np.random.Generator | None] = [None] * num_envs
+        self._state: LoopState | None = None
+        self._autoreset = np.zeros(num_envs, dtype=bool)
+
+    # ----------------------------------------------------------------- VectorEnv API
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset all arms (or those in ``options["reset_mask"]``)."""
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, int):
+            seeds = [seed + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"{len(seeds)} seeds for {n} envs: expected one seed per env")
+        mask = np.ones(n, dtype=bool)
+        if options is not None and "reset_mask" in options:
+            mask = np.asarray(options["reset_mask"], dtype=bool)
+            if mask.shape != (n,):
+                raise ValueError(f"reset_mask of shape {mask.shape}: expected ({n},) booleans")
+        q0, qd0 = initial_state(self.config, options)
+        self._reset_arms(mask, seeds, q0, qd0)
+        self._autoreset[mask] = False
+        return self._observations(), {"t": np.zeros(n), "_t": mask.copy()}
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every arm with its gains; arms whose episode ended last step are reset."""
+        s = self._state
+        if s is None:
+            raise RuntimeError("call reset() before step()")
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.num_envs, 6):
+            raise ValueError(
+                f"actions of shape {actions.shape}: expected ({self.num_envs}, 6) gains in [-1, 1]"
+            )
+        live = ~self._autoreset
+        if not np.all(np.isfinite(actions[live])) or np.any(np.abs(actions[live]) > 1.0 + 1e-5):
+            check_actions(np.where(live[:, None], actions, 0.0))
+        a = np.clip(actions, -1.0, 1.0).T
+        gains = tuple(self._gain_lo * np.exp(0.5 * (a + 1.0) * self._gain_log_ratio))
+        with np.errstate(all="ignore"):  # a diverging arm may overflow; it is flagged below
+            command = pid_command(self._c, s, gains, NUMPY_OPS)
+            # Arms about to be autoreset are stepped too (and discarded): keep their index valid.
+            desired = tuple(self._table[:, np.minimum(s.step + 1, self._steps)])
+            new, out = plant_step(self._c, s, command, desired, NUMPY_OPS)  # type: ignore[arg-type]
+        terminated = np.asarray(out.diverged, dtype=bool)
+        truncated = ~terminated & (new.step >= self._steps)
+        finite = np.isfinite(new.q1) & np.isfinite(new.q2)
+        finite &= np.isfinite(new.qd1) & np.isfinite(new.qd2)
+        if not np.all(finite):
+            # No NaN leaves the env: a blown-up arm reports its last finite state.
+            new = LoopState(*(np.where(finite, x, y) for x, y in zip(new, s, strict=True)))
+            new = new._replace(step=s.step + 1)
+        self._state = new
+        rewards = np.asarray(out.reward, dtype=np.float64)
+        c = self._c
+        info: dict[str, Any] = {
+            "t": new.step * c.dt,
+            "error": np.stack([new.e1, new.e2], axis=1),
+            "error_rate": np.stack([new.ed1, new.ed2], axis=1),
+            "torque": np.stack([out.tau1, out.tau2], axis=1),
+            "torque_unclipped": np.stack([out.tau_unclipped1, out.tau_unclipped2], axis=1),
+            "disturbance": np.stack([out.d1, out.d2], axis=1),
+            "gains": np.stack(gains, axis=1),
+            "saturated": np.stack([
+                (out.tau_unclipped1 < c.tau_min) | (out.tau_unclipped1 > c.tau_max),
+                (out.tau_unclipped2 < c.tau_min) | (out.tau_unclipped2 > c.tau_max),
+            ], axis=1),  # fmt: skip
+            "integral_frozen": np.stack([out.frozen1, out.frozen2], axis=1),
+            "diverged": terminated.copy(),
+        }
+        for key in list(info):
+            info[f"_{key}"] = live.copy()
+        if not np.all(live):
+            self._reset_arms(~live, [None] * self.num_envs, self.config.q0, self.config.qd0)
+            rewards[~live] = 0.0
+            terminated[~live] = False
+            truncated[~live] = False
+            info["t"][~live] = 0.0
+            info["_t"][:] = True
+        self._autoreset = terminated | truncated
+        return self._observations(), rewards, terminated, truncated, info
+
+    # ----------------------------------------------------------------- internals
+    def _reset_arms(
+        self,
+        mask: np.ndarray,
+        seeds: list[int | None],
+        q0: tuple[float, float],
+        qd0: tuple[float, float],
+    ) -> None:
+        n = self.num_envs
+        keys = np.zeros(n, dtype=np.uint64) if self._state is None else self._state.key.copy()
+        for i in np.flatnonzero(mask):
+            rng = self._rngs[i]
+            if seeds[i] is not None or rng is None:
+                rng, _ = seeding.np_random(seeds[i])
+                self._rngs[i] = rng
+            keys[i] = rng.integers(0, 2**64, dtype=np.uint64)
+        qd_1, qd_2, vd_1, vd_2 = self._table[:, 0]
+        e1, e2, ed1, ed2 = qd_1 - q0[0], qd_2 - q0[1], vd_1 - qd0[0], vd_2 - qd0[1]
+        fresh = [q0[0], q0[1], qd0[0], qd0[1], 0.0, 0.0, e1, e2, e1, e2, ed1, ed2]
+        if self._state is None:
+            arrays = [np.full(n, v, dtype=np.float64) for v in fresh]
+            self._state = LoopState(*arrays, np.zeros(n, dtype=np.uint64), keys)
+            return
+        old = self._state
+        arrays = [np.where(mask, v, x) for v, x in zip(fresh, old[:12], strict=True)]
+        step = np.where(mask, np.uint64(0), old.step).astype(np.uint64)
+        self._state = LoopState(*arrays, step, keys)
+
+    def _observations(self) -> np.ndarray:
+        s = self._state
+        assert s is not None
+        p, v = self.config.position_bound, self.config.velocity_limit
+        desired = self._table[:, s.step]
+        obs = np.empty((self.num_envs, 8), dtype=np.float32)
+        obs[:, 0] = np.clip(s.q1, -p, p)
+        obs[:, 1] = np.clip(s.q2, -p, p)
+        obs[:, 2:4] = desired[0:2].T
+        obs[:, 4] = np.clip(s.qd1, -v, v)
+        obs[:, 5] = np.clip(s.qd2, -v, v)
+        obs[:, 6:8] = desired[2:4].T
+        return obs
+
+    @property
+    def arm_rngs(self) -> list[np.random.Generator | None]:
+        """Each arm's generator (drawn from only at its resets)."""
+        return self._rngs

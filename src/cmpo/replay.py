@@ -1,0 +1,295 @@
+"""A preallocated numpy ring buffer of transitions for off-policy agents.
+
+``terminated`` and ``truncated`` are stored separately (STYLE.md, convention 5): a time-limit
+truncation is bootstrapped through, a termination (the arm diverged) is not. The critic's mask
+(paper Eq. 9) reads ``Batch.terminated`` only.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+__all__ = ["Batch", "ReplayBuffer"]
+
+# Keys of the arrays written by ``ReplayBuffer.save``; the counters travel beside them.
+_ARRAY_KEYS = ("obs", "action", "reward", "next_obs", "terminated", "truncated")
+_FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A minibatch of transitions as float32 tensors with a leading batch axis ``B``."""
+
+    obs: torch.Tensor
+    """Observations ``s_t``, shape ``[B, *obs_shape]``."""
+    action: torch.Tensor
+    """Actions ``a_t`` in the environment's action space, shape ``[B, *action_shape]``."""
+    reward: torch.Tensor
+    """Rewards ``r_t``, shape ``[B]``."""
+    next_obs: torch.Tensor
+    """Next observations ``s_{t+1}`` (the true final observation at an episode end), ``[B, ...]``."""
+    terminated: torch.Tensor
+    """1.0 where ``s_{t+1}`` is terminal (no bootstrap), else 0.0, shape ``[B]``."""
+    truncated: torch.Tensor
+    """1.0 where the episode was cut by a time limit at ``s_{t+1}`` (still bootstrapped), ``[B]``."""
+
+
+class ReplayBuffer:
+    """Fixed-capacity FIFO storage of ``(s, a, r, s', terminated, truncated)`` transitions.
+
+    Arrays are allocated once; when full, the oldest transitions are overwritten.
+
+    Args:
+        capacity: Maximum number of transitions kept.
+        obs_shape: Shape of one observation.
+        action_shape: Shape of one action.
+
+    Raises:
+        ValueError: If ``capacity`` is not a positive integer or a shape has a negative entry.
+
+    Example:
+        >>> import numpy as np
+        >>> buf = ReplayBuffer(100, obs_shape=(3,), action_shape=(1,))
+        >>> buf.add(np.zeros(3), np.zeros(1), 1.0, np.ones(3), terminated=False, truncated=False)
+        >>> len(buf)
+        1
+        >>> buf.sample(4, np.random.default_rng(0)).obs.shape
+        torch.Size([4, 3])
+    """
+
+    def __init__(
+        self, capacity: int, obs_shape: tuple[int, ...], action_shape: tuple[int, ...]
+    ) -> None:
+        if isinstance(capacity, bool) or not isinstance(capacity, int | np.integer):
+            raise ValueError(f"capacity must be a positive int, got {capacity!r}")
+        if capacity <= 0:
+            raise ValueError(f"capacity must be a positive int, got {capacity}")
+        obs_shape = tuple(int(d) for d in obs_shape)
+        action_shape = tuple(int(d) for d in action_shape)
+        for name, shape in (("obs_shape", obs_shape), ("action_shape", action_shape)):
+            if any(d < 0 for d in shape):
+                raise ValueError(f"{name} must have non-negative entries, got {shape}")
+        self.capacity = int(capacity)
+        self.obs_shape = obs_shape
+        self.action_shape = action_shape
+        self._obs = np.zeros((self.capacity, *obs_shape), dtype=np.float32)
+        self._next_obs = np.zeros((self.capacity, *obs_shape), dtype=np.float32)
+        self._action = np.zeros((self.capacity, *action_shape), dtype=np.float32)
+        self._reward = np.zeros(self.capacity, dtype=np.float32)
+        self._terminated = np.zeros(self.capacity, dtype=np.bool_)
+        self._truncated = np.zeros(self.capacity, dtype=np.bool_)
+        self._pos = 0
+        self._size = 0
+        self._total_added = 0
+
+    def __len__(self) -> int:
+        """Number of transitions currently stored."""
+        return self._size
+
+    @property
+    def total_added(self) -> int:
+        """Number of transitions ever added, including overwritten ones."""
+        return self._total_added
+
+    def add(
+        self,
+        obs: Any,
+        action: Any,
+        reward: Any,
+        next_obs: Any,
+        terminated: Any,
+        truncated: Any,
+    ) -> None:
+        """Store one transition, or a batch of them along a leading axis (vector envs).
+
+        Whether the input is a single transition or a batch is decided by ``obs``: an array of
+        ``obs_shape`` is one transition; ``(N, *obs_shape)`` is ``N`` of them, and every other
+        argument must then carry the same leading ``N``.
+
+        Args:
+            obs: Observation(s) ``s_t``.
+            action: Action(s) ``a_t`` as passed to the environment.
+            reward: Reward(s) ``r_t``.
+            next_obs: Next observation(s) ``s_{t+1}``; at an episode end, the final observation,
+                not the reset one.
+            terminated: Whether ``s_{t+1}`` is terminal (not bootstrapped).
+            truncated: Whether the episode was cut by a time limit (bootstrapped).
+
+        Raises:
+            ValueError: If a shape does not match the buffer's shapes or the batch size.
+        """
+        obs_a = np.asarray(obs, dtype=np.float32)
+        if obs_a.shape == self.obs_shape:
+            single, n = True, 1
+        elif obs_a.ndim == len(self.obs_shape) + 1 and obs_a.shape[1:] == self.obs_shape:
+            single, n = False, obs_a.shape[0]
+        else:
+            raise ValueError(
+                f"obs must have shape {self.obs_shape} or (N, *{self.obs_shape}), got {obs_a.shape}"
+            )
+        fields = {
+            "obs": (obs_a, self.obs_shape, np.float32),
+            "action": (action, self.action_shape, np.float32),
+            "reward": (reward, (), np.float32),
+            "next_obs": (next_obs, self.obs_shape, np.float32),
+            "terminated": (terminated, (), np.bool_),
+            "truncated": (truncated, (), np.bool_),
+        }
+        checked: dict[str, np.ndarray] = {}
+        for name, (value, shape, dtype) in fields.items():
+            arr = np.asarray(value, dtype=dtype)
+            expected = shape if single else (n, *shape)
+            if arr.shape != expected:
+                raise ValueError(f"{name} must have shape {expected}, got {arr.shape}")
+            checked[name] = arr.reshape(n, *shape)
+        if n == 0:
+            return
+        if n > self.capacity:
+            # Only the newest ``capacity`` rows survive; dropping the rest first keeps the ring
+            # write below free of duplicate indices.
+            skipped = n - self.capacity
+            checked = {k: v[skipped:] for k, v in checked.items()}
+            self._pos = (self._pos + skipped) % self.capacity
+            self._total_added += skipped
+            n = self.capacity
+        idx = (self._pos + np.arange(n)) % self.capacity
+        self._obs[idx] = checked["obs"]
+        self._action[idx] = checked["action"]
+        self._reward[idx] = checked["reward"]
+        self._next_obs[idx] = checked["next_obs"]
+        self._terminated[idx] = checked["terminated"]
+        self._truncated[idx] = checked["truncated"]
+        self._pos = (self._pos + n) % self.capacity
+        self._size = min(self._size + n, self.capacity)
+        self._total_added += n
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        """Draw ``batch_size`` transitions uniformly, with replacement.
+
+        Args:
+            batch_size: Number of transitions in the batch.
+            rng: Source of randomness; the same generator state gives the same batch.
+
+        Returns:
+            A ``Batch`` of float32 CPU tensors.
+
+        Raises:
+            ValueError: If the buffer is empty or ``batch_size`` is not positive.
+        """
+        if self._size == 0:
+            raise ValueError("cannot sample from an empty ReplayBuffer; add transitions first")
+        if batch_size <= 0:
+            raise ValueError(f"batch_size must be a positive int, got {batch_size}")
+        idx = rng.integers(0, self._size, size=batch_size)
+        # Fancy indexing copies, so the tensors own their memory and never alias the ring.
+        return Batch(
+            obs=torch.from_numpy(self._obs[idx]),
+            action=torch.from_numpy(self._action[idx]),
+            reward=torch.from_numpy(self._reward[idx]),
+            next_obs=torch.from_numpy(self._next_obs[idx]),
+            terminated=torch.from_numpy(self._terminated[idx].astype(np.float32)),
+            truncated=torch.from_numpy(self._truncated[idx].astype(np.float32)),
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        """Counters and shapes as plain data (the arrays are saved by ``save``).
+
+        Returns:
+            A JSON-serialisable dict with ``capacity``, ``obs_shape``, ``action_shape``,
+            ``pos``, ``size`` and ``total_added``.
+        """
+        return {
+            "capacity": self.capacity,
+            "obs_shape": list(self.obs_shape),
+            "action_shape": list(self.action_shape),
+            "pos": self._pos,
+            "size": self._size,
+            "total_added": self._total_added,
+        }
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the stored transitions and counters to an ``.npz`` file, atomically.
+
+        The file is written under a temporary name in the same folder and renamed, so a crash
+        mid-write never leaves a truncated buffer at ``path`` (STYLE.md, convention 6).
+
+        Args:
+            path: Destination file (conventionally ending in ``.npz``).
+        """
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        size = self._size
+        counters = self.state_dict()
+        payload: dict[str, np.ndarray] = {
+            "format_version": np.asarray(_FORMAT_VERSION),
+            "obs": self._obs[:size],
+            "action": self._action[:size],
+            "reward": self._reward[:size],
+            "next_obs": self._next_obs[:size],
+            "terminated": self._terminated[:size],
+            "truncated": self._truncated[:size],
+            "obs_shape": np.asarray(self.obs_shape, dtype=np.int64),
+            "action_shape": np.asarray(self.action_shape, dtype=np.int64),
+        }
+        for key in ("capacity", "pos", "size", "total_added"):
+            payload[key] = np.asarray(counters[key], dtype=np.int64)
+        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                # A file object stops np.savez from appending its own ".npz" to the temp name.
+                np.savez(f, **payload)  # type: ignore[arg-type]
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp_name, path)
+        except BaseException:
+            Path(tmp_name).unlink(missing_ok=True)
+            raise
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> ReplayBuffer:
+        """Read a buffer written by ``save``.
+
+        Args:
+            path: File written by ``save``.
+
+        Returns:
+            A buffer with the same capacity, contents, write position and counters.
+
+        Raises:
+            ValueError: If the file is not a buffer of a known format or is inconsistent.
+        """
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in (*_ARRAY_KEYS, "capacity", "pos", "size") if k not in data]
+            if missing:
+                raise ValueError(f"{path} is not a ReplayBuffer file: missing {missing}")
+            version = int(data["format_version"]) if "format_version" in data else 0
+            if version != _FORMAT_VERSION:
+                raise ValueError(
+                    f"{path}: buffer format_version {version}, expected {_FORMAT_VERSION}"
+                )
+            buf = cls(
+                int(data["capacity"]),
+                obs_shape=tuple(int(d) for d in data["obs_shape"]),
+                action_shape=tuple(int(d) for d in data["action_shape"]),
+            )
+            size, pos = int(data["size"]), int(data["pos"])
+            if not 0 <= size <= buf.capacity or not 0 <= pos < buf.capacity:
+                raise ValueError(
+                    f"{path}: size={size}, pos={pos} inconsistent with capacity={buf.capacity}"
+                )
+            for key in _ARRAY_KEYS:
+                arr = data[key]
+                if arr.shape[0] != size:
+                    raise ValueError(f"{path}: {key} holds {arr.shape[0]} rows, size is {size}")
+                getattr(buf, f"_{key}")[:size] = arr
+            buf._size = size
+            buf._pos = pos
+            buf._total_added = int(data["total_added"]) if "total_added" in data else size
+        return buf
