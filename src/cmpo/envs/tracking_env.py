@@ -60,10 +60,11 @@ def check_actions(actions: np.ndarray) -> None:
     bad = ~np.isfinite(a) | (np.abs(a) > 1.0 + ACTION_TOLERANCE)
     if np.any(bad):
         where = np.argwhere(bad)[0]
+        index = tuple(int(i) for i in where)
         raise ValueError(
-            f"action {a.tolist() if a.ndim == 1 else a[tuple(where[:-1])].tolist()} has "
-            f"{a[tuple(where)]!r} at index {tuple(int(i) for i in where)}: expected finite "
-            "values in [-1, 1] ordered (Kp1, Kp2, Ki1, Ki2, Kd1, Kd2)"
+            f"action {a[index[:-1]].tolist()} has {float(a[index])!r} at index "
+            f"{index if len(index) > 1 else index[0]}: expected finite values in [-1, 1] "
+            "ordered (Kp1, Kp2, Ki1, Ki2, Kd1, Kd2)"
         )
 
 

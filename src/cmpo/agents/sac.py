@@ -1,0 +1,651 @@
+"""Soft Actor-Critic (Haarnoja et al., 2019; paper Section 4.2, Eqs. 7-10).
+
+The losses are pure functions of tensors, named after their equations; the ``SAC`` learner only
+owns the networks, the optimisers and the target update (the jaxrl layout of STYLE.md). It works
+with any Gymnasium ``Box`` observation and (finite) ``Box`` action space.
+
+Conventions:
+    * Actions are squashed to ``(-1, 1)`` by ``tanh`` and rescaled affinely to the action box for
+      the environment. The critics see and the log-probabilities refer to the ``(-1, 1)`` action,
+      so the default target entropy ``-dim(A)`` means the same for every box; ``update`` maps the
+      stored environment actions back to ``(-1, 1)``.
+    * All three losses are evaluated at the same (pre-update) parameters and minimised by one
+      backward pass, as in the reference SAC implementation (softlearning): the critic loss
+      depends only on the critics, the actor loss only on the actor (critic weights detached),
+      the temperature loss only on ``log alpha`` (log-probabilities detached), so their gradients
+      never mix. Then the targets are moved by Polyak averaging.
+    * The target bootstraps through ``1 - terminated`` only: a time-limit truncation is not a
+      terminal state (STYLE.md, convention 5).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = [
+    "SAC",
+    "SACConfig",
+    "SquashedGaussianActor",
+    "TwinCritic",
+    "actor_loss",
+    "critic_loss",
+    "polyak_update",
+    "squashed_gaussian_log_prob",
+    "temperature_loss",
+]
+
+_LOG_2 = math.log(2.0)
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+_STATE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """Hyper-parameters of Soft Actor-Critic (defaults: SPEC.md section 6 and Haarnoja et al.)."""
+
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Widths of the hidden ReLU layers of the actor and of each critic."""
+    lr_actor: float = 3e-4
+    """Adam learning rate of the actor (Eq. 8)."""
+    lr_critic: float = 3e-4
+    """Adam learning rate of the twin critics (Eq. 9)."""
+    lr_alpha: float = 3e-4
+    """Adam learning rate of the log-temperature (Eq. 10)."""
+    gamma: float = 0.99
+    """Discount factor in the soft Bellman target (Eq. 9), in [0, 1]."""
+    tau: float = 0.005
+    """Polyak coefficient of the target critics, in (0, 1]; 1 copies the online weights."""
+    batch_size: int = 256
+    """Transitions per gradient step; read by the training loop that draws the batches."""
+    init_alpha: float = 1.0
+    """Initial temperature alpha (> 0); the fixed value when ``learn_alpha`` is False."""
+    target_entropy: float | None = None
+    """Entropy lower bound H-bar of Eq. 10; None means -dim(A)."""
+    learn_alpha: bool = True
+    """Whether alpha is learned by Eq. 10 (otherwise it stays ``init_alpha``)."""
+    log_std_min: float = -20.0
+    """Lower clamp of the actor's log standard deviation (the SAC reference value)."""
+    log_std_max: float = 2.0
+    """Upper clamp of the actor's log standard deviation; std <= e^2 keeps tanh informative."""
+
+    def __post_init__(self) -> None:
+        """Reject values outside the accepted ranges with the field, value and range."""
+
+        def bad(name: str, accepted: str) -> ValueError:
+            return ValueError(f"SACConfig.{name}={getattr(self, name)!r}; accepted: {accepted}")
+
+        sizes = self.hidden_sizes
+        if (
+            not isinstance(sizes, tuple)
+            or len(sizes) == 0
+            or not all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in sizes)
+        ):
+            raise bad("hidden_sizes", "a non-empty tuple of positive ints")
+        for name in ("lr_actor", "lr_critic", "lr_alpha", "init_alpha"):
+            value = getattr(self, name)
+            if not _is_real(value) or not (math.isfinite(value) and value > 0):
+                raise bad(name, "a finite float > 0")
+        if not _is_real(self.gamma) or not 0.0 <= self.gamma <= 1.0:
+            raise bad("gamma", "a float in [0, 1]")
+        if not _is_real(self.tau) or not 0.0 < self.tau <= 1.0:
+            raise bad("tau", "a float in (0, 1]")
+        if (
+            isinstance(self.batch_size, bool)
+            or not isinstance(self.batch_size, int)
+            or self.batch_size < 1
+        ):
+            raise bad("batch_size", "an int >= 1")
+        if self.target_entropy is not None and (
+            not _is_real(self.target_entropy) or not math.isfinite(self.target_entropy)
+        ):
+            raise bad("target_entropy", "None (meaning -dim(A)) or a finite float")
+        if not isinstance(self.learn_alpha, bool):
+            raise bad("learn_alpha", "a bool")
+        for name in ("log_std_min", "log_std_max"):
+            if not _is_real(getattr(self, name)) or not math.isfinite(getattr(self, name)):
+                raise bad(name, "a finite float")
+        if self.log_std_min >= self.log_std_max:
+            raise bad("log_std_min", f"a float < log_std_max={self.log_std_max!r}")
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+# ----------------------------------------------------------------------------------------------
+# Pure functions: the squashed Gaussian and the losses of Eqs. 8-10
+# ----------------------------------------------------------------------------------------------
+
+
+def squashed_gaussian_log_prob(pre_tanh: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:
+    """Log-density of ``a = tanh(u)``, ``u ~ N(mean, exp(log_std)^2)``, summed over the last axis.
+
+    By the change of variables, ``log pi(a) = log N(u) - sum_i log(1 - tanh(u_i)^2)``, and
+    ``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`` is the form that stays finite where
+    ``tanh(u)`` rounds to +-1 (Haarnoja et al., 2018, Appendix C).
+
+    Args:
+        pre_tanh: The Gaussian sample ``u``, shape ``[..., d]``.
+        mean: Gaussian mean, broadcastable to ``pre_tanh``.
+        log_std: Gaussian log standard deviation, broadcastable to ``pre_tanh``.
+
+    Returns:
+        ``log pi(tanh(u))`` with the last axis summed, shape ``[...]``.
+
+    Example:
+        >>> u = torch.zeros(1, 1)
+        >>> round(squashed_gaussian_log_prob(u, u, u).item(), 4)  # N(0; 0, 1) at tanh'(0) = 1
+        -0.9189
+    """
+    z = (pre_tanh - mean) * torch.exp(-log_std)
+    gaussian = -0.5 * z.square() - log_std - _HALF_LOG_2PI
+    log_det = 2.0 * (_LOG_2 - pre_tanh - F.softplus(-2.0 * pre_tanh))
+    return (gaussian - log_det).sum(dim=-1)
+
+
+def critic_loss(
+    q: Tensor,
+    reward: Tensor,
+    terminated: Tensor,
+    next_q_target: Tensor,
+    next_log_prob: Tensor,
+    alpha: Tensor | float,
+    gamma: float,
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """Soft Bellman residual of the twin critics (Eq. 9).
+
+    ``y = r + gamma (1 - terminated) (min_i Qbar_i(s', a') - alpha log pi(a'|s'))`` with
+    ``a' ~ pi(.|s')``, and ``L = sum_i mean(1/2 (Q_i(s, a) - y)^2)``. The soft value of ``s'`` is
+    estimated with the target critics (Eq. 9's ``V_Qbar``), their minimum countering
+    over-estimation (Fujimoto et al., 2018). Only ``terminated`` stops the bootstrap: a
+    time-limit truncation is bootstrapped through.
+
+    Args:
+        q: Online critics at the batch actions, shape ``[n_critics, B]``.
+        reward: Rewards, shape ``[B]``.
+        terminated: 1.0 where ``s'`` is terminal, else 0.0, shape ``[B]``.
+        next_q_target: Target critics at ``(s', a')``, shape ``[n_critics, B]``.
+        next_log_prob: ``log pi(a'|s')``, shape ``[B]``.
+        alpha: Temperature.
+        gamma: Discount factor.
+
+    Returns:
+        The scalar loss and an info dict with ``q_mean`` and ``target_mean`` (detached).
+    """
+    with torch.no_grad():
+        soft_value = next_q_target.min(dim=0).values - alpha * next_log_prob
+        target = reward + gamma * (1.0 - terminated) * soft_value
+    loss = 0.5 * (q - target).square().mean(dim=1).sum()
+    return loss, {"q_mean": q.detach().mean(), "target_mean": target.mean()}
+
+
+def actor_loss(
+    q_pi: Tensor, log_prob: Tensor, alpha: Tensor | float
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """Policy loss of Eq. 8: ``mean(alpha log pi(a|s) - min_i Q_i(s, a))``, ``a ~ pi(.|s)``.
+
+    The gradient flows through the reparameterised action into ``q_pi`` and ``log_prob``; the
+    critic weights and alpha should be detached by the caller. The minimum over the twin critics
+    is the usual choice (Haarnoja et al., 2019).
+
+    Args:
+        q_pi: Critics at the policy's actions, shape ``[n_critics, B]``.
+        log_prob: ``log pi(a|s)`` of those actions, shape ``[B]``.
+        alpha: Temperature (a constant for this loss).
+
+    Returns:
+        The scalar loss and an info dict with ``entropy`` (``-mean log pi``, detached).
+    """
+    loss = (alpha * log_prob - q_pi.min(dim=0).values).mean()
+    return loss, {"entropy": -log_prob.detach().mean()}
+
+
+def temperature_loss(
+    log_alpha: Tensor, log_prob: Tensor, target_entropy: float
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """Temperature loss of Eq. 10: ``mean(-alpha log pi(a|s) - alpha H_bar)``, ``alpha = e^log_alpha``.
+
+    Minimising it raises alpha while the policy's entropy ``-E[log pi]`` is below ``H_bar`` and
+    lowers it while above. ``log_prob`` is detached here, so only ``log_alpha`` is trained, and
+    the log-parameterisation keeps alpha positive.
+
+    Args:
+        log_alpha: Scalar log-temperature (a leaf that requires grad when alpha is learned).
+        log_prob: ``log pi(a|s)`` of fresh policy actions, shape ``[B]``.
+        target_entropy: The entropy lower bound ``H_bar``.
+
+    Returns:
+        The scalar loss and an info dict with ``alpha`` (detached).
+    """
+    alpha = log_alpha.exp()
+    loss = -(alpha * (log_prob.detach() + target_entropy)).mean()
+    return loss, {"alpha": alpha.detach()}
+
+
+@torch.no_grad()
+def polyak_update(online: Sequence[Tensor], target: Sequence[Tensor], tau: float) -> None:
+    """Soft target update ``target <- tau * online + (1 - tau) * target``, in place.
+
+    Args:
+        online: Online parameters.
+        target: Target parameters, same shapes, updated in place.
+        tau: Interpolation coefficient in ``[0, 1]``.
+
+    Raises:
+        ValueError: If the two sequences differ in length.
+    """
+    if len(online) != len(target):
+        raise ValueError(f"{len(online)} online tensors vs {len(target)} target tensors")
+    # One fused multi-tensor lerp instead of a Python loop of mul_/add_ pairs.
+    torch._foreach_lerp_(list(target), list(online), tau)
+
+
+# ----------------------------------------------------------------------------------------------
+# Networks
+# ----------------------------------------------------------------------------------------------
+
+
+def _uniform_(tensor: Tensor, fan_in: int, generator: torch.Generator) -> Tensor:
+    # The default init of nn.Linear, U(-1/sqrt(fan_in), 1/sqrt(fan_in)), drawn from our own
+    # generator so that a seed fixes the weights without touching torch's global RNG.
+    bound = 1.0 / math.sqrt(fan_in)
+    with torch.no_grad():
+        return tensor.uniform_(-bound, bound, generator=generator)
+
+
+class TwinCritic(nn.Module):
+    """``n`` Q-networks evaluated together: every layer is one batched matmul over members.
+
+    Layer ``l`` holds weights of shape ``[n, in, out]`` and biases ``[n, 1, out]``; the forward
+    pass is one ``baddbmm`` per layer instead of a loop over ``n`` separate MLPs (the mbrl-lib
+    ensemble layout).
+
+    Args:
+        obs_dim: Flattened observation size.
+        action_dim: Flattened action size.
+        hidden_sizes: Widths of the hidden ReLU layers.
+        n_critics: Number of members (2 for SAC's clipped double Q).
+        generator: Source of the initial weights.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        hidden_sizes: Sequence[int],
+        n_critics: int = 2,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        gen = generator if generator is not None else torch.Generator().manual_seed(0)
+        sizes = [obs_dim + action_dim, *hidden_sizes, 1]
+        self.n_critics = n_critics
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+            w = _uniform_(torch.empty(n_critics, fan_in, fan_out), fan_in, gen)
+            b = _uniform_(torch.empty(n_critics, 1, fan_out), fan_in, gen)
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+
+    def forward(self, obs: Tensor, action: Tensor, detach_params: bool = False) -> Tensor:
+        """Evaluate every member on the same ``(obs, action)`` batch.
+
+        Args:
+            obs: Observations, shape ``[B, obs_dim]``.
+            action: Actions in ``(-1, 1)``, shape ``[B, action_dim]``.
+            detach_params: Use detached weights, so that gradients reach ``action`` but not the
+                critic (the actor's loss, Eq. 8, must not train the critic).
+
+        Returns:
+            Q-values, shape ``[n_critics, B]``.
+        """
+        x = torch.cat([obs, action], dim=-1)
+        h = x.unsqueeze(0).expand(self.n_critics, -1, -1)
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if detach_params:
+                w, b = w.detach(), b.detach()
+            h = torch.baddbmm(b, h, w)
+            if i < last:
+                h = torch.relu(h)
+        return h.squeeze(-1)
+
+
+class SquashedGaussianActor(nn.Module):
+    """Gaussian policy with state-dependent mean and log-std, squashed by ``tanh``.
+
+    ``log_std`` is clamped to ``[log_std_min, log_std_max]`` (SAC reference values −20 and 2):
+    the lower bound keeps the density finite, the upper one keeps ``tanh`` from saturating.
+
+    Args:
+        obs_dim: Flattened observation size.
+        action_dim: Flattened action size.
+        hidden_sizes: Widths of the hidden ReLU layers.
+        log_std_min: Lower clamp of the log standard deviation.
+        log_std_max: Upper clamp of the log standard deviation.
+        generator: Source of the initial weights.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        hidden_sizes: Sequence[int],
+        log_std_min: float = -20.0,
+        log_std_max: float = 2.0,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        gen = generator if generator is not None else torch.Generator().manual_seed(0)
+        sizes = [obs_dim, *hidden_sizes]
+        self.trunk = nn.ModuleList(
+            nn.Linear(i, o) for i, o in zip(sizes[:-1], sizes[1:], strict=True)
+        )
+        # One head for mean and log-std: a single matmul, split afterwards.
+        self.head = nn.Linear(sizes[-1], 2 * action_dim)
+        for layer in (*self.trunk, self.head):
+            _uniform_(layer.weight, layer.in_features, gen)
+            _uniform_(layer.bias, layer.in_features, gen)
+        self.action_dim = action_dim
+        self.log_std_min = float(log_std_min)
+        self.log_std_max = float(log_std_max)
+
+    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """Compute the pre-squash Gaussian's parameters.
+
+        Args:
+            obs: Observations, shape ``[B, obs_dim]``.
+
+        Returns:
+            ``(mean, log_std)``, each of shape ``[B, action_dim]``.
+        """
+        h = obs
+        for layer in self.trunk:
+            h = torch.relu(layer(h))
+        mean, log_std = self.head(h).split(self.action_dim, dim=-1)
+        return mean, log_std.clamp(self.log_std_min, self.log_std_max)
+
+    def sample(
+        self, obs: Tensor, generator: torch.Generator | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """Draw a reparameterised action in ``(-1, 1)`` and its log-probability.
+
+        Args:
+            obs: Observations, shape ``[B, obs_dim]``.
+            generator: Source of the Gaussian noise.
+
+        Returns:
+            ``(action, log_prob)`` of shapes ``[B, action_dim]`` and ``[B]``.
+        """
+        mean, log_std = self(obs)
+        noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
+        u = mean + log_std.exp() * noise
+        return torch.tanh(u), squashed_gaussian_log_prob(u, mean, log_std)
+
+
+# ----------------------------------------------------------------------------------------------
+# The learner
+# ----------------------------------------------------------------------------------------------
+
+
+class BatchLike(Protocol):
+    """What ``SAC.update`` reads from a batch (``cmpo.replay.Batch`` satisfies it)."""
+
+    @property
+    def obs(self) -> Tensor:  # noqa: D102
+        ...
+
+    @property
+    def action(self) -> Tensor:  # noqa: D102
+        ...
+
+    @property
+    def reward(self) -> Tensor:  # noqa: D102
+        ...
+
+    @property
+    def next_obs(self) -> Tensor:  # noqa: D102
+        ...
+
+    @property
+    def terminated(self) -> Tensor:  # noqa: D102
+        ...
+
+
+class SAC:
+    """Soft Actor-Critic learner: networks, optimisers, temperature and target updates.
+
+    Args:
+        observation_space: A ``Box`` observation space (flattened internally).
+        action_space: A ``Box`` action space with finite bounds.
+        config: Hyper-parameters.
+        seed: Seed of the generator that draws the initial weights and all policy noise; the
+            same seed gives identical weights, actions and updates.
+
+    Raises:
+        ValueError: If a space is not a ``Box`` or the action bounds are not finite.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> import numpy as np
+        >>> box = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        >>> agent = SAC(box, box, SACConfig(hidden_sizes=(8,)), seed=0)
+        >>> agent.act(np.zeros(2, np.float32), deterministic=True).shape
+        (2,)
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.Space[Any],
+        action_space: gym.Space[Any],
+        config: SACConfig | None = None,
+        seed: int | None = None,
+    ) -> None:
+        if not isinstance(observation_space, gym.spaces.Box):
+            raise ValueError(f"observation_space must be a Box, got {observation_space!r}")
+        if not isinstance(action_space, gym.spaces.Box):
+            raise ValueError(f"action_space must be a Box, got {action_space!r}")
+        low = np.asarray(action_space.low, dtype=np.float64).reshape(-1)
+        high = np.asarray(action_space.high, dtype=np.float64).reshape(-1)
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
+            raise ValueError(f"action_space needs finite bounds with high > low, got {action_space}")
+        self.config = config if config is not None else SACConfig()
+        cfg = self.config
+        self.obs_shape: tuple[int, ...] = tuple(observation_space.shape)
+        self.action_shape: tuple[int, ...] = tuple(action_space.shape)
+        self.obs_dim = int(np.prod(self.obs_shape))
+        self.action_dim = int(np.prod(self.action_shape))
+        self.target_entropy = (
+            float(cfg.target_entropy) if cfg.target_entropy is not None else -float(self.action_dim)
+        )
+        # env action = center + half_range * squashed action, and back again in ``update``.
+        self._center = torch.as_tensor((high + low) / 2.0, dtype=torch.float32)
+        self._half_range = torch.as_tensor((high - low) / 2.0, dtype=torch.float32)
+        self._center_np = self._center.numpy()
+        self._half_range_np = self._half_range.numpy()
+
+        self.generator = torch.Generator()
+        self.generator.manual_seed(
+            seed if seed is not None else int(torch.randint(2**62, (1,)).item())
+        )
+        self.actor = SquashedGaussianActor(
+            self.obs_dim,
+            self.action_dim,
+            cfg.hidden_sizes,
+            cfg.log_std_min,
+            cfg.log_std_max,
+            generator=self.generator,
+        )
+        self.critic = TwinCritic(self.obs_dim, self.action_dim, cfg.hidden_sizes, 2, self.generator)
+        self.critic_target = copy.deepcopy(self.critic)
+        self.critic_target.requires_grad_(False)
+        self.log_alpha = torch.tensor(math.log(cfg.init_alpha), requires_grad=cfg.learn_alpha)
+
+        self.actor_optimizer = torch.optim.Adam(
+            self.actor.parameters(), lr=cfg.lr_actor, foreach=True
+        )
+        self.critic_optimizer = torch.optim.Adam(
+            self.critic.parameters(), lr=cfg.lr_critic, foreach=True
+        )
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=cfg.lr_alpha, foreach=True)
+        self._critic_params = list(self.critic.parameters())
+        self._target_params = list(self.critic_target.parameters())
+        self.num_updates = 0
+
+    @property
+    def alpha(self) -> float:
+        """The current temperature ``exp(log_alpha)``."""
+        return float(self.log_alpha.detach().exp())
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Choose actions in the environment's action box.
+
+        Args:
+            obs: One observation of ``observation_space.shape`` or a batch ``[N, *shape]``.
+            deterministic: Return ``tanh(mean)`` instead of a sample.
+
+        Returns:
+            Float32 action(s) of ``action_space.shape`` (or ``[N, *shape]`` for a batch).
+
+        Raises:
+            ValueError: If ``obs`` has neither shape.
+        """
+        obs_a = np.asarray(obs, dtype=np.float32)
+        single = obs_a.shape == self.obs_shape
+        if not single and obs_a.shape[1:] != self.obs_shape:
+            raise ValueError(
+                f"obs must have shape {self.obs_shape} or (N, *{self.obs_shape}), got {obs_a.shape}"
+            )
+        x = torch.from_numpy(obs_a.reshape(-1, self.obs_dim))
+        with torch.no_grad():
+            if deterministic:
+                squashed = torch.tanh(self.actor(x)[0])
+            else:
+                squashed = self.actor.sample(x, self.generator)[0]
+        action = self._center_np + self._half_range_np * squashed.numpy()
+        shape = self.action_shape if single else (obs_a.shape[0], *self.action_shape)
+        return action.reshape(shape).astype(np.float32, copy=False)
+
+    def update(self, batch: BatchLike) -> dict[str, float]:
+        """One gradient step on critics (Eq. 9), actor (Eq. 8) and temperature (Eq. 10), then Polyak.
+
+        Args:
+            batch: Transitions with ``obs``, ``action`` (environment space), ``reward``,
+                ``next_obs`` and ``terminated`` tensors (e.g. ``cmpo.replay.Batch``).
+
+        Returns:
+            ``losses/critic``, ``losses/actor``, ``losses/temperature``, ``losses/alpha`` (the
+            alpha used in this step), ``losses/entropy`` (``-mean log pi``) and ``losses/q_mean``.
+        """
+        cfg = self.config
+        batch_size = batch.obs.shape[0]
+        obs = batch.obs.reshape(batch_size, self.obs_dim)
+        next_obs = batch.next_obs.reshape(batch_size, self.obs_dim)
+        action = (batch.action.reshape(batch_size, self.action_dim) - self._center) / (
+            self._half_range
+        )
+        alpha = self.log_alpha.detach().exp()
+
+        with torch.no_grad():
+            next_action, next_log_prob = self.actor.sample(next_obs, self.generator)
+            next_q_target = self.critic_target(next_obs, next_action)
+        q = self.critic(obs, action)
+        loss_q, info_q = critic_loss(
+            q, batch.reward, batch.terminated, next_q_target, next_log_prob, alpha, cfg.gamma
+        )
+
+        action_pi, log_prob = self.actor.sample(obs, self.generator)
+        q_pi = self.critic(obs, action_pi, detach_params=True)
+        loss_pi, info_pi = actor_loss(q_pi, log_prob, alpha)
+        loss_alpha, _ = temperature_loss(self.log_alpha, log_prob, self.target_entropy)
+
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        total = loss_q + loss_pi
+        if cfg.learn_alpha:
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            total = total + loss_alpha
+        # The three losses have disjoint parameters (see the module docstring): one backward.
+        total.backward()
+        self.critic_optimizer.step()
+        self.actor_optimizer.step()
+        if cfg.learn_alpha:
+            self.alpha_optimizer.step()
+        polyak_update(self._critic_params, self._target_params, cfg.tau)
+        self.num_updates += 1
+
+        # One conversion to Python for all metrics instead of an .item() per loss.
+        values = torch.stack(
+            [
+                loss_q.detach(),
+                loss_pi.detach(),
+                loss_alpha.detach(),
+                alpha,
+                info_pi["entropy"],
+                info_q["q_mean"],
+            ]
+        ).tolist()
+        return dict(zip(_METRIC_KEYS, values, strict=True))
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume bit-exactly, as tensors and plain data.
+
+        Returns:
+            Networks, target networks, ``log_alpha``, the three optimiser states, the generator
+            state and the update counter; loadable with ``torch.load(weights_only=True)``.
+        """
+        return {
+            "version": _STATE_VERSION,
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "alpha_optimizer": self.alpha_optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "num_updates": self.num_updates,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore a state written by ``state_dict`` (networks must have the same shapes).
+
+        Args:
+            state: A dict from ``state_dict``, possibly round-tripped through ``torch.save``.
+
+        Raises:
+            ValueError: If the state's version is unknown.
+        """
+        if state.get("version") != _STATE_VERSION:
+            raise ValueError(f"SAC state version {state.get('version')!r}, expected {_STATE_VERSION}")
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        self.generator.set_state(state["generator"])
+        self.num_updates = int(state["num_updates"])
+
+
+_METRIC_KEYS = (
+    "losses/critic",
+    "losses/actor",
+    "losses/temperature",
+    "losses/alpha",
+    "losses/entropy",
+    "losses/q_mean",
+)

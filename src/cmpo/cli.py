@@ -1,0 +1,113 @@
+"""The ``cmpo`` command line: ``cmpo evaluate``, ``cmpo tune-pid`` (SPEC §9)."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+from cmpo.envs.config import EVALUATION_DURATION
+from cmpo.envs.presets import VARIANTS
+
+Variant = Literal["basic", "small-change", "large-change"]
+assert set(Variant.__args__) == set(VARIANTS)  # type: ignore[attr-defined]
+
+
+@dataclass(frozen=True)
+class Evaluate:
+    """Evaluate a controller: writes OUT/metrics.json, OUT/trajectory.csv, OUT/tracking.png."""
+
+    out: Path
+    """Output folder."""
+    controller: Literal["pid", "smc", "agent"] = "pid"
+    """Tuned fixed-gain PID, sliding mode with model error, or a trained agent (needs --run)."""
+    env: Variant = "basic"
+    """Arm variant of the plant."""
+    run: Path | None = None
+    """Run folder of a trained agent (for --controller agent)."""
+    gains: Path | None = None
+    """gains.json for --controller pid (default: the shipped gains tuned on basic)."""
+    model_error: float = 0.0
+    """Relative error ε of the sliding-mode controller's model (masses and inertias × (1+ε))."""
+    disturbance_prob: float = 0.75
+    """Probability p_d that a joint is disturbed at a step."""
+    duration: float = EVALUATION_DURATION
+    """Seconds to simulate."""
+    seed: int = 0
+    """Disturbance seed."""
+
+
+@dataclass(frozen=True)
+class TunePid:
+    """Tune the fixed-gain PID (SPEC §5) and write OUT/gains.json."""
+
+    out: Path
+    """Output folder."""
+    env: Variant = "basic"
+    """Arm variant to tune on."""
+    duration: float = EVALUATION_DURATION
+    """Seconds per tuning run."""
+    population: int = 48
+    """Candidates per iteration of the cross-entropy method."""
+    iterations: int = 10
+    """Iterations per start."""
+    starts: int = 3
+    """Independent starts."""
+    seed: int = 0
+    """Seed of the optimiser."""
+
+
+def run_evaluate(args: Evaluate) -> None:
+    """Run ``cmpo evaluate``."""
+    from cmpo.evaluation.evaluate import build_controller, evaluate, evaluation_config
+
+    config = evaluation_config(args.env, args.duration, args.disturbance_prob)
+    controller = build_controller(args.controller, config, args.run, args.gains, args.model_error)
+    metrics = evaluate(controller, config, args.seed, args.out)
+    rmse = ", ".join(f"{1e3 * v:.3f}" for v in metrics["rmse"])
+    print(f"{args.controller} on {args.env}: rmse (t>=5 s) = [{rmse}] mrad; wrote {args.out}/")
+
+
+def run_tune_pid(args: TunePid) -> None:
+    """Run ``cmpo tune-pid``."""
+    from cmpo.control.tuning import TuneConfig, tune_pid
+    from cmpo.evaluation.evaluate import evaluation_config
+    from cmpo.io import atomic_write_json
+
+    tune = TuneConfig(population=args.population, elites=max(1, args.population // 6),
+                      iterations=args.iterations, starts=args.starts, seed=args.seed)  # fmt: skip
+    result = tune_pid(evaluation_config(args.env, args.duration), tune,
+                      progress=lambda msg: print(msg, file=sys.stderr))  # fmt: skip
+    result = {**result, "command": "cmpo " + " ".join(sys.argv[1:])}
+    path = atomic_write_json(args.out / "gains.json", result)
+    print(f"Kp={result['Kp']} Ki={result['Ki']} Kd={result['Kd']} "
+          f"objective={result['objective']:.6f}; wrote {path}")  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``cmpo`` command."""
+    import torch
+
+    # One thread: two threads collapse ~7x on this 2-core machine when another process competes.
+    torch.set_num_threads(1)
+    command = tyro.extras.subcommand_cli_from_dict(
+        {"evaluate": Evaluate, "tune-pid": TunePid},
+        args=argv,
+        prog="cmpo",
+        description="Curiosity Model Policy Optimization: learned PID gain scheduling.",
+    )
+    try:
+        if isinstance(command, Evaluate):
+            run_evaluate(command)
+        elif isinstance(command, TunePid):
+            run_tune_pid(command)
+    except ValueError as err:
+        print(f"cmpo: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Evaluation: closed-loop rollouts of any controller, SPEC §4's metrics and tracking plots."""

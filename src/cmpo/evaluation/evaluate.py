@@ -1,0 +1,111 @@
+"""``cmpo evaluate``: one controller, one task, three files (SPEC §9)."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cmpo.control.fixed_pid import FixedGainPID
+from cmpo.control.gains import ACTION_LABELS, gains_dict, load_gains
+from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController
+from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
+from cmpo.evaluation.metrics import tracking_metrics, to_jsonable
+from cmpo.evaluation.plots import plot_tracking
+from cmpo.evaluation.rollout import Controller, EpisodeRecord, rollout
+from cmpo.io import atomic_write_json, atomic_write_text
+
+CONTROLLERS = ("pid", "smc", "agent")
+
+
+def build_controller(
+    kind: str,
+    config: TrackingConfig,
+    run: Path | None = None,
+    gains: Path | None = None,
+    model_error: float = 0.0,
+) -> Controller:
+    """The controller named ``kind`` (``pid``, ``smc`` or ``agent``) for ``config``'s task."""
+    if kind not in CONTROLLERS:
+        raise ValueError(f"unknown controller {kind!r}: expected one of {', '.join(CONTROLLERS)}")
+    if model_error != 0.0 and kind != "smc":
+        raise ValueError(
+            f"--model-error {model_error!r} applies only to the model-based controller 'smc'"
+        )
+    if gains is not None and kind != "pid":
+        raise ValueError(f"--gains applies only to the controller 'pid', not {kind!r}")
+    if kind == "pid":
+        return FixedGainPID(None if gains is None else load_gains(gains), config.gains)
+    if kind == "smc":
+        return SlidingModeController(SlidingModeConfig(model_error=model_error), config.trajectory)
+    if run is None:
+        raise ValueError("--controller agent needs --run RUN_DIR, a folder written by `cmpo train`")
+    from cmpo.evaluation.agent import load_agent_controller  # the trained-agent plug-in
+
+    return load_agent_controller(Path(run))
+
+
+def trajectory_csv(record: EpisodeRecord, with_gains: bool) -> str:
+    """``trajectory.csv``: t, q, q_d, e, τ per joint, then commanded τ, d, and gains."""
+    header = ["t", "q_1", "q_2", "q_d_1", "q_d_2", "e_1", "e_2", "tau_1", "tau_2"]
+    header += ["tau_cmd_1", "tau_cmd_2", "d_1", "d_2"]
+    columns = [record.t[:, None], record.q, record.q_des, record.error, record.torque,
+               record.torque_unclipped, record.disturbance]  # fmt: skip
+    if with_gains:
+        header += list(ACTION_LABELS)
+        columns.append(record.gains)
+    table = np.concatenate(columns, axis=1)
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows([f"{v:.10g}" for v in row] for row in table)
+    return buf.getvalue()
+
+
+def evaluate(
+    controller: Controller,
+    config: TrackingConfig,
+    seed: int,
+    out: Path,
+    label: str | None = None,
+) -> dict[str, Any]:
+    """Run ``controller`` once and write ``metrics.json``, ``trajectory.csv``, ``tracking.png``.
+
+    Returns the metrics dictionary written to ``metrics.json``.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = rollout(controller, config, seed)
+    metrics = to_jsonable(
+        tracking_metrics(record.t, record.error, record.torque, record.saturated, record.reward,
+                         config.dt)  # fmt: skip
+    )
+    scheduled = controller.mode == "gains" and not isinstance(controller, FixedGainPID)
+    metrics.update(
+        controller=controller.name,
+        env=config.variant,
+        seed=seed,
+        duration=config.duration,
+        disturbance_prob=config.disturbance_prob,
+        diverged=record.diverged,
+    )
+    if isinstance(controller, FixedGainPID):
+        metrics["gains"] = gains_dict(controller.gains)
+    if isinstance(controller, SlidingModeController):
+        metrics["model_error"] = controller.config.model_error
+    atomic_write_json(out / "metrics.json", metrics)
+    atomic_write_text(out / "trajectory.csv", trajectory_csv(record, with_gains=scheduled))
+    name = label or controller.name
+    plot_tracking({name: record}, out / "tracking.png",
+                  title=f"{name} on {config.variant}, seed {seed}")  # fmt: skip
+    return metrics
+
+
+def evaluation_config(
+    env: str = "basic", duration: float = EVALUATION_DURATION, disturbance_prob: float = 0.75
+) -> TrackingConfig:
+    """The evaluation task ("checkpoint simulation", 30 s by default) on variant ``env``."""
+    return TrackingConfig(variant=env, duration=duration, disturbance_prob=disturbance_prob)

@@ -1,0 +1,64 @@
+"""Tracking figures laid out like the paper's Fig. 4: positions, errors and torques per joint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures are files
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cmpo.control.gains import ACTION_LABELS  # noqa: E402
+from cmpo.evaluation.rollout import EpisodeRecord  # noqa: E402
+
+
+def plot_tracking(records: dict[str, EpisodeRecord], path: str | Path, title: str = "") -> Path:
+    """Save a figure of one or more controllers' runs on the same task.
+
+    Rows: (A, B) positions against the desired trajectory, (C, D) tracking errors, (E, F)
+    applied torques, and a gains row when any controller scheduled its gains; one column per
+    joint. The error panels use a symmetric-log scale so that mrad and rad both show.
+    """
+    if not records:
+        raise ValueError("plot_tracking needs at least one record")
+    scheduled = [n for n, r in records.items() if np.isfinite(r.gains).all() and len(r.gains)
+                 and np.ptp(r.gains, axis=0).max() > 0]  # fmt: skip
+    rows = 4 if scheduled else 3
+    fig, axes = plt.subplots(rows, 2, figsize=(11, 2.6 * rows), sharex=True, squeeze=False)
+    first = next(iter(records.values()))
+    letters = "ABCDEFGH"
+    for j in range(2):
+        ax = axes[0, j]
+        ax.plot(first.t, first.q_des[:, j], "k--", lw=1.2, label="desired")
+        for name, r in records.items():
+            ax.plot(r.t, r.q[:, j], lw=1.0, label=name)
+            axes[1, j].plot(r.t, r.error[:, j], lw=0.8, label=name)
+            axes[2, j].plot(r.t, r.torque[:, j], lw=0.6, label=name)
+        ax.set_ylabel(f"q{j + 1} [rad]")
+        axes[1, j].set_ylabel(f"e{j + 1} [rad]")
+        axes[1, j].set_yscale("symlog", linthresh=1e-3)
+        axes[2, j].set_ylabel(f"τ{j + 1} [N·m]")
+        if scheduled:
+            for name in scheduled:
+                g = records[name].gains
+                for i in (j, 2 + j, 4 + j):
+                    axes[3, j].plot(records[name].t, g[:, i], lw=0.8,
+                                    label=f"{name} {ACTION_LABELS[i]}")  # fmt: skip
+            axes[3, j].set_yscale("log")
+            axes[3, j].set_ylabel("gain")
+            axes[3, j].legend(fontsize=7, ncol=3)
+        for i in range(rows):
+            axes[i, j].grid(alpha=0.3)
+            axes[i, j].set_title(f"({letters[2 * i + j]}) joint {j + 1}", fontsize=9, loc="left")
+        axes[-1, j].set_xlabel("t [s]")
+    axes[0, 0].legend(fontsize=8)
+    axes[2, 0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
