@@ -71,8 +71,7 @@ def test_matches_symbolic_derivation(variant):
         args = (*qi, *vi)
         np.testing.assert_allclose(arm.mass_matrix(qi), np.array(M_f(*args), float), atol=1e-12)
         np.testing.assert_allclose(arm.coriolis(qi, vi), np.array(C_f(*args), float), atol=1e-12)
-        np.testing.assert_allclose(arm.gravity(qi), np.array(G_f(*args), float).ravel(),
-                                   atol=1e-12)  # fmt: skip
+        np.testing.assert_allclose(arm.gravity(qi), np.array(G_f(*args), float).ravel(), atol=1e-12)
         np.testing.assert_allclose(arm.potential(qi), float(V_f(*args)), atol=1e-12)
 
 
@@ -172,13 +171,17 @@ def test_rk4_matches_tight_reference_on_closed_loop():
     arm = TwoLinkArm(env.config.arm)
     env.reset(seed=7)
     gains = (400.0, 200.0, 100.0, 50.0, 60.0, 15.0)
-    action = np.array([(np.log(g / lo) / np.log(hi / lo)) * 2 - 1 for g, lo, hi in
-                       zip(gains, env.config.gains.low, env.config.gains.high, strict=True)])  # fmt: skip
+    action = np.array(
+        [
+            (np.log(g / lo) / np.log(hi / lo)) * 2 - 1
+            for g, lo, hi in zip(gains, env.config.gains.low, env.config.gains.high, strict=True)
+        ]
+    )
     c = env._c
     # Reference: its own state, its own PID, the same disturbance draws, scipy's integrator.
     ref = env._state
     x = np.array([ref.q1, ref.q2, ref.qd1, ref.qd2])
-    table = env._table
+    table = env._desired
     worst = 0.0
 
     def rhs(_t, y, u):
@@ -192,9 +195,21 @@ def test_rk4_matches_tight_reference_on_closed_loop():
         sol = solve_ivp(rhs, (0, c.dt), x, args=(tau + d,), rtol=1e-11, atol=1e-12)
         x = sol.y[:, -1]
         qd_1, qd_2, vd_1, vd_2 = table[k + 1]
-        ref = ref._replace(q1=x[0], q2=x[1], qd1=x[2], qd2=x[3], integral1=i1, integral2=i2,
-                           e_prev1=ref.e1, e_prev2=ref.e2, e1=qd_1 - x[0], e2=qd_2 - x[1],
-                           ed1=vd_1 - x[2], ed2=vd_2 - x[3], step=k + 1)  # fmt: skip
+        ref = ref._replace(
+            q1=x[0],
+            q2=x[1],
+            qd1=x[2],
+            qd2=x[3],
+            integral1=i1,
+            integral2=i2,
+            e_prev1=ref.e1,
+            e_prev2=ref.e2,
+            e1=qd_1 - x[0],
+            e2=qd_2 - x[1],
+            ed1=vd_1 - x[2],
+            ed2=vd_2 - x[3],
+            step=k + 1,
+        )
         s = env._state
         worst = max(worst, abs(s.q1 - x[0]), abs(s.q2 - x[1]))
     assert worst < 1e-4, worst
@@ -227,7 +242,7 @@ def test_bad_parameters_and_step_are_rejected():
     with pytest.raises(ValueError, match="unknown variant 'huge'"):
         arm_params("huge")
     arm = TwoLinkArm(arm_params("basic"))
-    with pytest.raises(ValueError, match="dt=-0.01"):
+    with pytest.raises(ValueError, match=r"dt=-0\.01"):
         arm.step(np.zeros(2), np.zeros(2), np.zeros(2), -0.01)
     with pytest.raises(ValueError, match="shape"):
         arm.mass_matrix(np.zeros(3))

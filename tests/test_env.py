@@ -201,8 +201,9 @@ def test_bad_config_is_named(overrides, match):
 
 def test_gain_mapping_round_trip_and_bad_gains_file(tmp_path):
     ranges = GainRanges()
-    np.testing.assert_allclose(action_to_gains(np.zeros(6), ranges),
-                               np.sqrt(ranges.low * ranges.high))  # fmt: skip
+    np.testing.assert_allclose(
+        action_to_gains(np.zeros(6), ranges), np.sqrt(ranges.low * ranges.high)
+    )
     a = np.random.default_rng(0).uniform(-1, 1, 6)
     np.testing.assert_allclose(gains_to_action(action_to_gains(a, ranges), ranges), a)
     with pytest.raises(ValueError, match="Kp1=5000 not in"):
@@ -259,15 +260,14 @@ def test_vector_env_equals_single_envs_with_autoreset():
     # Short episodes and a low velocity limit: truncations and divergences both happen.
     overrides = {"duration": 0.5, "velocity_limit": 3.0}
     obs0, rows = single_envs_like_vector(num, seed, actions, **overrides)
-    venv = gym.make_vec(ENV_ID, num_envs=num, vectorization_mode="vector_entry_point",
-                        **overrides)  # fmt: skip
+    venv = gym.make_vec(ENV_ID, num_envs=num, vectorization_mode="vector_entry_point", **overrides)
     assert isinstance(venv.unwrapped, ManipulatorTrackingVectorEnv)
     vobs, _ = venv.reset(seed=seed)
     np.testing.assert_array_equal(vobs, obs0)
     n_term = n_trunc = 0
     # numpy's SIMD trig and libm's may differ in the last bit: equal up to rounding.
     for a, step in zip(actions, rows, strict=True):
-        o, r, term, trunc, info = venv.step(a)
+        o, r, term, trunc, _ = venv.step(a)
         np.testing.assert_allclose(o, np.array([s[0] for s in step]), rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(r, np.array([s[1] for s in step]), rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(term, np.array([s[2] for s in step]))
@@ -288,7 +288,7 @@ def test_vector_env_infos_and_errors():
     assert trunc.all()
     _, r, _, _, info = venv.step(np.full((3, 6), 7.0))  # autoreset step: actions ignored
     assert not info["_torque"].any() and np.all(r == 0)
-    with pytest.raises(ValueError, match="7.0 at index"):
+    with pytest.raises(ValueError, match=r"7\.0 at index"):
         venv.step(np.full((3, 6), 7.0))
     with pytest.raises(ValueError, match=r"expected \(3, 6\)"):
         venv.step(np.zeros((2, 6)))

@@ -77,14 +77,24 @@ def run_tune_pid(args: TunePid) -> None:
     from cmpo.evaluation.evaluate import evaluation_config
     from cmpo.io import atomic_write_json
 
-    tune = TuneConfig(population=args.population, elites=max(1, args.population // 6),
-                      iterations=args.iterations, starts=args.starts, seed=args.seed)  # fmt: skip
-    result = tune_pid(evaluation_config(args.env, args.duration), tune,
-                      progress=lambda msg: print(msg, file=sys.stderr))  # fmt: skip
+    tune = TuneConfig(
+        population=args.population,
+        elites=max(1, args.population // 6),
+        iterations=args.iterations,
+        starts=args.starts,
+        seed=args.seed,
+    )
+    result = tune_pid(
+        evaluation_config(args.env, args.duration),
+        tune,
+        progress=lambda msg: print(msg, file=sys.stderr),
+    )
     result = {**result, "command": "cmpo " + " ".join(sys.argv[1:])}
     path = atomic_write_json(args.out / "gains.json", result)
-    print(f"Kp={result['Kp']} Ki={result['Ki']} Kd={result['Kd']} "
-          f"objective={result['objective']:.6f}; wrote {path}")  # fmt: skip
+    print(
+        f"Kp={result['Kp']} Ki={result['Ki']} Kd={result['Kd']} "
+        f"objective={result['objective']:.6f}; wrote {path}"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

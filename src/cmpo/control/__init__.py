@@ -1,1 +1,1 @@
-"""Classical control: the gain-scheduled PID of Eq. 29, fixed-gain PID and sliding mode (SPEC §5)."""
+"""Classical control: Eq. 29's PID, the fixed-gain PID and sliding mode (SPEC §5)."""

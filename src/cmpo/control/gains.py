@@ -75,8 +75,11 @@ def gains_to_action(gains: ArrayLike, ranges: GainRanges) -> NDArray[np.float64]
         raise ValueError(f"gains {k.tolist()}: expected 6 finite values {ACTION_LABELS}")
     outside = (k < lo * (1 - 1e-9)) | (k > hi * (1 + 1e-9))
     if np.any(outside):
-        bad = [f"{n}={v:g} not in [{a:g}, {b:g}]" for n, v, a, b, o in
-               zip(ACTION_LABELS, k, lo, hi, outside, strict=True) if o]  # fmt: skip
+        bad = [
+            f"{n}={v:g} not in [{a:g}, {b:g}]"
+            for n, v, a, b, o in zip(ACTION_LABELS, k, lo, hi, outside, strict=True)
+            if o
+        ]
         raise ValueError(f"gains outside the action box: {'; '.join(bad)}")
     return np.clip(2.0 * np.log(k / lo) / np.log(hi / lo) - 1.0, -1.0, 1.0)
 

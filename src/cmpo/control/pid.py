@@ -50,7 +50,9 @@ def integration_frozen(tau_unclipped: Any, e: Any, tau_min: float, tau_max: floa
     return ((tau_unclipped > tau_max) & (e > 0)) | ((tau_unclipped < tau_min) & (e < 0))
 
 
-def saturate(tau: Any, tau_min: float, tau_max: float, minimum: Any = min, maximum: Any = max) -> Any:
+def saturate(
+    tau: Any, tau_min: float, tau_max: float, minimum: Any = min, maximum: Any = max
+) -> Any:
     """Torque saturation of Eq. 12: clip to ``[τ_min, τ_max]``.
 
     Pass ``np.minimum``/``np.maximum`` for arrays.

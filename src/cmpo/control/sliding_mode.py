@@ -1,5 +1,8 @@
-"""The paper's "advanced controller" (Section 7.1, Fig. 9): computed torque with a
-boundary-layer sliding mode (Slotine-Li), using a nominal model with model error (SPEC §5)."""
+"""The paper's "advanced controller" (Section 7.1, Fig. 9, SPEC §5).
+
+Computed torque with a boundary-layer sliding mode (Slotine-Li), using the nominal model
+under model error.
+"""
 
 from __future__ import annotations
 
@@ -89,6 +92,13 @@ class SlidingModeController:
         o = np.asarray(obs, dtype=np.float64)
         qdd_des = np.array(self.trajectory.acceleration(t))
         return sliding_mode_torque(
-            self.model, o[0:2], o[4:6], o[2:4], o[6:8], qdd_des, self._lam, self._k,
+            self.model,
+            o[0:2],
+            o[4:6],
+            o[2:4],
+            o[6:8],
+            qdd_des,
+            self._lam,
+            self._k,
             self.config.phi,
-        )  # fmt: skip
+        )

@@ -126,14 +126,17 @@ def tune_pid(
             order = np.argsort(values)
             elite = pop[order[: tune.elites]]
             mean = tune.smoothing * elite.mean(axis=0) + (1 - tune.smoothing) * mean
-            std = np.maximum(tune.smoothing * elite.std(axis=0) + (1 - tune.smoothing) * std,
-                             tune.min_std)  # fmt: skip
+            std = np.maximum(
+                tune.smoothing * elite.std(axis=0) + (1 - tune.smoothing) * std, tune.min_std
+            )
             if values[order[0]] < best_value:
                 best_value, best_action = float(values[order[0]]), pop[order[0]].copy()
             history.append({"start": start, "iteration": it, "best": float(values[order[0]])})
             if progress is not None:
-                progress(f"start {start + 1}/{tune.starts} iteration {it + 1}/{tune.iterations}: "
-                         f"best {values[order[0]]:.5f} (overall {best_value:.5f})")  # fmt: skip
+                progress(
+                    f"start {start + 1}/{tune.starts} iteration {it + 1}/{tune.iterations}: "
+                    f"best {values[order[0]]:.5f} (overall {best_value:.5f})"
+                )
     final = score_actions(best_action[None], config, tune.seeds)
     gains = action_to_gains(best_action, config.gains)
     return {

@@ -1,5 +1,7 @@
-"""One step of the closed loop: PID (Eq. 29) → saturation (Eq. 12) → disturbance → RK4 (Eq. 1)
-→ reward (Eq. 27) → divergence check.
+"""One step of the closed loop, in the order of the paper's Fig. 3.
+
+PID (Eq. 29) → saturation (Eq. 12) → disturbance → RK4 (Eq. 1) → reward (Eq. 27) →
+divergence check.
 
 Written once, on joint components, with the elementwise operations passed in as :class:`Ops`:
 :data:`SCALAR_OPS` runs it on Python floats (the single env, where numpy's per-call overhead
@@ -17,8 +19,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from cmpo.control.pid import integration_frozen, literal_integral_term, pid_torque, saturate
-from cmpo.control.pid import trapezoid_integral
+from cmpo.control.pid import (
+    integration_frozen,
+    literal_integral_term,
+    pid_torque,
+    saturate,
+    trapezoid_integral,
+)
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.disturbance import joint_disturbance
 from cmpo.envs.dynamics import rk4_step
@@ -147,7 +154,9 @@ def desired_table(config: TrackingConfig) -> np.ndarray:
     return np.stack([*np.broadcast_arrays(*qd), *np.broadcast_arrays(*vd)], axis=1)
 
 
-def pid_command(c: LoopConstants, s: LoopState, gains: tuple[Any, ...], ops: Ops) -> tuple[Any, ...]:
+def pid_command(
+    c: LoopConstants, s: LoopState, gains: tuple[Any, ...], ops: Ops
+) -> tuple[Any, ...]:
     """Unclipped PID torque of Eq. 29 and the updated integral, with anti-windup (SPEC §2).
 
     Returns ``(tau_u1, tau_u2, integral1, integral2, frozen1, frozen2)``.

@@ -239,9 +239,17 @@ class TwoLinkArm:
         """Accelerations ``q̈ = M⁻¹(τ − C q̇ − G)``; pass ``τ + d`` to include a disturbance."""
         q, qd, tau = _pair(q, "q"), _pair(qd, "qd"), _pair(tau, "tau")
         a, b = arm_acceleration(
-            self.p, self.g, q[..., 0], q[..., 1], qd[..., 0], qd[..., 1],
-            tau[..., 0], tau[..., 1], np.cos, np.sin,
-        )  # fmt: skip
+            self.p,
+            self.g,
+            q[..., 0],
+            q[..., 1],
+            qd[..., 0],
+            qd[..., 1],
+            tau[..., 0],
+            tau[..., 1],
+            np.cos,
+            np.sin,
+        )
         return np.stack(np.broadcast_arrays(a, b), axis=-1)
 
     def step(self, q: ArrayLike, qd: ArrayLike, tau: ArrayLike, dt: float) -> tuple[Array, Array]:
@@ -250,8 +258,17 @@ class TwoLinkArm:
             raise ValueError(f"dt={dt!r}: expected a finite step > 0 seconds")
         q, qd, tau = _pair(q, "q"), _pair(qd, "qd"), _pair(tau, "tau")
         q1, q2, v1, v2 = rk4_step(
-            self.p, self.g, q[..., 0], q[..., 1], qd[..., 0], qd[..., 1],
-            tau[..., 0], tau[..., 1], dt, np.cos, np.sin,
-        )  # fmt: skip
+            self.p,
+            self.g,
+            q[..., 0],
+            q[..., 1],
+            qd[..., 0],
+            qd[..., 1],
+            tau[..., 0],
+            tau[..., 1],
+            dt,
+            np.cos,
+            np.sin,
+        )
         q_next = np.stack(np.broadcast_arrays(q1, q2), axis=-1)
         return q_next, np.stack(np.broadcast_arrays(v1, v2), axis=-1)

@@ -28,8 +28,10 @@ def tracking_reward(
     0.168187
     """
     (a11, a12), (a21, a22) = velocity_weight
-    position = 0.5 * (tanh(0.5 * varsigma * (sigma - absolute(e1)))
-                      + tanh(0.5 * varsigma * (sigma - absolute(e2))))  # fmt: skip
+    position = 0.5 * (
+        tanh(0.5 * varsigma * (sigma - absolute(e1)))
+        + tanh(0.5 * varsigma * (sigma - absolute(e2)))
+    )
     if a11 == a12 == a21 == a22 == 0.0:
         return position
     return position - (ed1 * (a11 * ed1 + a12 * ed2) + ed2 * (a21 * ed1 + a22 * ed2))

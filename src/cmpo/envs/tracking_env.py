@@ -126,7 +126,9 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"render_mode={render_mode!r}: this env renders nothing (None)")
         self.config = make_config(config, overrides)
         self._c = LoopConstants.from_config(self.config)
-        self._table: list[list[float]] = desired_table(self.config).tolist()
+        self._desired: list[tuple[float, float, float, float]] = [
+            (a, b, c, d) for a, b, c, d in desired_table(self.config).tolist()
+        ]
         self._steps = self.config.episode_steps
         self.action_space = gain_action_space()
         self.observation_space = observation_space(self.config)
@@ -144,13 +146,25 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         super().reset(seed=seed)
         key = int(self.np_random.integers(0, 2**64, dtype=np.uint64))
         q0, qd0 = initial_state(self.config, options)
-        qd_1, qd_2, vd_1, vd_2 = self._table[0]
+        qd_1, qd_2, vd_1, vd_2 = self._desired[0]
         e1, e2 = qd_1 - q0[0], qd_2 - q0[1]
         # e_{−1} := e_0: the first trapezoid step integrates e_0 over dt.
         self._state = LoopState(
-            q0[0], q0[1], qd0[0], qd0[1], 0.0, 0.0, e1, e2, e1, e2,
-            vd_1 - qd0[0], vd_2 - qd0[1], 0, key,
-        )  # fmt: skip
+            q0[0],
+            q0[1],
+            qd0[0],
+            qd0[1],
+            0.0,
+            0.0,
+            e1,
+            e2,
+            e1,
+            e2,
+            vd_1 - qd0[0],
+            vd_2 - qd0[1],
+            0,
+            key,
+        )
         self._done = False
         return self._observation(self._state), {"t": 0.0}
 
@@ -163,8 +177,9 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if len(a) != 6 or not all(math.isfinite(v) and abs(v) <= 1 + ACTION_TOLERANCE for v in a):
             check_actions(np.asarray(action, dtype=np.float64))
         lo, lr = self._gain_lo, self._gain_log_ratio
-        gains = tuple(lo[i] * math.exp(0.5 * (min(max(a[i], -1.0), 1.0) + 1.0) * lr[i])
-                      for i in range(6))  # fmt: skip
+        gains = tuple(
+            lo[i] * math.exp(0.5 * (min(max(a[i], -1.0), 1.0) + 1.0) * lr[i]) for i in range(6)
+        )
         return self._advance(s, pid_command(self._c, s, gains, SCALAR_OPS), gains)
 
     def step_torque(
@@ -192,7 +207,7 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self, s: LoopState, command: tuple[Any, ...], gains: tuple[float, ...]
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         try:
-            new, out = plant_step(self._c, s, command, self._table[s.step + 1], SCALAR_OPS)
+            new, out = plant_step(self._c, s, command, self._desired[s.step + 1], SCALAR_OPS)
         except (ValueError, OverflowError):  # math.cos(inf) and friends: the state blew up
             new, out = _blown_up(self._c, s, command)
         terminated = bool(out.diverged)
@@ -212,10 +227,12 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             "torque_unclipped": np.array([out.tau_unclipped1, out.tau_unclipped2]),
             "disturbance": np.array([out.d1, out.d2]),
             "gains": np.array(gains),
-            "saturated": np.array([
-                not c.tau_min <= out.tau_unclipped1 <= c.tau_max,
-                not c.tau_min <= out.tau_unclipped2 <= c.tau_max,
-            ]),  # fmt: skip
+            "saturated": np.array(
+                [
+                    not c.tau_min <= out.tau_unclipped1 <= c.tau_max,
+                    not c.tau_min <= out.tau_unclipped2 <= c.tau_max,
+                ]
+            ),
             "integral_frozen": np.array([bool(out.frozen1), bool(out.frozen2)]),
             "diverged": terminated,
         }
@@ -223,12 +240,20 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _observation(self, s: LoopState) -> np.ndarray:
         p, v = self.config.position_bound, self.config.velocity_limit
-        qd_1, qd_2, vd_1, vd_2 = self._table[s.step]
+        qd_1, qd_2, vd_1, vd_2 = self._desired[s.step]
         return np.array(
-            [min(max(s.q1, -p), p), min(max(s.q2, -p), p), qd_1, qd_2,
-             min(max(s.qd1, -v), v), min(max(s.qd2, -v), v), vd_1, vd_2],
+            [
+                min(max(s.q1, -p), p),
+                min(max(s.q2, -p), p),
+                qd_1,
+                qd_2,
+                min(max(s.qd1, -v), v),
+                min(max(s.qd2, -v), v),
+                vd_1,
+                vd_2,
+            ],
             dtype=np.float32,
-        )  # fmt: skip
+        )
 
 
 def initial_state(
@@ -252,11 +277,12 @@ def initial_state(
 def _blown_up(c: LoopConstants, s: LoopState, command: tuple[Any, ...]) -> tuple[LoopState, Any]:
     """The step's result when the integration itself failed: a diverged, non-finite state."""
     nan = math.nan
-    tau_u1, tau_u2, i1, i2, f1, f2 = command
+    tau_u1, tau_u2, _, _, f1, f2 = command
     tau1 = min(max(tau_u1, c.tau_min), c.tau_max)
     tau2 = min(max(tau_u2, c.tau_min), c.tau_max)
-    new = s._replace(q1=nan, q2=nan, qd1=nan, qd2=nan, e1=nan, e2=nan, ed1=nan, ed2=nan,
-                     step=s.step + 1)  # fmt: skip
+    new = s._replace(
+        q1=nan, q2=nan, qd1=nan, qd2=nan, e1=nan, e2=nan, ed1=nan, ed2=nan, step=s.step + 1
+    )
     d1 = joint_disturbance(s.key, s.step, 0, c.prob, c.bound)
     d2 = joint_disturbance(s.key, s.step, 1, c.prob, c.bound)
     out = StepOutput(c.reward_lower_bound, True, tau_u1, tau_u2, tau1, tau2, d1, d2, f1, f2)

@@ -16,8 +16,14 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from cmpo.envs.closed_loop import NUMPY_OPS, LoopConstants, LoopState, desired_table
-from cmpo.envs.closed_loop import pid_command, plant_step
+from cmpo.envs.closed_loop import (
+    NUMPY_OPS,
+    LoopConstants,
+    LoopState,
+    desired_table,
+    pid_command,
+    plant_step,
+)
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.tracking_env import (
     check_actions,
@@ -117,14 +123,14 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
             command = pid_command(self._c, s, gains, NUMPY_OPS)
             # Arms about to be autoreset are stepped too (and discarded): keep their index valid.
             desired = tuple(self._table[:, np.minimum(s.step + 1, self._steps)])
-            new, out = plant_step(self._c, s, command, desired, NUMPY_OPS)  # type: ignore[arg-type]
+            new, out = plant_step(self._c, s, command, desired, NUMPY_OPS)
         terminated = np.asarray(out.diverged, dtype=bool)
         truncated = ~terminated & (new.step >= self._steps)
         finite = np.isfinite(new.q1) & np.isfinite(new.q2)
         finite &= np.isfinite(new.qd1) & np.isfinite(new.qd2)
         if not np.all(finite):
             # No NaN leaves the env: a blown-up arm reports its last finite state.
-            new = LoopState(*(np.where(finite, x, y) for x, y in zip(new, s, strict=True)))
+            new = LoopState._make(np.where(finite, x, y) for x, y in zip(new, s, strict=True))
             new = new._replace(step=s.step + 1)
         self._state = new
         rewards = np.asarray(out.reward, dtype=np.float64)
@@ -137,10 +143,13 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
             "torque_unclipped": np.stack([out.tau_unclipped1, out.tau_unclipped2], axis=1),
             "disturbance": np.stack([out.d1, out.d2], axis=1),
             "gains": np.stack(gains, axis=1),
-            "saturated": np.stack([
-                (out.tau_unclipped1 < c.tau_min) | (out.tau_unclipped1 > c.tau_max),
-                (out.tau_unclipped2 < c.tau_min) | (out.tau_unclipped2 > c.tau_max),
-            ], axis=1),  # fmt: skip
+            "saturated": np.stack(
+                [
+                    (out.tau_unclipped1 < c.tau_min) | (out.tau_unclipped1 > c.tau_max),
+                    (out.tau_unclipped2 < c.tau_min) | (out.tau_unclipped2 > c.tau_max),
+                ],
+                axis=1,
+            ),
             "integral_frozen": np.stack([out.frozen1, out.frozen2], axis=1),
             "diverged": terminated.copy(),
         }
@@ -177,12 +186,12 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         fresh = [q0[0], q0[1], qd0[0], qd0[1], 0.0, 0.0, e1, e2, e1, e2, ed1, ed2]
         if self._state is None:
             arrays = [np.full(n, v, dtype=np.float64) for v in fresh]
-            self._state = LoopState(*arrays, np.zeros(n, dtype=np.uint64), keys)
+            self._state = LoopState._make([*arrays, np.zeros(n, dtype=np.uint64), keys])
             return
         old = self._state
         arrays = [np.where(mask, v, x) for v, x in zip(fresh, old[:12], strict=True)]
         step = np.where(mask, np.uint64(0), old.step).astype(np.uint64)
-        self._state = LoopState(*arrays, step, keys)
+        self._state = LoopState._make([*arrays, step, keys])
 
     def _observations(self) -> np.ndarray:
         s = self._state

@@ -13,7 +13,7 @@ from cmpo.control.fixed_pid import FixedGainPID
 from cmpo.control.gains import ACTION_LABELS, gains_dict, load_gains
 from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
-from cmpo.evaluation.metrics import tracking_metrics, to_jsonable
+from cmpo.evaluation.metrics import to_jsonable, tracking_metrics
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, EpisodeRecord, rollout
 from cmpo.io import atomic_write_json, atomic_write_text
@@ -52,8 +52,15 @@ def trajectory_csv(record: EpisodeRecord, with_gains: bool) -> str:
     """``trajectory.csv``: t, q, q_d, e, τ per joint, then commanded τ, d, and gains."""
     header = ["t", "q_1", "q_2", "q_d_1", "q_d_2", "e_1", "e_2", "tau_1", "tau_2"]
     header += ["tau_cmd_1", "tau_cmd_2", "d_1", "d_2"]
-    columns = [record.t[:, None], record.q, record.q_des, record.error, record.torque,
-               record.torque_unclipped, record.disturbance]  # fmt: skip
+    columns = [
+        record.t[:, None],
+        record.q,
+        record.q_des,
+        record.error,
+        record.torque,
+        record.torque_unclipped,
+        record.disturbance,
+    ]
     if with_gains:
         header += list(ACTION_LABELS)
         columns.append(record.gains)
@@ -80,8 +87,9 @@ def evaluate(
     out.mkdir(parents=True, exist_ok=True)
     record = rollout(controller, config, seed)
     metrics = to_jsonable(
-        tracking_metrics(record.t, record.error, record.torque, record.saturated, record.reward,
-                         config.dt)  # fmt: skip
+        tracking_metrics(
+            record.t, record.error, record.torque, record.saturated, record.reward, config.dt
+        )
     )
     scheduled = controller.mode == "gains" and not isinstance(controller, FixedGainPID)
     metrics.update(
@@ -99,8 +107,9 @@ def evaluate(
     atomic_write_json(out / "metrics.json", metrics)
     atomic_write_text(out / "trajectory.csv", trajectory_csv(record, with_gains=scheduled))
     name = label or controller.name
-    plot_tracking({name: record}, out / "tracking.png",
-                  title=f"{name} on {config.variant}, seed {seed}")  # fmt: skip
+    plot_tracking(
+        {name: record}, out / "tracking.png", title=f"{name} on {config.variant}, seed {seed}"
+    )
     return metrics
 
 

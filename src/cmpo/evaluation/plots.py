@@ -7,11 +7,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # headless: figures are files
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from cmpo.control.gains import ACTION_LABELS  # noqa: E402
-from cmpo.evaluation.rollout import EpisodeRecord  # noqa: E402
+from cmpo.control.gains import ACTION_LABELS
+from cmpo.evaluation.rollout import EpisodeRecord
 
 
 def plot_tracking(records: dict[str, EpisodeRecord], path: str | Path, title: str = "") -> Path:
@@ -23,8 +23,11 @@ def plot_tracking(records: dict[str, EpisodeRecord], path: str | Path, title: st
     """
     if not records:
         raise ValueError("plot_tracking needs at least one record")
-    scheduled = [n for n, r in records.items() if np.isfinite(r.gains).all() and len(r.gains)
-                 and np.ptp(r.gains, axis=0).max() > 0]  # fmt: skip
+    scheduled = [
+        n
+        for n, r in records.items()
+        if np.isfinite(r.gains).all() and len(r.gains) and np.ptp(r.gains, axis=0).max() > 0
+    ]
     rows = 4 if scheduled else 3
     fig, axes = plt.subplots(rows, 2, figsize=(11, 2.6 * rows), sharex=True, squeeze=False)
     first = next(iter(records.values()))
@@ -44,8 +47,9 @@ def plot_tracking(records: dict[str, EpisodeRecord], path: str | Path, title: st
             for name in scheduled:
                 g = records[name].gains
                 for i in (j, 2 + j, 4 + j):
-                    axes[3, j].plot(records[name].t, g[:, i], lw=0.8,
-                                    label=f"{name} {ACTION_LABELS[i]}")  # fmt: skip
+                    axes[3, j].plot(
+                        records[name].t, g[:, i], lw=0.8, label=f"{name} {ACTION_LABELS[i]}"
+                    )
             axes[3, j].set_yscale("log")
             axes[3, j].set_ylabel("gain")
             axes[3, j].legend(fontsize=7, ncol=3)

@@ -32,8 +32,9 @@ class Controller(Protocol):
 
 @dataclass(frozen=True)
 class EpisodeRecord:
-    """One episode, row ``k`` holding the state at ``t_{k+1}`` and what was applied over
-    ``[t_k, t_{k+1})``.
+    """One recorded episode.
+
+    Row ``k`` holds the state at ``t_{k+1}`` and what was applied over ``[t_k, t_{k+1})``.
 
     Attributes:
         t: Times ``t_{k+1}`` [s], shape ``(T,)``.
@@ -89,6 +90,10 @@ def rollout(controller: Controller, config: TrackingConfig, seed: int) -> Episod
     # The float32 observation loses ~1e-7 rad: rebuild q from the exact desired angle and error.
     q_des = np.stack(np.broadcast_arrays(*config.trajectory.position(t_all, np.sin)), axis=1)
     return EpisodeRecord(
-        t=t_all, q=q_des - arrays["error"], q_des=q_des,
-        reward=np.array(rewards, dtype=np.float64), diverged=diverged, **arrays,
-    )  # fmt: skip
+        t=t_all,
+        q=q_des - arrays["error"],
+        q_des=q_des,
+        reward=np.array(rewards, dtype=np.float64),
+        diverged=diverged,
+        **arrays,
+    )

@@ -1,0 +1,134 @@
+"""The command line end to end on short durations."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cmpo.cli import main
+from cmpo.evaluation.metrics import METRIC_KEYS
+
+
+def test_evaluate_pid_writes_the_three_files(tmp_path, capsys):
+    main(
+        [
+            "evaluate",
+            "--controller",
+            "pid",
+            "--env",
+            "basic",
+            "--duration",
+            "6",
+            "--seed",
+            "1",
+            "--out",
+            str(tmp_path / "pid"),
+        ]
+    )
+    out = tmp_path / "pid"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(METRIC_KEYS) <= set(metrics)
+    assert metrics["controller"] == "pid" and metrics["env"] == "basic" and metrics["seed"] == 1
+    assert set(metrics["gains"]) == {"Kp", "Ki", "Kd"} and len(metrics["rmse"]) == 2
+    rows = np.genfromtxt(out / "trajectory.csv", delimiter=",", names=True)
+    assert len(rows) == 600
+    for col in ("t", "q_1", "q_2", "q_d_1", "q_d_2", "e_1", "e_2", "tau_1", "tau_2"):
+        assert col in rows.dtype.names
+    np.testing.assert_allclose(rows["e_1"], rows["q_d_1"] - rows["q_1"], atol=1e-8)
+    assert (out / "tracking.png").stat().st_size > 10_000
+    assert "rmse" in capsys.readouterr().out
+
+
+def test_evaluate_smc_with_model_error(tmp_path):
+    main(
+        [
+            "evaluate",
+            "--controller",
+            "smc",
+            "--model-error",
+            "0.2",
+            "--duration",
+            "6",
+            "--disturbance-prob",
+            "0.5",
+            "--env",
+            "small-change",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["model_error"] == 0.2 and metrics["disturbance_prob"] == 0.5
+    assert metrics["env"] == "small-change" and "gains" not in metrics
+
+
+def test_tune_pid_writes_gains_json(tmp_path):
+    main(
+        [
+            "tune-pid",
+            "--env",
+            "basic",
+            "--duration",
+            "6",
+            "--population",
+            "4",
+            "--iterations",
+            "1",
+            "--starts",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    gains = json.loads((tmp_path / "gains.json").read_text())
+    assert all(len(gains[k]) == 2 for k in ("Kp", "Ki", "Kd"))
+    main(
+        [
+            "evaluate",
+            "--gains",
+            str(tmp_path / "gains.json"),
+            "--duration",
+            "6",
+            "--out",
+            str(tmp_path / "ev"),
+        ]
+    )
+    written = json.loads((tmp_path / "ev" / "metrics.json").read_text())["gains"]
+    np.testing.assert_allclose(written["Kp"], gains["Kp"])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["evaluate", "--controller", "agent"], "needs --run"),
+        (["evaluate", "--model-error", "0.1"], "only to the model-based controller"),
+        (["evaluate", "--duration", "2"], "transient"),
+        (["evaluate", "--duration", "-1"], "duration=-1.0"),
+        (["evaluate", "--disturbance-prob", "2"], "disturbance_prob=2.0"),
+    ],
+)
+def test_bad_input_exits_with_a_clear_message(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as err:
+        main([*argv, "--out", str(tmp_path / "x")])
+    assert err.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_bad_gains_file_and_unknown_variant(tmp_path, capsys):
+    bad = tmp_path / "gains.json"
+    bad.write_text('{"Kp": [1, 2]}')
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--gains", str(bad), "--out", str(tmp_path / "x")])
+    assert "gains file" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--env", "medium", "--out", str(tmp_path / "x")])
+    assert "medium" in capsys.readouterr().err
+
+
+def test_installed_entry_point_runs():
+    done = subprocess.run(
+        [sys.executable, "-m", "cmpo.cli", "--help"], capture_output=True, text=True, check=True
+    )
+    assert "evaluate" in done.stdout and "tune-pid" in done.stdout

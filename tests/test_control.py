@@ -1,0 +1,110 @@
+"""Classical controllers, PID tuning and evaluation metrics."""
+
+import numpy as np
+import pytest
+
+from cmpo.control.fixed_pid import FixedGainPID, default_gains
+from cmpo.control.gains import GainRanges
+from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController, sliding_mode_torque
+from cmpo.control.tuning import TuneConfig, objective, score_actions, tune_pid
+from cmpo.envs.config import TrackingConfig
+from cmpo.envs.dynamics import TwoLinkArm
+from cmpo.envs.presets import arm_params
+from cmpo.evaluation.metrics import METRIC_KEYS, tracking_metrics
+from cmpo.evaluation.rollout import rollout
+
+
+def metrics_of(controller, **overrides):
+    config = TrackingConfig(duration=overrides.pop("duration", 30.0), **overrides)
+    r = rollout(controller, config, seed=0)
+    return r, tracking_metrics(r.t, r.error, r.torque, r.saturated, r.reward, config.dt)
+
+
+def test_sliding_mode_torque_hand_computed():
+    arm = TwoLinkArm(arm_params("basic"))
+    q, qd = np.array([0.2, -0.1]), np.array([0.5, 0.3])
+    q_des, qd_des, qdd_des = np.array([0.25, -0.1]), np.array([0.4, 0.3]), np.array([1.0, -2.0])
+    lam, k, phi = np.array([10.0, 10.0]), np.array([20.0, 5.0]), 0.1
+    e, e_dot = np.array([-0.05, 0.0]), np.array([0.1, 0.0])
+    s = e_dot + lam * e  # (-0.4, 0): joint 1 saturates the boundary layer, joint 2 is on it
+    qd_r, qdd_r = qd_des - lam * e, qdd_des - lam * e_dot  # (0.9, 0.3), (0, -2)
+    expected = (
+        arm.mass_matrix(q) @ qdd_r
+        + arm.coriolis(q, qd) @ qd_r
+        + arm.gravity(q)
+        - k * np.array([-1.0, 0.0])
+    )
+    got = sliding_mode_torque(arm, q, qd, q_des, qd_des, qdd_des, lam, k, phi)
+    np.testing.assert_allclose(got, expected, atol=1e-12)
+    assert s[0] / phi < -1
+
+
+def test_sliding_mode_tracks_and_degrades_with_model_error():
+    rmse = []
+    for eps in (0.0, 0.2, 0.4):
+        r, m = metrics_of(SlidingModeController(SlidingModeConfig(model_error=eps)))
+        assert not r.diverged
+        rmse.append(m["rmse"].mean())
+    assert rmse[0] < 2e-3  # exact model: about a millirad
+    assert rmse[0] < rmse[1] < rmse[2]
+
+
+def test_shipped_pid_gains_track_and_need_antiwindup():
+    gains = default_gains()
+    ranges = GainRanges()
+    assert np.all(gains >= ranges.low * (1 - 1e-9)) and np.all(gains <= ranges.high * (1 + 1e-9))
+    r, m = metrics_of(FixedGainPID())
+    assert not r.diverged and m["rmse"].max() < 5e-3
+    r_off, m_off = metrics_of(FixedGainPID(), anti_windup=False)
+    # Without conditional integration the integral winds up: divergence or a far worse error.
+    assert r_off.diverged or m_off["rmse"].max() > 20 * m["rmse"].max()
+
+
+def test_metrics_hand_computed():
+    t = np.array([4.0, 5.0, 6.0, 7.0])
+    e = np.array([[10.0, 1.0], [1.0, -2.0], [-3.0, 2.0], [0.0, 0.0]])
+    tau = np.array([[1.0, 0.0], [3.0, 0.0], [-1.0, 2.0], [-1.0, 2.0]])
+    sat = np.array([[True, False], [False, False], [False, True], [False, False]])
+    reward = np.array([0.1, 0.2, 0.3, -0.1])
+    m = tracking_metrics(t, e, tau, sat, reward, dt=0.5)
+    np.testing.assert_allclose(m["rmse"], [np.sqrt(10 / 3), np.sqrt(8 / 3)])
+    np.testing.assert_allclose(m["max_abs_error"], [3.0, 2.0])
+    np.testing.assert_allclose(m["iae"], [7.0, 2.5])
+    np.testing.assert_allclose(m["input_cost"], [3.0, 2.0])
+    np.testing.assert_allclose(m["input_fluctuation"], [2.0, 2.0 / 3])
+    assert m["saturation_fraction"] == 0.5
+    assert m["return"] == pytest.approx(0.5)
+    assert set(m) == set(METRIC_KEYS)
+    with pytest.raises(ValueError, match="transient"):
+        tracking_metrics(t[:1], e[:1], tau[:1], sat[:1], reward[:1], dt=0.5)
+
+
+def test_batched_scoring_matches_single_rollouts():
+    config = TrackingConfig(duration=8.0)
+    actions = np.array([[0.5, 0.5, 0.0, 0.0, 0.0, 0.0], [-0.5, -0.5, -0.5, -0.5, 0.2, 0.2]])
+    scores = score_actions(actions, config, seeds=(3, 4))
+    for b, a in enumerate(actions):
+        pid = FixedGainPID(
+            config.gains.low
+            * (config.gains.high / config.gains.low)
+            ** ((a.astype(np.float32).astype(float) + 1) / 2)
+        )
+        for s_i, seed in enumerate((3, 4)):
+            r = rollout(pid, config, seed)
+            m = tracking_metrics(r.t, r.error, r.torque, r.saturated, r.reward, config.dt)
+            np.testing.assert_allclose(scores["rmse"][b, s_i], m["rmse"], rtol=1e-5)
+    values = objective(scores, max_saturation=1.0)
+    np.testing.assert_allclose(values, scores["rmse"].mean(axis=(1, 2)))
+    infeasible = objective(scores, max_saturation=-1.0)
+    assert np.all(infeasible > 1.0)
+
+
+def test_tuning_improves_on_its_start():
+    config = TrackingConfig(duration=6.0)
+    tune = TuneConfig(seeds=(0,), population=8, elites=2, iterations=2, starts=1)
+    result = tune_pid(config, tune)
+    start = objective(score_actions(np.zeros((1, 6)), config, (0,)), tune.max_saturation)[0]
+    assert result["objective"] <= start
+    assert set(result) >= {"Kp", "Ki", "Kd", "objective", "tuning"}
+    with pytest.raises(ValueError, match="elites=9 > population=8"):
+        TuneConfig(population=8, elites=9)
