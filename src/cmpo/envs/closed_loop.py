@@ -28,7 +28,7 @@ from cmpo.control.pid import (
 )
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.disturbance import joint_disturbance
-from cmpo.envs.dynamics import rk4_step
+from cmpo.envs.dynamics import ArmCoefficients, arm_coefficients, rk4_step
 from cmpo.envs.reward import tracking_reward
 
 F = Callable[..., Any]
@@ -104,8 +104,7 @@ class StepOutput(NamedTuple):
 class LoopConstants:
     """Numbers of a :class:`TrackingConfig`, unpacked once for the hot loop."""
 
-    p: tuple[float, ...]
-    g: float
+    arm: ArmCoefficients
     dt: float
     tau_min: float
     tau_max: float
@@ -125,8 +124,7 @@ class LoopConstants:
         """Unpack a config."""
         arm = config.arm
         return cls(
-            p=arm.p(),
-            g=arm.g,
+            arm=arm_coefficients(arm.p(), arm.g),
             dt=config.dt,
             tau_min=config.tau_min,
             tau_max=config.tau_max,
@@ -208,7 +206,7 @@ def plant_step(
     d1 = joint_disturbance(s.key, s.step, 0, c.prob, c.bound)
     d2 = joint_disturbance(s.key, s.step, 1, c.prob, c.bound)
     q1, q2, qd1, qd2 = rk4_step(
-        c.p, c.g, s.q1, s.q2, s.qd1, s.qd2, tau1 + d1, tau2 + d2, c.dt, ops.cos, ops.sin
+        c.arm, s.q1, s.q2, s.qd1, s.qd2, tau1 + d1, tau2 + d2, c.dt, ops.cos, ops.sin
     )
     qd_1, qd_2, vd_1, vd_2 = desired_next
     e1, e2, ed1, ed2 = qd_1 - q1, qd_2 - q2, vd_1 - qd1, vd_2 - qd2

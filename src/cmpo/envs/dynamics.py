@@ -16,7 +16,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -114,9 +114,28 @@ def model_error(params: ArmParams, error: float, signs: ArrayLike | None = None)
     return dataclasses.replace(params, **changes)
 
 
+class ArmCoefficients(NamedTuple):
+    """Constants of the equations of motion, computed once from ``p`` and ``g``."""
+
+    p1: float
+    p2: float
+    p3: float
+    gp4: float
+    """``g·p4``."""
+    gp5: float
+    """``g·p5``."""
+    p1p2: float
+    """``p1·p2``: with ``p3²`` it gives ``det M = p1 p2 − (p3 cos q2)²``."""
+
+
+def arm_coefficients(p: tuple[float, ...], g: float) -> ArmCoefficients:
+    """Coefficients of :func:`arm_acceleration` for lumped parameters ``p`` and gravity ``g``."""
+    p1, p2, p3, p4, p5 = p
+    return ArmCoefficients(p1, p2, p3, g * p4, g * p5, p1 * p2)
+
+
 def arm_acceleration(
-    p: tuple[float, ...],
-    g: float,
+    k: ArmCoefficients,
     q1: Any,
     q2: Any,
     qd1: Any,
@@ -129,26 +148,23 @@ def arm_acceleration(
     """Joint accelerations ``q̈ = M⁻¹(u − C q̇ − G)`` of Eq. 1 on joint components.
 
     Works on Python floats (with ``math`` trig) and on numpy arrays (with ``np`` trig);
-    ``u = τ + d`` is the total generalised force. ``M`` is inverted in closed form.
+    ``u = τ + d`` is the total generalised force. ``M`` is inverted in closed form; the
+    expressions are arranged for few array operations (this is the simulator's hot loop).
     """
-    p1, p2, p3, p4, p5 = p
-    c2 = cos(q2)
-    s2 = sin(q2)
-    c1 = cos(q1)
-    c12 = cos(q1 + q2)
-    m11 = p1 + p2 + 2.0 * p3 * c2
-    m12 = p2 + p3 * c2
-    h = p3 * s2
-    # r = u - C q̇ - G, with C from SPEC §1 multiplied out.
-    r1 = u1 + h * qd2 * (2.0 * qd1 + qd2) - g * (p4 * c1 + p5 * c12)
-    r2 = u2 - h * qd1 * qd1 - g * p5 * c12
-    inv_det = 1.0 / (m11 * p2 - m12 * m12)
-    return (p2 * r1 - m12 * r2) * inv_det, (m11 * r2 - m12 * r1) * inv_det
+    p3c2 = k.p3 * cos(q2)
+    m12 = p3c2 + k.p2
+    m11 = m12 + (p3c2 + k.p1)
+    h = k.p3 * sin(q2)
+    g2 = k.gp5 * cos(q1 + q2)
+    # r = u − C q̇ − G, with C and G of SPEC §1 multiplied out.
+    r1 = u1 + (h * qd2) * (qd1 + qd1 + qd2) - (k.gp4 * cos(q1) + g2)
+    r2 = u2 - (h * qd1) * qd1 - g2
+    inv_det = 1.0 / (k.p1p2 - p3c2 * p3c2)
+    return (k.p2 * r1 - m12 * r2) * inv_det, (m11 * r2 - m12 * r1) * inv_det
 
 
 def rk4_step(
-    p: tuple[float, ...],
-    g: float,
+    k: ArmCoefficients,
     q1: Any,
     q2: Any,
     qd1: Any,
@@ -161,19 +177,19 @@ def rk4_step(
 ) -> tuple[Any, Any, Any, Any]:
     """One classic RK4 step of Eq. 1 with the generalised force ``u`` held over the step."""
     h = 0.5 * dt
-    a1, b1 = arm_acceleration(p, g, q1, q2, qd1, qd2, u1, u2, cos, sin)
+    a1, b1 = arm_acceleration(k, q1, q2, qd1, qd2, u1, u2, cos, sin)
     v1, w1 = qd1 + h * a1, qd2 + h * b1
-    a2, b2 = arm_acceleration(p, g, q1 + h * qd1, q2 + h * qd2, v1, w1, u1, u2, cos, sin)
+    a2, b2 = arm_acceleration(k, q1 + h * qd1, q2 + h * qd2, v1, w1, u1, u2, cos, sin)
     v2, w2 = qd1 + h * a2, qd2 + h * b2
-    a3, b3 = arm_acceleration(p, g, q1 + h * v1, q2 + h * w1, v2, w2, u1, u2, cos, sin)
+    a3, b3 = arm_acceleration(k, q1 + h * v1, q2 + h * w1, v2, w2, u1, u2, cos, sin)
     v3, w3 = qd1 + dt * a3, qd2 + dt * b3
-    a4, b4 = arm_acceleration(p, g, q1 + dt * v2, q2 + dt * w2, v3, w3, u1, u2, cos, sin)
-    k = dt / 6.0
+    a4, b4 = arm_acceleration(k, q1 + dt * v2, q2 + dt * w2, v3, w3, u1, u2, cos, sin)
+    sixth = dt / 6.0
     return (
-        q1 + k * (qd1 + 2.0 * v1 + 2.0 * v2 + v3),
-        q2 + k * (qd2 + 2.0 * w1 + 2.0 * w2 + w3),
-        qd1 + k * (a1 + 2.0 * a2 + 2.0 * a3 + a4),
-        qd2 + k * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
+        q1 + sixth * (qd1 + v3 + 2.0 * (v1 + v2)),
+        q2 + sixth * (qd2 + w3 + 2.0 * (w1 + w2)),
+        qd1 + sixth * (a1 + a4 + 2.0 * (a2 + a3)),
+        qd2 + sixth * (b1 + b4 + 2.0 * (b2 + b3)),
     )
 
 
@@ -197,6 +213,7 @@ class TwoLinkArm:
         self.params = params
         self.p = params.p()
         self.g = params.g
+        self.coefficients = arm_coefficients(self.p, self.g)
 
     def mass_matrix(self, q: ArrayLike) -> Array:
         """Inertia matrix ``M(q)`` of shape ``(..., 2, 2)``."""
@@ -239,8 +256,7 @@ class TwoLinkArm:
         """Accelerations ``q̈ = M⁻¹(τ − C q̇ − G)``; pass ``τ + d`` to include a disturbance."""
         q, qd, tau = _pair(q, "q"), _pair(qd, "qd"), _pair(tau, "tau")
         a, b = arm_acceleration(
-            self.p,
-            self.g,
+            self.coefficients,
             q[..., 0],
             q[..., 1],
             qd[..., 0],
@@ -258,8 +274,7 @@ class TwoLinkArm:
             raise ValueError(f"dt={dt!r}: expected a finite step > 0 seconds")
         q, qd, tau = _pair(q, "q"), _pair(qd, "qd"), _pair(tau, "tau")
         q1, q2, v1, v2 = rk4_step(
-            self.p,
-            self.g,
+            self.coefficients,
             q[..., 0],
             q[..., 1],
             qd[..., 0],

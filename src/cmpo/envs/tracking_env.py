@@ -227,12 +227,7 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             "torque_unclipped": np.array([out.tau_unclipped1, out.tau_unclipped2]),
             "disturbance": np.array([out.d1, out.d2]),
             "gains": np.array(gains),
-            "saturated": np.array(
-                [
-                    not c.tau_min <= out.tau_unclipped1 <= c.tau_max,
-                    not c.tau_min <= out.tau_unclipped2 <= c.tau_max,
-                ]
-            ),
+            "saturated": np.array([out.tau1 != out.tau_unclipped1, out.tau2 != out.tau_unclipped2]),
             "integral_frozen": np.array([bool(out.frozen1), bool(out.frozen2)]),
             "diverged": terminated,
         }

@@ -26,6 +26,7 @@ from cmpo.envs.closed_loop import (
 )
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.tracking_env import (
+    ACTION_TOLERANCE,
     check_actions,
     gain_action_space,
     initial_state,
@@ -73,7 +74,7 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         ranges = self.config.gains
         self._gain_lo = ranges.low[:, None]
-        self._gain_log_ratio = np.log(ranges.high / ranges.low)[:, None]
+        self._half_log_ratio = 0.5 * np.log(ranges.high / ranges.low)[:, None]
         self._rngs: list[np.random.Generator | None] = [None] * num_envs
         self._state: LoopState | None = None
         self._autoreset = np.zeros(num_envs, dtype=bool)
@@ -115,10 +116,18 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
                 f"actions of shape {actions.shape}: expected ({self.num_envs}, 6) gains in [-1, 1]"
             )
         live = ~self._autoreset
-        if not np.all(np.isfinite(actions[live])) or np.any(np.abs(actions[live]) > 1.0 + 1e-5):
+        a = np.ascontiguousarray(actions.T)  # (6, N): one contiguous row per gain
+        bad = ~(np.abs(a) <= 1.0 + ACTION_TOLERANCE)  # NaN counts as bad
+        bad &= live
+        if bad.any():
             check_actions(np.where(live[:, None], actions, 0.0))
-        a = np.clip(actions, -1.0, 1.0).T
-        gains = tuple(self._gain_lo * np.exp(0.5 * (a + 1.0) * self._gain_log_ratio))
+        # K = lo · (hi/lo)^((a + 1)/2), in place.
+        np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)
+        a += 1.0
+        a *= self._half_log_ratio
+        np.exp(a, out=a)
+        a *= self._gain_lo
+        gains = tuple(a)
         with np.errstate(all="ignore"):  # a diverging arm may overflow; it is flagged below
             command = pid_command(self._c, s, gains, NUMPY_OPS)
             # Arms about to be autoreset are stepped too (and discarded): keep their index valid.
@@ -142,13 +151,9 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
             "torque": np.stack([out.tau1, out.tau2], axis=1),
             "torque_unclipped": np.stack([out.tau_unclipped1, out.tau_unclipped2], axis=1),
             "disturbance": np.stack([out.d1, out.d2], axis=1),
-            "gains": np.stack(gains, axis=1),
+            "gains": a.T,
             "saturated": np.stack(
-                [
-                    (out.tau_unclipped1 < c.tau_min) | (out.tau_unclipped1 > c.tau_max),
-                    (out.tau_unclipped2 < c.tau_min) | (out.tau_unclipped2 > c.tau_max),
-                ],
-                axis=1,
+                [out.tau1 != out.tau_unclipped1, out.tau2 != out.tau_unclipped2], axis=1
             ),
             "integral_frozen": np.stack([out.frozen1, out.frozen2], axis=1),
             "diverged": terminated.copy(),
@@ -197,15 +202,13 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         s = self._state
         assert s is not None
         p, v = self.config.position_bound, self.config.velocity_limit
+        obs = np.empty((8, self.num_envs), dtype=np.float32)  # rows first: contiguous writes
+        for row, x, bound in ((0, s.q1, p), (1, s.q2, p), (4, s.qd1, v), (5, s.qd2, v)):
+            np.minimum(np.maximum(x, -bound), bound, out=obs[row], casting="same_kind")
         desired = self._table[:, s.step]
-        obs = np.empty((self.num_envs, 8), dtype=np.float32)
-        obs[:, 0] = np.clip(s.q1, -p, p)
-        obs[:, 1] = np.clip(s.q2, -p, p)
-        obs[:, 2:4] = desired[0:2].T
-        obs[:, 4] = np.clip(s.qd1, -v, v)
-        obs[:, 5] = np.clip(s.qd2, -v, v)
-        obs[:, 6:8] = desired[2:4].T
-        return obs
+        obs[2:4] = desired[0:2]
+        obs[6:8] = desired[2:4]
+        return np.ascontiguousarray(obs.T)
 
     @property
     def arm_rngs(self) -> list[np.random.Generator | None]:
