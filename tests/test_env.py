@@ -282,6 +282,11 @@ def test_vector_env_infos_and_errors():
     with pytest.raises(RuntimeError, match="reset"):
         venv.step(np.zeros((3, 6)))
     venv.reset(seed=0)
+    for shape in ((3, 6), (6, 3)):  # the caller's array is never modified, whatever its layout
+        actions = np.full(shape, 0.25).reshape(3, 6)
+        venv.step(actions)
+        assert np.all(actions == 0.25)
+    venv.reset(seed=0)
     _, _, _, trunc, info = venv.step(np.zeros((3, 6)))
     assert info["torque"].shape == (3, 2) and info["_torque"].all()
     _, _, _, trunc, info = venv.step(np.zeros((3, 6)))

@@ -116,7 +116,7 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
                 f"actions of shape {actions.shape}: expected ({self.num_envs}, 6) gains in [-1, 1]"
             )
         live = ~self._autoreset
-        a = np.ascontiguousarray(actions.T)  # (6, N): one contiguous row per gain
+        a = actions.T.copy()  # (6, N): one contiguous row per gain, never the caller's array
         bad = ~(np.abs(a) <= 1.0 + ACTION_TOLERANCE)  # NaN counts as bad
         bad &= live
         if bad.any():
