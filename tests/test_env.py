@@ -282,9 +282,10 @@ def test_vector_env_infos_and_errors():
     with pytest.raises(RuntimeError, match="reset"):
         venv.step(np.zeros((3, 6)))
     venv.reset(seed=0)
-    for shape in ((3, 6), (6, 3)):  # the caller's array is never modified, whatever its layout
-        actions = np.full(shape, 0.25).reshape(3, 6)
-        venv.step(actions)
+    for envs in (venv, ManipulatorTrackingVectorEnv(1)):  # the caller's array is never modified
+        envs.reset(seed=0)
+        actions = np.full((envs.num_envs, 6), 0.25)
+        envs.step(actions)
         assert np.all(actions == 0.25)
     venv.reset(seed=0)
     _, _, _, trunc, info = venv.step(np.zeros((3, 6)))
