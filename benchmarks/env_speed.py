@@ -58,8 +58,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="single-env steps per timing")
     args = parser.parse_args()
-    print(f"machine: {platform.processor() or platform.machine()}, numpy {np.__version__}, "
-          f"gymnasium {gym.__version__}\n")  # fmt: skip
+    print(
+        f"machine: {platform.processor() or platform.machine()}, numpy {np.__version__}, "
+        f"gymnasium {gym.__version__}\n"
+    )
     ours = single_env(ENV_ID, args.steps)
     pendulum = single_env("Pendulum-v1", args.steps)
     print("| env | step via gym.make [µs] | raw step [µs] |")

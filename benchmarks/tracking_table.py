@@ -53,13 +53,16 @@ def main() -> None:
             for seed in args.seeds:
                 r = rollout(controller, config, seed)
                 diverged += r.diverged
-                runs.append(tracking_metrics(r.t, r.error, r.torque, r.saturated, r.reward,
-                                             config.dt))  # fmt: skip
+                runs.append(
+                    tracking_metrics(r.t, r.error, r.torque, r.saturated, r.reward, config.dt)
+                )
             m = {k: np.array([run[k] for run in runs]) for k in runs[0]}
-            print(f"| {variant} | {name} | {fmt(m['rmse'], 1e3)} | {fmt(m['max_abs_error'], 1e3)} "
-                  f"| {fmt(m['iae'], 1, 3)} | {fmt(m['input_cost'], 1, 0)} "
-                  f"| {fmt(m['input_fluctuation'])} | {fmt(m['saturation_fraction'], 100, 1)} "
-                  f"| {fmt(m['return'], 1, 1)} | {diverged}/{len(args.seeds)} |")  # fmt: skip
+            print(
+                f"| {variant} | {name} | {fmt(m['rmse'], 1e3)} | {fmt(m['max_abs_error'], 1e3)} "
+                f"| {fmt(m['iae'], 1, 3)} | {fmt(m['input_cost'], 1, 0)} "
+                f"| {fmt(m['input_fluctuation'])} | {fmt(m['saturation_fraction'], 100, 1)} "
+                f"| {fmt(m['return'], 1, 1)} | {diverged}/{len(args.seeds)} |"
+            )
 
 
 if __name__ == "__main__":

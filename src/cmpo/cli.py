@@ -1,14 +1,16 @@
-"""The ``cmpo`` command line: ``cmpo evaluate``, ``cmpo tune-pid`` (SPEC §9)."""
+"""The ``cmpo`` command line: ``cmpo train``, ``cmpo evaluate``, ``cmpo tune-pid`` (SPEC §9)."""
 
 from __future__ import annotations
 
+import argparse
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import tyro
 
+from cmpo.engine.config import RunConfig, preset_config
 from cmpo.envs.config import EVALUATION_DURATION
 from cmpo.envs.presets import VARIANTS
 
@@ -60,6 +62,48 @@ class TunePid:
     """Seed of the optimiser."""
 
 
+@dataclass(frozen=True)
+class Train:
+    """Train an agent into RUN_DIR; `cmpo train --resume RUN_DIR` continues a killed run.
+
+    RUN_DIR gets config.json, metrics.csv, eval.csv, tb/, checkpoint/ and, when finished,
+    agent.pt and summary.json. --preset sets the defaults that the other options override.
+    """
+
+    config: Annotated[RunConfig, tyro.conf.arg(name="")] = field(default_factory=RunConfig)
+    out: Path | None = None
+    """Run folder to create (required unless --resume)."""
+    resume: Path | None = None
+    """Continue the run in this folder from its latest checkpoint."""
+    overwrite: bool = False
+    """Replace an existing run folder at --out."""
+
+
+def run_train(args: Train, argv: list[str]) -> None:
+    """Run ``cmpo train``."""
+    from cmpo.algos import training_loop
+    from cmpo.engine.run import Run
+
+    if args.resume is not None:
+        extra = [a for a in argv if a.split("=")[0] not in ("--resume", str(args.resume))]
+        if extra:
+            raise ValueError(
+                f"--resume takes the run's own config.json; drop the other options {extra}"
+            )
+        run = Run.resume(args.resume)
+    else:
+        if args.out is None:
+            raise ValueError("cmpo train needs --out RUN_DIR (or --resume RUN_DIR)")
+        training_loop(args.config.algo)  # an unavailable algorithm fails before any folder
+        run = Run.start(args.out, args.config, overwrite=args.overwrite)
+    training_loop(run.config.algo)(run)
+    final = ", ".join(f"{k}={v:.4g}" for k, v in run.last_eval.items() if k.startswith("rmse"))
+    print(
+        f"{run.config.algo} on {run.config.env}: {run.env_steps} env steps in "
+        f"{run.wall_time():.0f} s; final eval {final or run.last_eval}; wrote {run.folder}/"
+    )
+
+
 def run_evaluate(args: Evaluate) -> None:
     """Run ``cmpo evaluate``."""
     from cmpo.evaluation.evaluate import build_controller, evaluate, evaluation_config
@@ -103,14 +147,27 @@ def main(argv: list[str] | None = None) -> None:
 
     # One thread: two threads collapse ~7x on this 2-core machine when another process competes.
     torch.set_num_threads(1)
-    command = tyro.extras.subcommand_cli_from_dict(
-        {"evaluate": Evaluate, "tune-pid": TunePid},
-        args=argv,
-        prog="cmpo",
-        description="Curiosity Model Policy Optimization: learned PID gain scheduling.",
-    )
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        if isinstance(command, Evaluate):
+        # Presets are plain values: the chosen one supplies the defaults of `cmpo train`.
+        pre = argparse.ArgumentParser(add_help=False)
+        pre.add_argument("--preset", default="quick")
+        known, _ = pre.parse_known_args(argv[1:] if argv[:1] == ["train"] else [])
+        train_default = Train(config=preset_config(known.preset))
+        commands = (
+            Annotated[Train, tyro.conf.subcommand("train", default=train_default)]
+            | Annotated[Evaluate, tyro.conf.subcommand("evaluate")]
+            | Annotated[TunePid, tyro.conf.subcommand("tune-pid")]
+        )
+        command = tyro.cli(
+            commands,
+            args=argv,
+            prog="cmpo",
+            description="Curiosity Model Policy Optimization: learned PID gain scheduling.",
+        )
+        if isinstance(command, Train):
+            run_train(command, argv[1:])
+        elif isinstance(command, Evaluate):
             run_evaluate(command)
         elif isinstance(command, TunePid):
             run_tune_pid(command)

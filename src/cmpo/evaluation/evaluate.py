@@ -92,6 +92,7 @@ def evaluate(
         )
     )
     scheduled = controller.mode == "gains" and not isinstance(controller, FixedGainPID)
+    run = getattr(controller, "run", None)
     metrics.update(
         controller=controller.name,
         env=config.variant,
@@ -104,6 +105,8 @@ def evaluate(
         metrics["gains"] = gains_dict(controller.gains)
     if isinstance(controller, SlidingModeController):
         metrics["model_error"] = controller.config.model_error
+    if run is not None:
+        metrics["run"] = str(run)
     atomic_write_json(out / "metrics.json", metrics)
     atomic_write_text(out / "trajectory.csv", trajectory_csv(record, with_gains=scheduled))
     name = label or controller.name

@@ -1,0 +1,1 @@
+"""The training engine shared by every algorithm: configs, run folders, logging, checkpoints."""

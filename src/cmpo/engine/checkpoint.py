@@ -1,0 +1,119 @@
+"""Checkpoints: tensors and plain data only, written so that a kill at any moment loses nothing.
+
+A checkpoint is a folder ``checkpoint/ckpt-<env_steps>/`` holding ``state.pt`` (state dicts
+of networks and optimisers, loaded with ``torch.load(weights_only=True)`` so that a checkpoint
+from elsewhere cannot run code), one ``.npz`` per replay buffer and ``state.json`` (counters,
+random-generator states). It is assembled under a temporary name and renamed into place; only
+then does ``checkpoint/latest.json`` (itself replaced atomically) point at it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from cmpo.io import atomic_write_json
+
+FORMAT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, incomplete or corrupted."""
+
+
+@dataclass
+class Checkpoint:
+    """What a checkpoint holds once loaded."""
+
+    tensors: dict[str, Any]
+    """State dicts by component name (``agent``, ``model`` …)."""
+    buffers: dict[str, Path]
+    """Paths of the saved ``.npz`` buffers by name."""
+    state: dict[str, Any]
+    """Counters and generator states (JSON)."""
+
+
+def save_checkpoint(
+    folder: str | Path,
+    name: str,
+    tensors: dict[str, Any],
+    buffers: dict[str, Any],
+    state: dict[str, Any],
+    keep: int = 2,
+) -> Path:
+    """Write a checkpoint ``folder/name`` atomically and point ``latest.json`` at it.
+
+    ``buffers`` maps names to objects with ``save(path)`` (e.g. a replay buffer).
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=folder))
+    try:
+        torch.save(tensors, tmp / "state.pt")
+        for key, buffer in buffers.items():
+            buffer.save(tmp / f"{key}.npz")
+        (tmp / "state.json").write_text(
+            json.dumps({"format_version": FORMAT_VERSION, **state}, indent=1)
+        )
+        for path in tmp.iterdir():
+            with open(path, "rb") as f:
+                os.fsync(f.fileno())
+        final = folder / name
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    atomic_write_json(folder / "latest.json", {"name": name})
+    checkpoints = sorted(p for p in folder.glob("ckpt-*") if p.is_dir())
+    for old in checkpoints[:-keep]:
+        if old.name != name:
+            shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def latest_checkpoint(folder: str | Path) -> Path | None:
+    """The folder that ``latest.json`` points at, or ``None`` when no checkpoint exists yet."""
+    pointer = Path(folder) / "latest.json"
+    if not pointer.exists():
+        return None
+    try:
+        name = json.loads(pointer.read_text())["name"]
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise CheckpointError(f"{pointer} is corrupted ({err}); cannot resume") from None
+    path = Path(folder) / name
+    if not path.is_dir():
+        raise CheckpointError(f"{pointer} points at {name!r}, which does not exist")
+    return path
+
+
+def load_checkpoint(path: str | Path) -> Checkpoint:
+    """Load a checkpoint folder written by :func:`save_checkpoint`, with clear errors."""
+    path = Path(path)
+    try:
+        state = json.loads((path / "state.json").read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {path} has no state.json: incomplete") from None
+    except json.JSONDecodeError as err:
+        raise CheckpointError(f"checkpoint {path}/state.json is corrupted: {err}") from None
+    if state.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path} has format version {state.get('format_version')!r}; "
+            f"this cmpo reads version {FORMAT_VERSION}"
+        )
+    try:
+        tensors = torch.load(path / "state.pt", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {path} has no state.pt: incomplete") from None
+    except Exception as err:  # torch raises many types on a damaged file
+        raise CheckpointError(f"checkpoint {path}/state.pt cannot be loaded: {err}") from None
+    buffers = {p.stem: p for p in path.glob("*.npz")}
+    return Checkpoint(tensors=tensors, buffers=buffers, state=state)

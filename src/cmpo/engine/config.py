@@ -1,0 +1,173 @@
+"""Run configuration: one frozen dataclass per component, composed into :class:`RunConfig`.
+
+The CLI (``cmpo train``) is generated from these dataclasses and their field docstrings; the
+resolved config is written to ``RUN_DIR/config.json``. Presets are plain values
+(:data:`PRESETS`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from cmpo.agents.sac import SACConfig
+
+ALGORITHMS = ("sac", "mbpo", "ampo", "cmpo")
+Algo = Literal["sac", "mbpo", "ampo", "cmpo"]
+Preset = Literal["quick", "paper"]
+
+
+@dataclass(frozen=True)
+class TaskSettings:
+    """How the arm task is posed for training and for the periodic evaluation."""
+
+    disturbance_prob: float = 0.75
+    """Probability p_d that a joint is disturbed at a step (SPEC §1)."""
+    train_duration: float = 50.0
+    """Seconds of one training episode (5000 steps, Section 7.1)."""
+    eval_duration: float = 30.0
+    """Seconds of the evaluation "checkpoint simulation" (3000 steps, Section 7.1)."""
+    eval_seed: int = 10_000
+    """Disturbance seed of every evaluation, the same each time so that the curve compares."""
+    eval_episodes: int = 5
+    """Evaluation episodes on a generic Gymnasium env (the arm uses one deterministic run)."""
+
+    def __post_init__(self) -> None:
+        _check(self, "disturbance_prob", 0.0 <= self.disturbance_prob <= 1.0, "in [0, 1]")
+        _check(self, "train_duration", self.train_duration > 0, "> 0 seconds")
+        _check(self, "eval_duration", self.eval_duration > 5.0, "> 5 s (metrics skip 5 s)")
+        _check(self, "eval_episodes", self.eval_episodes >= 1, ">= 1")
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """The training schedule shared by every algorithm."""
+
+    learning_starts: int = 1000
+    """Env steps of uniformly random actions before the first gradient step."""
+    updates_per_step: int = 1
+    """Agent gradient steps per env step (the update-to-data ratio)."""
+    eval_every: int = 2500
+    """Env steps between periodic evaluations (one more runs at the end)."""
+    buffer_size: int = 1_000_000
+    """Capacity of the real-data replay buffer."""
+    checkpoint_every: int = 1
+    """Episodes between checkpoints (checkpoints are written at episode ends)."""
+    keep_checkpoints: int = 2
+    """Checkpoints kept on disk (the newest ones)."""
+    progress: bool = True
+    """Show a progress bar on a terminal (never off a TTY)."""
+
+    def __post_init__(self) -> None:
+        _check(self, "learning_starts", self.learning_starts >= 0, ">= 0")
+        _check(self, "updates_per_step", self.updates_per_step >= 0, ">= 0")
+        _check(self, "eval_every", self.eval_every >= 1, ">= 1")
+        _check(self, "buffer_size", self.buffer_size >= 1, ">= 1")
+        _check(self, "checkpoint_every", self.checkpoint_every >= 1, ">= 1")
+        _check(self, "keep_checkpoints", self.keep_checkpoints >= 1, ">= 1")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that defines a training run."""
+
+    algo: Algo = "sac"
+    """Algorithm: sac, mbpo, ampo or cmpo."""
+    env: str = "basic"
+    """Arm variant (basic, small-change, large-change) or a Gymnasium id with a Box action
+    space (e.g. Pendulum-v1)."""
+    seed: int | None = 0
+    """Seeds the env, numpy, torch and every sampler (None: draw one; config.json records it)."""
+    preset: Preset = "quick"
+    """Named preset the defaults came from: quick (fits a 2-core laptop) or paper."""
+    total_steps: int = 20_000
+    """Env steps of training."""
+    init_from: str | None = None
+    """Run folder whose trained networks start this run (fine-tuning, Fig. 6 and 7B)."""
+    task: TaskSettings = field(default_factory=TaskSettings)
+    train: TrainSettings = field(default_factory=TrainSettings)
+    sac: SACConfig = field(default_factory=SACConfig)
+
+    def __post_init__(self) -> None:
+        _check(self, "algo", self.algo in ALGORITHMS, f"one of {', '.join(ALGORITHMS)}")
+        _check(self, "preset", self.preset in PRESETS, f"one of {', '.join(PRESETS)}")
+        _check(self, "total_steps", self.total_steps >= 1, "an integer >= 1")
+
+    @property
+    def is_arm(self) -> bool:
+        """Whether ``env`` names an arm variant (else a Gymnasium id)."""
+        from cmpo.envs.presets import VARIANTS
+
+        return self.env in VARIANTS
+
+
+def _check(obj: object, name: str, ok: bool, accepted: str) -> None:
+    value = getattr(obj, name)
+    if isinstance(value, float) and not math.isfinite(value):
+        ok = False
+    if not ok:
+        raise ValueError(f"{type(obj).__name__}.{name}={value!r}: expected {accepted}")
+
+
+def quick_preset() -> RunConfig:
+    """Fits this 2-core machine: 20k env steps (4 training episodes of 50 s)."""
+    return RunConfig(preset="quick")
+
+
+def paper_preset() -> RunConfig:
+    """The paper's durations (50 s episodes, 30 s evaluations) and a long budget.
+
+    The paper's Appendix B with its budgets is not available; 100 training episodes
+    (500k env steps) is our choice, recorded in docs/spec-notes.md.
+    """
+    return RunConfig(preset="paper", total_steps=500_000, train=TrainSettings(eval_every=5000))
+
+
+PRESETS = {"quick": quick_preset, "paper": paper_preset}
+
+
+def preset_config(name: str) -> RunConfig:
+    """The :class:`RunConfig` of a named preset."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}: expected one of {', '.join(PRESETS)}")
+    return PRESETS[name]()
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """A dataclass as JSON-ready plain data."""
+    return dataclasses.asdict(config)
+
+
+def from_dict(cls: type[Any], data: Any, where: str = "config") -> Any:
+    """Rebuild a (nested) frozen dataclass from :func:`to_dict`'s output, validating it."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected an object, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"{where}: unknown field(s) {unknown}; expected {sorted(names)}")
+    kwargs = {}
+    for name, value in data.items():
+        kwargs[name] = _coerce(hints[name], value, f"{where}.{name}")
+    return cls(**kwargs)
+
+
+def _coerce(hint: Any, value: Any, where: str) -> Any:
+    if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+        return from_dict(hint, value, where)
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None:
+            return None
+        inner = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _coerce(inner[0], value, where)
+    if origin is tuple and isinstance(value, list):
+        return tuple(value)
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value

@@ -1,0 +1,134 @@
+"""One logger for every algorithm: ``record(key, value)`` then ``dump(env_steps)``.
+
+Keys live in fixed namespaces, and each namespace is one CSV in the run folder (the CSVs are
+what figures read): ``train/`` → ``metrics.csv`` (one row per training episode), ``eval/`` →
+``eval.csv`` (one row per evaluation), any other namespace ``ns/`` → ``ns.csv`` (``model/``,
+``curiosity/`` …). Every row starts with ``env_steps``. The same scalars go to a TensorBoard
+event file under ``tb/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+from cmpo.engine.tensorboard import EventWriter
+from cmpo.io import atomic_write_text
+
+CSV_FILES = {"train": "metrics.csv", "eval": "eval.csv"}
+
+
+def csv_name(namespace: str) -> str:
+    """File name of a namespace's CSV."""
+    return CSV_FILES.get(namespace, f"{namespace}.csv")
+
+
+def _fmt(value: float) -> str:
+    if isinstance(value, bool):
+        return str(int(value))
+    if isinstance(value, int):
+        return str(value)
+    return repr(float(value)) if math.isfinite(value) else str(float(value))
+
+
+class Logger:
+    """Buffered scalar logging to per-namespace CSVs and TensorBoard.
+
+    Args:
+        folder: The run folder.
+        tensorboard: Also write TensorBoard events under ``folder/tb``.
+    """
+
+    def __init__(self, folder: str | Path, tensorboard: bool = True) -> None:
+        self.folder = Path(folder)
+        self._pending: dict[str, dict[str, float]] = {}
+        self._headers: dict[str, list[str]] = {}
+        self._rows: dict[str, int] = {}
+        for namespace in self._existing_namespaces():
+            header, rows = self._read(namespace)
+            self._headers[namespace] = header
+            self._rows[namespace] = len(rows)
+        self._tb = EventWriter(self.folder / "tb") if tensorboard else None
+
+    def record(self, key: str, value: float) -> None:
+        """Remember ``value`` for ``key`` (``namespace/name``) until the next :meth:`dump`."""
+        namespace, sep, name = key.partition("/")
+        if not sep or not name or namespace == "" or "/" in name:
+            raise ValueError(f"log key {key!r}: expected 'namespace/name', e.g. 'train/return'")
+        self._pending.setdefault(namespace, {})[name] = value
+
+    def dump(self, env_steps: int) -> None:
+        """Write one row per namespace recorded since the last dump."""
+        scalars: dict[str, float] = {}
+        for namespace, values in self._pending.items():
+            header = self._headers.get(namespace)
+            if header is None:
+                header = ["env_steps", *values]
+                self._headers[namespace] = header
+                self._append(namespace, ",".join(header) + "\n")
+            extra = sorted(set(values) - set(header))
+            if extra:
+                raise ValueError(
+                    f"{csv_name(namespace)} has columns {header}; cannot add {extra} later"
+                )
+            row = [str(env_steps)] + [_fmt(values[k]) if k in values else "" for k in header[1:]]
+            self._append(namespace, ",".join(row) + "\n")
+            self._rows[namespace] = self._rows.get(namespace, 0) + 1
+            scalars.update({f"{namespace}/{k}": float(v) for k, v in values.items()})
+        self._pending.clear()
+        if self._tb is not None and scalars:
+            self._tb.add_scalars(env_steps, scalars)
+
+    def rows(self) -> dict[str, int]:
+        """Data rows written so far per namespace (stored in checkpoints)."""
+        return dict(self._rows)
+
+    def truncate(self, rows: dict[str, int]) -> None:
+        """Cut every CSV back to ``rows`` data rows (resuming from a checkpoint)."""
+        for namespace in self._existing_namespaces():
+            keep = rows.get(namespace, 0)
+            header, data = self._read(namespace)
+            if keep == 0:
+                (self.folder / csv_name(namespace)).unlink()
+                self._headers.pop(namespace, None)
+                self._rows.pop(namespace, None)
+                continue
+            if len(data) < keep:
+                raise ValueError(
+                    f"{csv_name(namespace)} has {len(data)} rows but the checkpoint expects "
+                    f"{keep}: the run folder is inconsistent"
+                )
+            buf = io.StringIO()
+            writer = csv.writer(buf, lineterminator="\n")
+            writer.writerow(header)
+            writer.writerows(data[:keep])
+            atomic_write_text(self.folder / csv_name(namespace), buf.getvalue())
+            self._rows[namespace] = keep
+
+    def close(self) -> None:
+        """Close the TensorBoard file."""
+        if self._tb is not None:
+            self._tb.close()
+
+    def _append(self, namespace: str, line: str) -> None:
+        with open(self.folder / csv_name(namespace), "a") as f:
+            f.write(line)
+
+    def _existing_namespaces(self) -> list[str]:
+        out = []
+        for path in sorted(self.folder.glob("*.csv")):
+            inverse = {v: k for k, v in CSV_FILES.items()}
+            out.append(inverse.get(path.name, path.stem))
+        return out
+
+    def _read(self, namespace: str) -> tuple[list[str], list[list[str]]]:
+        text = (self.folder / csv_name(namespace)).read_text()
+        lines = text.splitlines(keepends=True)
+        if lines and not lines[-1].endswith("\n"):
+            lines = lines[:-1]  # a row cut by a kill: not written
+        rows = list(csv.reader(lines))
+        if not rows:
+            return [], []
+        return rows[0], rows[1:]

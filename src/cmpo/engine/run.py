@@ -1,0 +1,370 @@
+"""A run folder and the services every algorithm loop uses.
+
+Envs, agent, evaluation, checkpoints, progress and the final summary.
+
+Layout of ``RUN_DIR``: ``config.json`` (the resolved :class:`RunConfig`), ``metrics.csv``,
+``eval.csv`` (and other namespaces' CSVs), ``tb/`` (TensorBoard events), ``checkpoint/``, and,
+once finished, ``agent.pt`` and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import secrets
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from cmpo.agents.sac import SAC
+from cmpo.engine.checkpoint import (
+    Checkpoint,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
+from cmpo.engine.config import RunConfig, from_dict, to_dict
+from cmpo.engine.logger import Logger
+from cmpo.envs.config import TrackingConfig
+from cmpo.envs.tracking_env import ManipulatorTrackingEnv
+from cmpo.evaluation.metrics import flat_metrics, tracking_metrics
+from cmpo.evaluation.rollout import rollout
+from cmpo.io import atomic_write, atomic_write_json
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+class RunError(ValueError):
+    """A run folder cannot be created, resumed or read."""
+
+
+def make_env(config: RunConfig, evaluation: bool = False) -> gym.Env[Any, Any]:
+    """The training (or evaluation) env of ``config``: an arm variant or a Gymnasium id."""
+    if config.is_arm:
+        duration = config.task.eval_duration if evaluation else config.task.train_duration
+        return ManipulatorTrackingEnv(
+            TrackingConfig(
+                variant=config.env,
+                duration=duration,
+                disturbance_prob=config.task.disturbance_prob,
+            )
+        )
+    try:
+        env = gym.make(config.env)
+    except gym.error.Error as err:
+        raise RunError(
+            f"env {config.env!r} is neither an arm variant (basic, small-change, large-change) "
+            f"nor a Gymnasium id: {err}"
+        ) from None
+    if not isinstance(env.action_space, gym.spaces.Box):
+        raise RunError(f"env {config.env!r} has action space {env.action_space}: expected a Box")
+    return env
+
+
+def build_agent(config: RunConfig, env: gym.Env[Any, Any]) -> SAC:
+    """A fresh SAC agent for ``env``, seeded by the run's seed."""
+    assert config.seed is not None
+    return SAC(env.observation_space, env.action_space, config.sac, seed=config.seed)
+
+
+def read_config(folder: Path) -> RunConfig:
+    """The :class:`RunConfig` of a run folder, with clear errors."""
+    path = folder / "config.json"
+    if not folder.is_dir():
+        raise RunError(f"run folder {str(folder)!r} does not exist")
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunError(f"{str(folder)!r} is not a run folder: it has no config.json") from None
+    except json.JSONDecodeError as err:
+        raise RunError(f"{path} is corrupted: {err}") from None
+    try:
+        config = from_dict(RunConfig, data)
+    except (ValueError, TypeError) as err:
+        raise RunError(f"{path} does not hold a valid run config: {err}") from None
+    if config.seed is None:
+        raise RunError(f"{path} has no resolved seed")
+    return config
+
+
+def trained_agent_state(folder: Path) -> dict[str, Any]:
+    """The agent's state dict of a run: ``agent.pt`` if finished, else the latest checkpoint."""
+    final = folder / "agent.pt"
+    if final.exists():
+        try:
+            return torch.load(final, weights_only=True)
+        except Exception as err:
+            raise RunError(f"{final} cannot be loaded: {err}") from None
+    path = latest_checkpoint(folder / "checkpoint")
+    if path is None:
+        raise RunError(f"run {str(folder)!r} has no trained agent yet (no checkpoint)")
+    return load_checkpoint(path).tensors["agent"]
+
+
+def load_agent(folder: str | Path) -> tuple[RunConfig, SAC]:
+    """The config and trained agent of a run folder (for evaluation and fine-tuning)."""
+    folder = Path(folder)
+    config = read_config(folder)
+    agent = build_agent(config, make_env(config, evaluation=True))
+    try:
+        agent.load_state_dict(trained_agent_state(folder))
+    except (KeyError, RuntimeError, ValueError) as err:
+        raise RunError(f"the agent of {str(folder)!r} does not match its config: {err}") from None
+    return config, agent
+
+
+class Run:
+    """The services of one training run; an algorithm's loop owns the agent and buffers.
+
+    Create with :meth:`start` (a new folder) or :meth:`resume` (continue a killed run).
+    """
+
+    def __init__(self, folder: Path, config: RunConfig, checkpoint: Checkpoint | None) -> None:
+        self.folder = folder
+        self.config = config
+        self.checkpoint = checkpoint
+        state = checkpoint.state if checkpoint is not None else {}
+        self.env_steps: int = state.get("env_steps", 0)
+        self.episode: int = state.get("episode", 0)
+        self.next_eval: int = state.get("next_eval", config.train.eval_every)
+        self.wall_time_before: float = state.get("wall_time", 0.0)
+        self.rng = np.random.default_rng(config.seed)
+        if checkpoint is not None:
+            self.rng.bit_generator.state = state["rng"]
+        self.logger = Logger(folder)
+        self.logger.truncate(state.get("rows", {}))
+        self.last_eval: dict[str, float] = state.get("last_eval", {})
+        self.last_eval_step: int = state.get("last_eval_step", -1)
+        self._started = time.perf_counter()
+        self._bar: tqdm[Any] | None = None
+
+    # ----------------------------------------------------------------- creation
+    @classmethod
+    def start(cls, folder: str | Path, config: RunConfig, overwrite: bool = False) -> Run:
+        """Create a new run folder (an existing one only with ``overwrite``)."""
+        folder = Path(folder)
+        if folder.exists() and any(folder.iterdir()):
+            if not overwrite:
+                raise RunError(
+                    f"run folder {str(folder)!r} already exists: pass --overwrite to replace "
+                    f"it, or continue it with --resume {folder}"
+                )
+            shutil.rmtree(folder)
+        if config.seed is None:  # resolve a random seed once; config.json records it
+            config = _replace(config, seed=secrets.randbelow(2**31))
+        if config.init_from is not None:
+            read_config(Path(config.init_from))  # fail now, not after the folder exists
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(folder / "config.json", to_dict(config))
+        return cls(folder, config, None)
+
+    @classmethod
+    def resume(cls, folder: str | Path) -> Run:
+        """Continue a run from its latest checkpoint (or from scratch if it has none)."""
+        folder = Path(folder)
+        config = read_config(folder)
+        if (folder / "summary.json").exists():
+            raise RunError(
+                f"run {str(folder)!r} has finished (summary.json exists): nothing to resume; "
+                "start a new run, or fine-tune from it with --init-from"
+            )
+        path = latest_checkpoint(folder / "checkpoint")
+        checkpoint = load_checkpoint(path) if path is not None else None
+        return cls(folder, config, checkpoint)
+
+    # ----------------------------------------------------------------- env and agent
+    def make_env(self, evaluation: bool = False) -> gym.Env[Any, Any]:
+        """The run's training (or evaluation) env."""
+        return make_env(self.config, evaluation)
+
+    def make_agent(self, env: gym.Env[Any, Any]) -> SAC:
+        """The agent: restored from the checkpoint, started from ``init_from``, or fresh."""
+        agent = build_agent(self.config, env)
+        if self.checkpoint is not None:
+            agent.load_state_dict(self.checkpoint.tensors["agent"])
+        elif self.config.init_from is not None:
+            source = Path(self.config.init_from)
+            _, trained = load_agent(source)
+            state = trained.state_dict()
+            # Fine-tuning keeps the networks and temperature, not the optimiser moments.
+            fresh = agent.state_dict()
+            for key in ("actor", "critic", "critic_target", "log_alpha"):
+                fresh[key] = state[key]
+            try:
+                agent.load_state_dict(fresh)
+            except RuntimeError as err:
+                raise RunError(
+                    f"--init-from {source}: networks do not fit this env: {err}"
+                ) from None
+        return agent
+
+    def reset_env(self, env: gym.Env[Any, Any]) -> np.ndarray:
+        """Reset for the next episode: seeded at the first, the checkpoint's generator after."""
+        if self.env_steps == 0 and self.episode == 0:
+            obs, _ = env.reset(seed=self.config.seed)
+            env.action_space.seed(self.config.seed)
+        else:
+            if self.checkpoint is not None and "env_rng" in self.checkpoint.state:
+                env.unwrapped.np_random.bit_generator.state = self.checkpoint.state["env_rng"]
+                self.checkpoint.state.pop("env_rng")
+            obs, _ = env.reset()
+        return np.asarray(obs)
+
+    def random_action(self, env: gym.Env[Any, Any]) -> np.ndarray:
+        """A uniformly random action from the run's generator (before learning starts)."""
+        space = env.action_space
+        assert isinstance(space, gym.spaces.Box)
+        return self.rng.uniform(space.low, space.high).astype(space.dtype)
+
+    # ----------------------------------------------------------------- evaluation
+    def evaluate(self, policy: Policy, eval_env: gym.Env[Any, Any]) -> dict[str, float]:
+        """The paper's "checkpoint simulation": the deterministic policy on the eval env.
+
+        On the arm: one run of ``eval_duration`` seconds with the fixed evaluation seed, and
+        SPEC §4's metrics. On a generic env: the mean return of ``eval_episodes`` episodes.
+        """
+        task = self.config.task
+        if isinstance(eval_env, ManipulatorTrackingEnv):
+            record = rollout(_PolicyController(policy), eval_env.config, task.eval_seed)
+            metrics = flat_metrics(
+                tracking_metrics(
+                    record.t,
+                    record.error,
+                    record.torque,
+                    record.saturated,
+                    record.reward,
+                    eval_env.config.dt,
+                )
+            )
+            metrics["diverged"] = float(record.diverged)
+        else:
+            returns = []
+            for i in range(task.eval_episodes):
+                obs, _ = eval_env.reset(seed=task.eval_seed + i)
+                total, done = 0.0, False
+                while not done:
+                    obs, reward, term, trunc, _ = eval_env.step(policy(np.asarray(obs)))
+                    total += float(reward)
+                    done = term or trunc
+                returns.append(total)
+            metrics = {"return": float(np.mean(returns)), "return_std": float(np.std(returns))}
+        for key, value in metrics.items():
+            self.logger.record(f"eval/{key}", value)
+        self.logger.dump(self.env_steps)
+        self.last_eval = metrics
+        self.last_eval_step = self.env_steps
+        self.next_eval = (self.env_steps // self.config.train.eval_every + 1) * (
+            self.config.train.eval_every
+        )
+        return metrics
+
+    def eval_due(self) -> bool:
+        """Whether a periodic evaluation is due at the current env step."""
+        return self.env_steps >= self.next_eval
+
+    # ----------------------------------------------------------------- checkpoints
+    def save(
+        self, tensors: dict[str, Any], buffers: dict[str, Any], env: gym.Env[Any, Any]
+    ) -> None:
+        """Checkpoint at an episode boundary (before the next reset)."""
+        state = {
+            "env_steps": self.env_steps,
+            "episode": self.episode,
+            "next_eval": self.next_eval,
+            "wall_time": self.wall_time(),
+            "rng": self.rng.bit_generator.state,
+            "env_rng": env.unwrapped.np_random.bit_generator.state,
+            "rows": self.logger.rows(),
+            "last_eval": self.last_eval,
+            "last_eval_step": self.last_eval_step,
+        }
+        save_checkpoint(
+            self.folder / "checkpoint",
+            f"ckpt-{self.env_steps:09d}",
+            tensors,
+            buffers,
+            state,
+            keep=self.config.train.keep_checkpoints,
+        )
+
+    def checkpoint_due(self) -> bool:
+        """Whether the episode that just ended should be checkpointed."""
+        return self.episode % self.config.train.checkpoint_every == 0
+
+    # ----------------------------------------------------------------- progress and end
+    def progress(self) -> tqdm[Any]:
+        """A progress bar over env steps (silent off a terminal)."""
+        quiet = not (self.config.train.progress and sys.stderr.isatty())
+        self._bar = tqdm(
+            total=self.config.total_steps,
+            initial=self.env_steps,
+            unit="step",
+            desc=f"{self.config.algo} {self.config.env}",
+            disable=quiet,
+            dynamic_ncols=True,
+        )
+        return self._bar
+
+    def show(self, **values: float) -> None:
+        """Update the progress bar's postfix (episode return, last eval RMSE …)."""
+        if self._bar is not None and not self._bar.disable:
+            self._bar.set_postfix({k: f"{v:.4g}" for k, v in values.items()}, refresh=False)
+
+    def wall_time(self) -> float:
+        """Seconds spent on this run, summed over resumed sessions."""
+        return self.wall_time_before + time.perf_counter() - self._started
+
+    def finish(self, agent_state: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
+        """Write ``agent.pt`` and ``summary.json``; the run is then complete."""
+        atomic_write(self.folder / "agent.pt", lambda tmp: torch.save(agent_state, tmp))
+        wall = self.wall_time()
+        summary = {
+            "algo": self.config.algo,
+            "env": self.config.env,
+            "seed": self.config.seed,
+            "env_steps": self.env_steps,
+            "episodes": self.episode,
+            "final_eval": self.last_eval,
+            "wall_time_s": wall,
+            "env_steps_per_s": self.env_steps / wall if wall > 0 else None,
+            "machine": platform.platform(),
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            **(extra or {}),
+        }
+        atomic_write_json(self.folder / "summary.json", summary)
+        self.logger.close()
+        if self._bar is not None:
+            self._bar.close()
+
+
+class _PolicyController:
+    """A deterministic policy as an evaluation controller (gains mode)."""
+
+    name = "agent"
+    mode = "gains"
+
+    def __init__(self, policy: Policy) -> None:
+        self.policy = policy
+
+    def reset(self) -> None:
+        """The policy is memoryless."""
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        """The policy's action."""
+        return self.policy(obs)
+
+
+def _replace(config: RunConfig, **changes: Any) -> RunConfig:
+    import dataclasses
+
+    return dataclasses.replace(config, **changes)
