@@ -1,0 +1,246 @@
+"""The training engine: determinism, kill-and-resume, fine-tuning, bad input, logging."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from cmpo.cli import main
+from cmpo.engine.checkpoint import latest_checkpoint
+from cmpo.engine.config import RunConfig, from_dict, preset_config, to_dict
+from cmpo.engine.logger import Logger
+from cmpo.engine.tensorboard import crc32c, read_scalars
+
+TINY = [
+    "--env",
+    "basic",
+    "--task.train-duration",
+    "2",
+    "--task.eval-duration",
+    "5.5",
+    "--train.eval-every",
+    "300",
+    "--train.learning-starts",
+    "100",
+    "--sac.hidden-sizes",
+    "16",
+    "16",
+    "--sac.batch-size",
+    "32",
+]
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def train(out: Path, *extra: str) -> None:
+    main(["train", *TINY, "--out", str(out), *extra])
+
+
+def test_same_seed_same_csvs_and_smoke(tmp_path):
+    train(tmp_path / "a", "--seed", "3", "--total-steps", "500")
+    train(tmp_path / "b", "--seed", "3", "--total-steps", "500")
+    train(tmp_path / "c", "--seed", "4", "--total-steps", "500")
+    a, b, c = (tmp_path / x for x in "abc")
+    assert (a / "metrics.csv").read_text() == (b / "metrics.csv").read_text()
+    assert (a / "eval.csv").read_text() == (b / "eval.csv").read_text()
+    assert (a / "metrics.csv").read_text() != (c / "metrics.csv").read_text()
+    config = json.loads((a / "config.json").read_text())
+    assert config["seed"] == 3 and config["algo"] == "sac"
+    rows = read_csv(a / "metrics.csv")
+    assert [r["env_steps"] for r in rows] == ["200", "400"]
+    assert [r["episode"] for r in rows] == ["1", "2"]
+    assert {"return", "loss_critic", "loss_actor", "alpha"} <= set(rows[0])
+    evals = read_csv(a / "eval.csv")
+    assert [r["env_steps"] for r in evals] == ["300", "500"]
+    assert {"rmse_1", "rmse_2", "saturation_fraction", "return"} <= set(evals[0])
+    assert all(np.isfinite(float(r["rmse_1"])) for r in evals)
+    summary = json.loads((a / "summary.json").read_text())
+    assert summary["env_steps"] == 500 and summary["final_eval"]["rmse_1"] > 0
+    assert read_scalars(next((a / "tb").iterdir()))  # TensorBoard events beside the CSVs
+    torch.load(a / "agent.pt", weights_only=True)
+
+
+def test_sigkill_mid_episode_then_resume_matches_uninterrupted(tmp_path):
+    args = [*TINY, "--seed", "5", "--total-steps", "1400", "--train.no-progress"]
+    train(tmp_path / "full", *args[len(TINY) :])
+    killed = tmp_path / "killed"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cmpo.cli", "train", *args, "--out", str(killed)], env=env
+    )
+    try:
+        deadline = time.time() + 120
+        while latest_checkpoint(killed / "checkpoint") is None:
+            assert proc.poll() is None, "the run ended before it could be killed"
+            assert time.time() < deadline
+            time.sleep(0.02)
+        time.sleep(0.25)  # ~a third of an episode past the first checkpoint
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        proc.kill()
+    assert not (killed / "summary.json").exists()
+    main(["train", "--resume", str(killed)])
+    for name in ("eval.csv", "metrics.csv"):
+        assert (killed / name).read_text() == (tmp_path / "full" / name).read_text(), name
+    full = torch.load(tmp_path / "full" / "agent.pt", weights_only=True)
+    resumed = torch.load(killed / "agent.pt", weights_only=True)
+    for key, tensor in full["actor"].items():
+        assert torch.equal(tensor, resumed["actor"][key])
+
+
+def test_init_from_starts_with_the_trained_networks(tmp_path):
+    train(tmp_path / "base", "--total-steps", "400")
+    # No update happens in the new run (learning starts after its budget).
+    train(
+        tmp_path / "tuned",
+        "--total-steps",
+        "200",
+        "--env",
+        "large-change",
+        "--train.learning-starts",
+        "1000",
+        "--init-from",
+        str(tmp_path / "base"),
+    )
+    base = torch.load(tmp_path / "base" / "agent.pt", weights_only=True)
+    tuned = torch.load(tmp_path / "tuned" / "agent.pt", weights_only=True)
+    for key, tensor in base["actor"].items():
+        assert torch.equal(tensor, tuned["actor"][key])
+    fresh = tmp_path / "fresh"
+    train(fresh, "--total-steps", "200", "--train.learning-starts", "1000", "--seed", "9")
+    other = torch.load(fresh / "agent.pt", weights_only=True)
+    first = next(iter(base["actor"]))
+    assert not torch.equal(other["actor"][first], base["actor"][first])
+
+
+def test_agent_evaluation_writes_scheduled_gains(tmp_path):
+    train(tmp_path / "run", "--total-steps", "300")
+    main(
+        [
+            "evaluate",
+            "--controller",
+            "agent",
+            "--run",
+            str(tmp_path / "run"),
+            "--duration",
+            "6",
+            "--out",
+            str(tmp_path / "ev"),
+        ]
+    )
+    header = (tmp_path / "ev" / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert {"Kp1", "Kp2", "Ki1", "Ki2", "Kd1", "Kd2"} <= set(header)
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert metrics["controller"] == "agent" and metrics["run"] == str(tmp_path / "run")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--algo", "mbpo"], "not implemented in this version"),
+        (["--total-steps", "-5"], "total_steps=-5"),
+        (["--sac.gamma", "2"], "gamma=2.0"),
+        (["--task.disturbance-prob", "1.5"], "disturbance_prob=1.5"),
+        (["--env", "NoSuchEnv-v9"], "neither an arm variant"),
+        (["--init-from", "/nonexistent/run"], "does not exist"),
+    ],
+)
+def test_bad_train_input(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as err:
+        train(tmp_path / "run", *argv)
+    assert err.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_unknown_algo_is_rejected_by_the_parser(tmp_path, capsys):
+    with pytest.raises(SystemExit) as err:
+        train(tmp_path / "run", "--algo", "ppo")
+    assert err.value.code != 0 and "ppo" in capsys.readouterr().err
+
+
+def test_run_folders_are_never_overwritten_silently(tmp_path, capsys):
+    run = tmp_path / "run"
+    train(run, "--total-steps", "200")
+    before = (run / "metrics.csv").read_text()
+    with pytest.raises(SystemExit):
+        train(run, "--total-steps", "200", "--seed", "7")
+    assert "already exists" in capsys.readouterr().err
+    assert (run / "metrics.csv").read_text() == before
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(run)])
+    assert "finished" in capsys.readouterr().err
+    train(run, "--total-steps", "200", "--seed", "7", "--overwrite")
+    assert json.loads((run / "config.json").read_text())["seed"] == 7
+
+
+def test_resume_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(tmp_path / "missing")])
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(tmp_path / "empty")])
+    assert "no config.json" in capsys.readouterr().err
+    run = tmp_path / "run"
+    train(run, "--total-steps", "400")
+    (run / "summary.json").unlink()
+    ckpt = latest_checkpoint(run / "checkpoint")
+    (ckpt / "state.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(run)])
+    assert "cannot be loaded" in capsys.readouterr().err
+    (run / "config.json").write_text("{broken")
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(run)])
+    assert "corrupted" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(run), "--seed", "3"])
+    assert "drop the other options" in capsys.readouterr().err
+
+
+def test_config_round_trip_and_presets():
+    for name in ("quick", "paper"):
+        config = preset_config(name)
+        assert from_dict(RunConfig, json.loads(json.dumps(to_dict(config)))) == config
+    assert preset_config("paper").total_steps > preset_config("quick").total_steps
+    with pytest.raises(ValueError, match="unknown field"):
+        from_dict(RunConfig, {"algo": "sac", "colour": 1})
+
+
+def test_logger_csv_truncate_and_tensorboard(tmp_path):
+    log = Logger(tmp_path)
+    for step in (10, 20, 30):
+        log.record("train/return", step / 10)
+        log.record("train/episode", step // 10)
+        log.dump(step)
+    log.record("eval/rmse_1", 0.5)
+    log.dump(30)
+    assert log.rows() == {"train": 3, "eval": 1}
+    with pytest.raises(ValueError, match="cannot add"):
+        log.record("train/new", 1.0)
+        log.dump(40)
+    with pytest.raises(ValueError, match="namespace/name"):
+        log.record("return", 1.0)
+    log.close()
+    again = Logger(tmp_path, tensorboard=False)
+    again.truncate({"train": 2})
+    assert (
+        tmp_path / "metrics.csv"
+    ).read_text() == "env_steps,return,episode\n10,1.0,1\n20,2.0,2\n"
+    assert not (tmp_path / "eval.csv").exists()
+    scalars = read_scalars(next((tmp_path / "tb").iterdir()))
+    assert (30, "eval/rmse_1", 0.5) in scalars and (20, "train/return", 2.0) in scalars
+    assert crc32c(b"123456789") == 0xE3069283  # the CRC-32C check value
