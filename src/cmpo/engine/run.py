@@ -137,6 +137,9 @@ class Run:
         self.next_eval: int = state.get("next_eval", config.train.eval_every)
         self.wall_time_before: float = state.get("wall_time", 0.0)
         self.rng = np.random.default_rng(config.seed)
+        # Networks draw from their own seeded generators; the global one is seeded too, so
+        # that any other torch sampling in an algorithm is reproducible as well.
+        torch.manual_seed(config.seed if config.seed is not None else 0)
         if checkpoint is not None:
             self.rng.bit_generator.state = state["rng"]
         self.logger = Logger(folder)
