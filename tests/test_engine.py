@@ -15,7 +15,7 @@ import torch
 
 from cmpo.cli import main
 from cmpo.engine.checkpoint import latest_checkpoint
-from cmpo.engine.config import RunConfig, from_dict, preset_config, to_dict
+from cmpo.engine.config import RunConfig, TrainSettings, from_dict, preset_config, to_dict
 from cmpo.engine.logger import Logger
 from cmpo.engine.tensorboard import crc32c, read_scalars
 
@@ -244,3 +244,17 @@ def test_logger_csv_truncate_and_tensorboard(tmp_path):
     scalars = read_scalars(next((tmp_path / "tb").iterdir()))
     assert (30, "eval/rmse_1", 0.5) in scalars and (20, "train/return", 2.0) in scalars
     assert crc32c(b"123456789") == 0xE3069283  # the CRC-32C check value
+
+
+def test_divergence_is_learned_as_an_absorbing_worst_state(tmp_path):
+    from cmpo.engine.run import Run
+
+    config = preset_config("quick")
+    run = Run.start(tmp_path / "run", config)
+    env = run.make_env()
+    assert run.learning_reward(env, -1.0, {"diverged": True}, 0.99) == pytest.approx(-100.0)
+    assert run.learning_reward(env, 0.2, {"diverged": False}, 0.99) == 0.2
+    terminal = Run.start(tmp_path / "t", RunConfig(train=TrainSettings(divergence="terminal")))
+    assert terminal.learning_reward(env, -1.0, {"diverged": True}, 0.99) == -1.0
+    with pytest.raises(ValueError, match="divergence='never'"):
+        TrainSettings(divergence="never")

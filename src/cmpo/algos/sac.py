@@ -33,8 +33,9 @@ def train(run: Run) -> None:
                 action = run.random_action(env)
             else:
                 action = agent.act(obs)
-            next_obs, reward, terminated, truncated, _ = env.step(action)
-            buffer.add(obs, action, float(reward), next_obs, terminated, truncated)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            stored = run.learning_reward(env, float(reward), info, cfg.sac.gamma)
+            buffer.add(obs, action, stored, next_obs, terminated, truncated)
             episode_return += float(reward)
             episode_len += 1
             run.env_steps += 1

@@ -61,6 +61,10 @@ class TrainSettings:
     """Checkpoints kept on disk (the newest ones)."""
     progress: bool = True
     """Show a progress bar on a terminal (never off a TTY)."""
+    divergence: Literal["absorbing", "terminal"] = "absorbing"
+    """How a diverged arm step is learned from: absorbing stores the reward's lower bound as if
+    it lasted forever, r_min/(1-γ), so that diverging never beats tracking badly; terminal stores
+    the env's reward (the lower bound once, no bootstrap)."""
 
     def __post_init__(self) -> None:
         _check(self, "learning_starts", self.learning_starts >= 0, ">= 0")
@@ -69,6 +73,12 @@ class TrainSettings:
         _check(self, "buffer_size", self.buffer_size >= 1, ">= 1")
         _check(self, "checkpoint_every", self.checkpoint_every >= 1, ">= 1")
         _check(self, "keep_checkpoints", self.keep_checkpoints >= 1, ">= 1")
+        _check(
+            self,
+            "divergence",
+            self.divergence in ("absorbing", "terminal"),
+            "'absorbing' or 'terminal'",
+        )
 
 
 @dataclass(frozen=True)

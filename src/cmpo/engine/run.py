@@ -221,6 +221,25 @@ class Run:
             obs, _ = env.reset()
         return np.asarray(obs)
 
+    def learning_reward(
+        self, env: gym.Env[Any, Any], reward: float, info: dict[str, Any], gamma: float
+    ) -> float:
+        """The reward stored for learning (``train.divergence``; docs/spec-notes.md §21).
+
+        The env's episode ends at a divergence with the lower bound r_min once. With rewards
+        below zero while tracking badly, that makes diverging *attractive* to a learner
+        (−1 once instead of ≈ −1/(1−γ)); ``absorbing`` stores r_min/(1−γ) instead, the value
+        of staying at the lower bound forever.
+        """
+        base = env.unwrapped
+        if (
+            self.config.train.divergence == "absorbing"
+            and info.get("diverged", False)
+            and isinstance(base, ManipulatorTrackingEnv)
+        ):
+            return base.config.reward_lower_bound / (1.0 - gamma) if gamma < 1 else reward
+        return reward
+
     def random_action(self, env: gym.Env[Any, Any]) -> np.ndarray:
         """A uniformly random action from the run's generator (before learning starts)."""
         space = env.action_space
