@@ -71,11 +71,12 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--divergence", choices=["absorbing", "terminal"], default="absorbing")
+    parser.add_argument("--name", default="", help="variant name (default: from --divergence)")
     parser.add_argument(
         "--extra", nargs=argparse.REMAINDER, default=[], help="further `cmpo train` options"
     )
     args = parser.parse_args()
-    name = f"sac-{args.divergence}"
+    name = args.name or f"sac-{args.divergence}"
     root = args.out / name
     root.mkdir(parents=True, exist_ok=True)
     extra = ["--train.divergence", args.divergence, *args.extra]
@@ -120,18 +121,19 @@ def main() -> None:
     ax.set_yscale("log")
     ax.set_xlabel("env steps")
     ax.set_ylabel("eval RMSE after 5 s, mean of joints [rad]")
-    ax.set_title(f"SAC on basic, quick preset, divergence={args.divergence}")
+    ax.set_title(f"SAC on basic, quick preset: {name} {' '.join(args.extra)}", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    figure = Path("benchmarks/results") / f"sac_arm_{args.divergence}.png"
+    figure = Path("benchmarks/results") / f"sac_arm_{name.removeprefix('sac-')}.png"
     fig.savefig(figure, dpi=110)
     lines.append(
         f"\nTuned PID on the same evaluation (seed {task.eval_seed}): "
         f"{1e3 * pid:.2f} mrad. Figure: {figure}"
     )
     text = "\n".join(lines)
-    (Path("benchmarks/results") / f"sac_arm_{args.divergence}.md").write_text(text + "\n")
+    table = Path("benchmarks/results") / f"sac_arm_{name.removeprefix('sac-')}.md"
+    table.write_text(text + "\n")
     print(text)
 
 

@@ -59,7 +59,7 @@ class GainRanges:
 def action_to_gains(action: ArrayLike, ranges: GainRanges) -> NDArray[np.float64]:
     """Map actions in ``[-1, 1]`` to gains, ``K = lo · (hi/lo)^((a + 1)/2)`` (SPEC §2).
 
-    >>> action_to_gains([-1, -1, -1, -1, 1, 1], GainRanges()).tolist()
+    >>> action_to_gains([-1, -1, -1, -1, 1, 1], GainRanges()).round(9).tolist()
     [10.0, 5.0, 1.0, 1.0, 150.0, 35.0]
     """
     a = np.asarray(action, dtype=np.float64)

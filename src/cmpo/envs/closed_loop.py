@@ -28,7 +28,13 @@ from cmpo.control.pid import (
 )
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.disturbance import joint_disturbance
-from cmpo.envs.dynamics import ArmCoefficients, arm_coefficients, rk4_step
+from cmpo.envs.dynamics import (
+    ArmCoefficients,
+    arm_coefficients,
+    cos_sin_array,
+    cos_sin_scalar,
+    rk4_step,
+)
 from cmpo.envs.reward import tracking_reward
 
 F = Callable[..., Any]
@@ -38,8 +44,7 @@ F = Callable[..., Any]
 class Ops:
     """Elementwise operations for one backend (Python floats or numpy arrays)."""
 
-    cos: F
-    sin: F
+    cos_sin: F
     tanh: F
     absolute: F
     minimum: F
@@ -54,10 +59,10 @@ def _scalar_where(cond: bool, x: Any, y: Any) -> Any:
 
 
 SCALAR_OPS = Ops(
-    math.cos, math.sin, math.tanh, abs, min, max, _scalar_where, math.isfinite, operator.not_
+    cos_sin_scalar, math.tanh, abs, min, max, _scalar_where, math.isfinite, operator.not_
 )
 NUMPY_OPS = Ops(
-    np.cos, np.sin, np.tanh, np.abs, np.minimum, np.maximum, np.where, np.isfinite, np.logical_not
+    cos_sin_array, np.tanh, np.abs, np.minimum, np.maximum, np.where, np.isfinite, np.logical_not
 )
 
 
@@ -206,7 +211,7 @@ def plant_step(
     d1 = joint_disturbance(s.key, s.step, 0, c.prob, c.bound)
     d2 = joint_disturbance(s.key, s.step, 1, c.prob, c.bound)
     q1, q2, qd1, qd2 = rk4_step(
-        c.arm, s.q1, s.q2, s.qd1, s.qd2, tau1 + d1, tau2 + d2, c.dt, ops.cos, ops.sin
+        c.arm, s.q1, s.q2, s.qd1, s.qd2, tau1 + d1, tau2 + d2, c.dt, ops.cos_sin
     )
     qd_1, qd_2, vd_1, vd_2 = desired_next
     e1, e2, ed1, ed2 = qd_1 - q1, qd_2 - q2, vd_1 - qd1, vd_2 - qd2

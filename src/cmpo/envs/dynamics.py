@@ -7,7 +7,8 @@ axes of numpy arrays: ``q`` and ``qd`` have shape ``(..., 2)``.
 The hot kernels (:func:`arm_acceleration`, :func:`rk4_step`) are written once on the joint
 components so that the same source runs on Python floats (the single env, where numpy's
 per-call overhead would dominate) and on numpy arrays of any shape (the vector env and the
-public :class:`TwoLinkArm` API). They take the trigonometric functions as arguments.
+public :class:`TwoLinkArm` API). They take a ``cos_sin`` function as argument:
+:func:`cos_sin_scalar` (``math``) or :func:`cos_sin_array` (numpy).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
-Trig = Callable[[Any], Any]
+CosSin = Callable[[Any], tuple[Any, Any]]
 
 #: Parameters a model error may perturb (SPEC §1: masses, inertias, payload; never p).
 PERTURBABLE_FIELDS = ("m1", "m2", "I1", "I2", "payload")
@@ -134,6 +135,29 @@ def arm_coefficients(p: tuple[float, ...], g: float) -> ArmCoefficients:
     return ArmCoefficients(p1, p2, p3, g * p4, g * p5, p1 * p2)
 
 
+def cos_sin_scalar(x: float) -> tuple[float, float]:
+    """``(cos x, sin x)`` of a Python float."""
+    return math.cos(x), math.sin(x)
+
+
+def cos_sin_array(x: Any) -> tuple[Any, Any]:
+    """``(cos x, sin x)`` of an array from one ``tan(x/2)``.
+
+    numpy's float64 ``tan`` is vectorised and its ``cos``/``sin`` are not: on this project's
+    machine one ``tan`` and eight arithmetic passes cost less than half of ``cos`` plus ``sin``
+    (BENCHMARKS.md), with errors of an ulp or two (``|x/2|`` never reaches π/2 exactly in floating
+    point, so ``t`` stays finite).
+
+    >>> c, s = cos_sin_array(np.array([0.0, 1.0, -3.0]))
+    >>> bool(np.allclose(c, np.cos([0.0, 1.0, -3.0])) and np.allclose(s, np.sin([0.0, 1.0, -3.0])))
+    True
+    """
+    t = np.tan(0.5 * x)
+    t2 = t * t
+    inv = 1.0 / (1.0 + t2)
+    return (1.0 - t2) * inv, (t + t) * inv
+
+
 def arm_acceleration(
     k: ArmCoefficients,
     q1: Any,
@@ -142,22 +166,23 @@ def arm_acceleration(
     qd2: Any,
     u1: Any,
     u2: Any,
-    cos: Trig = math.cos,
-    sin: Trig = math.sin,
+    cos_sin: CosSin = cos_sin_scalar,
 ) -> tuple[Any, Any]:
     """Joint accelerations ``q̈ = M⁻¹(u − C q̇ − G)`` of Eq. 1 on joint components.
 
-    Works on Python floats (with ``math`` trig) and on numpy arrays (with ``np`` trig);
+    Works on Python floats (:func:`cos_sin_scalar`) and arrays (:func:`cos_sin_array`);
     ``u = τ + d`` is the total generalised force. ``M`` is inverted in closed form; the
     expressions are arranged for few array operations (this is the simulator's hot loop).
     """
-    p3c2 = k.p3 * cos(q2)
+    c1, s1 = cos_sin(q1)
+    c2, s2 = cos_sin(q2)
+    p3c2 = k.p3 * c2
     m12 = p3c2 + k.p2
     m11 = m12 + (p3c2 + k.p1)
-    h = k.p3 * sin(q2)
-    g2 = k.gp5 * cos(q1 + q2)
+    h = k.p3 * s2
+    g2 = k.gp5 * (c1 * c2 - s1 * s2)  # g·p5·cos(q1 + q2)
     # r = u − C q̇ − G, with C and G of SPEC §1 multiplied out.
-    r1 = u1 + (h * qd2) * (qd1 + qd1 + qd2) - (k.gp4 * cos(q1) + g2)
+    r1 = u1 + (h * qd2) * (qd1 + qd1 + qd2) - (k.gp4 * c1 + g2)
     r2 = u2 - (h * qd1) * qd1 - g2
     inv_det = 1.0 / (k.p1p2 - p3c2 * p3c2)
     return (k.p2 * r1 - m12 * r2) * inv_det, (m11 * r2 - m12 * r1) * inv_det
@@ -172,18 +197,17 @@ def rk4_step(
     u1: Any,
     u2: Any,
     dt: float,
-    cos: Trig = math.cos,
-    sin: Trig = math.sin,
+    cos_sin: CosSin = cos_sin_scalar,
 ) -> tuple[Any, Any, Any, Any]:
     """One classic RK4 step of Eq. 1 with the generalised force ``u`` held over the step."""
     h = 0.5 * dt
-    a1, b1 = arm_acceleration(k, q1, q2, qd1, qd2, u1, u2, cos, sin)
+    a1, b1 = arm_acceleration(k, q1, q2, qd1, qd2, u1, u2, cos_sin)
     v1, w1 = qd1 + h * a1, qd2 + h * b1
-    a2, b2 = arm_acceleration(k, q1 + h * qd1, q2 + h * qd2, v1, w1, u1, u2, cos, sin)
+    a2, b2 = arm_acceleration(k, q1 + h * qd1, q2 + h * qd2, v1, w1, u1, u2, cos_sin)
     v2, w2 = qd1 + h * a2, qd2 + h * b2
-    a3, b3 = arm_acceleration(k, q1 + h * v1, q2 + h * w1, v2, w2, u1, u2, cos, sin)
+    a3, b3 = arm_acceleration(k, q1 + h * v1, q2 + h * w1, v2, w2, u1, u2, cos_sin)
     v3, w3 = qd1 + dt * a3, qd2 + dt * b3
-    a4, b4 = arm_acceleration(k, q1 + dt * v2, q2 + dt * w2, v3, w3, u1, u2, cos, sin)
+    a4, b4 = arm_acceleration(k, q1 + dt * v2, q2 + dt * w2, v3, w3, u1, u2, cos_sin)
     sixth = dt / 6.0
     return (
         q1 + sixth * (qd1 + v3 + 2.0 * (v1 + v2)),
@@ -263,8 +287,7 @@ class TwoLinkArm:
             qd[..., 1],
             tau[..., 0],
             tau[..., 1],
-            np.cos,
-            np.sin,
+            cos_sin_array,
         )
         return np.stack(np.broadcast_arrays(a, b), axis=-1)
 
@@ -282,8 +305,7 @@ class TwoLinkArm:
             tau[..., 0],
             tau[..., 1],
             dt,
-            np.cos,
-            np.sin,
+            cos_sin_array,
         )
         q_next = np.stack(np.broadcast_arrays(q1, q2), axis=-1)
         return q_next, np.stack(np.broadcast_arrays(v1, v2), axis=-1)

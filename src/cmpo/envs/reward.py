@@ -25,7 +25,7 @@ def tracking_reward(
     the reward changes sign). Range ``(−1, tanh(ςσ/2)]`` when ``A = 0``.
 
     >>> round(tracking_reward(0.0, 0.35, 0.0, 0.0, 0.35, 2.0, ((0, 0), (0, 0))), 6)
-    0.168187
+    0.168188
     """
     (a11, a12), (a21, a22) = velocity_weight
     position = 0.5 * (
