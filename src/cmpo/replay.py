@@ -34,11 +34,11 @@ class Batch:
     reward: torch.Tensor
     """Rewards ``r_t``, shape ``[B]``."""
     next_obs: torch.Tensor
-    """Next observations ``s_{t+1}`` (the true final observation at an episode end), ``[B, ...]``."""
+    """Next observations ``s_{t+1}`` (at an episode end the final one, not the reset one)."""
     terminated: torch.Tensor
     """1.0 where ``s_{t+1}`` is terminal (no bootstrap), else 0.0, shape ``[B]``."""
     truncated: torch.Tensor
-    """1.0 where the episode was cut by a time limit at ``s_{t+1}`` (still bootstrapped), ``[B]``."""
+    """1.0 where a time limit cut the episode at ``s_{t+1}`` (still bootstrapped), ``[B]``."""
 
 
 class ReplayBuffer:
@@ -83,8 +83,9 @@ class ReplayBuffer:
         self._next_obs = np.zeros((self.capacity, *obs_shape), dtype=np.float32)
         self._action = np.zeros((self.capacity, *action_shape), dtype=np.float32)
         self._reward = np.zeros(self.capacity, dtype=np.float32)
-        self._terminated = np.zeros(self.capacity, dtype=np.bool_)
-        self._truncated = np.zeros(self.capacity, dtype=np.bool_)
+        # Flags are kept as float32 0/1 so that sampling is a plain gather, with no cast.
+        self._terminated = np.zeros(self.capacity, dtype=np.float32)
+        self._truncated = np.zeros(self.capacity, dtype=np.float32)
         self._pos = 0
         self._size = 0
         self._total_added = 0
@@ -144,7 +145,7 @@ class ReplayBuffer:
         }
         checked: dict[str, np.ndarray] = {}
         for name, (value, shape, dtype) in fields.items():
-            arr = np.asarray(value, dtype=dtype)
+            arr: np.ndarray = np.asarray(value, dtype=dtype)
             expected = shape if single else (n, *shape)
             if arr.shape != expected:
                 raise ValueError(f"{name} must have shape {expected}, got {arr.shape}")
@@ -188,14 +189,15 @@ class ReplayBuffer:
         if batch_size <= 0:
             raise ValueError(f"batch_size must be a positive int, got {batch_size}")
         idx = rng.integers(0, self._size, size=batch_size)
-        # Fancy indexing copies, so the tensors own their memory and never alias the ring.
+        # ``take`` copies (so the tensors never alias the ring) and is several times faster than
+        # fancy indexing for a gather along the first axis.
         return Batch(
-            obs=torch.from_numpy(self._obs[idx]),
-            action=torch.from_numpy(self._action[idx]),
-            reward=torch.from_numpy(self._reward[idx]),
-            next_obs=torch.from_numpy(self._next_obs[idx]),
-            terminated=torch.from_numpy(self._terminated[idx].astype(np.float32)),
-            truncated=torch.from_numpy(self._truncated[idx].astype(np.float32)),
+            obs=torch.from_numpy(self._obs.take(idx, axis=0)),
+            action=torch.from_numpy(self._action.take(idx, axis=0)),
+            reward=torch.from_numpy(self._reward.take(idx)),
+            next_obs=torch.from_numpy(self._next_obs.take(idx, axis=0)),
+            terminated=torch.from_numpy(self._terminated.take(idx)),
+            truncated=torch.from_numpy(self._truncated.take(idx)),
         )
 
     def state_dict(self) -> dict[str, Any]:
@@ -233,8 +235,8 @@ class ReplayBuffer:
             "action": self._action[:size],
             "reward": self._reward[:size],
             "next_obs": self._next_obs[:size],
-            "terminated": self._terminated[:size],
-            "truncated": self._truncated[:size],
+            "terminated": self._terminated[:size].astype(np.bool_),
+            "truncated": self._truncated[:size].astype(np.bool_),
             "obs_shape": np.asarray(self.obs_shape, dtype=np.int64),
             "action_shape": np.asarray(self.action_shape, dtype=np.int64),
         }

@@ -10,10 +10,12 @@ Conventions:
       so the default target entropy ``-dim(A)`` means the same for every box; ``update`` maps the
       stored environment actions back to ``(-1, 1)``.
     * All three losses are evaluated at the same (pre-update) parameters and minimised by one
-      backward pass, as in the reference SAC implementation (softlearning): the critic loss
-      depends only on the critics, the actor loss only on the actor (critic weights detached),
-      the temperature loss only on ``log alpha`` (log-probabilities detached), so their gradients
-      never mix. Then the targets are moved by Polyak averaging.
+      backward pass: the critic loss depends only on the critics, the actor loss only on the
+      actor (critic weights detached), the temperature loss only on ``log alpha``
+      (log-probabilities detached), so their gradients never mix. Stable-Baselines3 and CleanRL
+      instead score the actor with the critic just updated; the difference is a one-step lag
+      that leaves the fixed point unchanged, and one backward pass is cheaper. Then the target
+      critics are moved by Polyak averaging.
     * The target bootstraps through ``1 - terminated`` only: a time-limit truncation is not a
       terminal state (STYLE.md, convention 5).
 """
@@ -21,10 +23,11 @@ Conventions:
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import gymnasium as gym
 import numpy as np
@@ -127,17 +130,24 @@ def _is_real(value: object) -> bool:
 # ----------------------------------------------------------------------------------------------
 
 
-def squashed_gaussian_log_prob(pre_tanh: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:
+def squashed_gaussian_log_prob(
+    pre_tanh: Tensor, mean: Tensor, log_std: Tensor, noise: Tensor | None = None
+) -> Tensor:
     """Log-density of ``a = tanh(u)``, ``u ~ N(mean, exp(log_std)^2)``, summed over the last axis.
 
     By the change of variables, ``log pi(a) = log N(u) - sum_i log(1 - tanh(u_i)^2)``, and
     ``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`` is the form that stays finite where
-    ``tanh(u)`` rounds to +-1 (Haarnoja et al., 2018, Appendix C).
+    ``tanh(u)`` rounds to +-1 (Haarnoja et al., 2018, Appendix C). Written out,
+    ``log pi = -sum_i [z_i^2 / 2 + log_std_i - 2 (u_i + softplus(-2 u_i))]
+    - d (log(2 pi) / 2 + 2 log 2)`` with ``z = (u - mean) / std``.
 
     Args:
         pre_tanh: The Gaussian sample ``u``, shape ``[..., d]``.
         mean: Gaussian mean, broadcastable to ``pre_tanh``.
         log_std: Gaussian log standard deviation, broadcastable to ``pre_tanh``.
+        noise: The standard normal draw with ``u = mean + std * noise``, if known; it equals
+            ``z`` and saves recomputing it (the gradients are the same: ``z`` does not depend on
+            ``mean`` or ``std`` along a reparameterised sample).
 
     Returns:
         ``log pi(tanh(u))`` with the last axis summed, shape ``[...]``.
@@ -147,10 +157,12 @@ def squashed_gaussian_log_prob(pre_tanh: Tensor, mean: Tensor, log_std: Tensor) 
         >>> round(squashed_gaussian_log_prob(u, u, u).item(), 4)  # N(0; 0, 1) at tanh'(0) = 1
         -0.9189
     """
-    z = (pre_tanh - mean) * torch.exp(-log_std)
-    gaussian = -0.5 * z.square() - log_std - _HALF_LOG_2PI
-    log_det = 2.0 * (_LOG_2 - pre_tanh - F.softplus(-2.0 * pre_tanh))
-    return (gaussian - log_det).sum(dim=-1)
+    z = (pre_tanh - mean) * torch.exp(-log_std) if noise is None else noise
+    # u + softplus(-2u) = log 2 - log(1 - tanh(u)^2) / 2; the constant log 2 is moved out.
+    half_log_det = pre_tanh + F.softplus(-2.0 * pre_tanh)
+    per_dim = torch.addcmul(log_std, z, z, value=0.5).sub_(half_log_det, alpha=2.0)
+    dim = pre_tanh.shape[-1]
+    return per_dim.sum(dim=-1).neg_().sub_(dim * (_HALF_LOG_2PI + 2.0 * _LOG_2))
 
 
 def critic_loss(
@@ -181,11 +193,19 @@ def critic_loss(
 
     Returns:
         The scalar loss and an info dict with ``q_mean`` and ``target_mean`` (detached).
+
+    Example:
+        >>> q = torch.tensor([[1.0], [2.0]])
+        >>> one, zero = torch.ones(1), torch.zeros(1)
+        >>> loss, _ = critic_loss(q, one, one, q, zero, 0.0, 0.99)  # terminal: y = r = 1
+        >>> loss.item()  # (0 + 1^2) / 2
+        0.5
     """
     with torch.no_grad():
-        soft_value = next_q_target.min(dim=0).values - alpha * next_log_prob
-        target = reward + gamma * (1.0 - terminated) * soft_value
-    loss = 0.5 * (q - target).square().mean(dim=1).sum()
+        soft_value = next_q_target.amin(dim=0) - alpha * next_log_prob
+        target = torch.addcmul(reward, (1.0 - terminated) * gamma, soft_value)
+    # sum_i mean_b (q_ib - y_b)^2 / 2 = (n / 2) * mean_ib (q_ib - y_b)^2: one fused op.
+    loss = F.mse_loss(q, target.expand_as(q)) * (0.5 * q.shape[0])
     return loss, {"q_mean": q.detach().mean(), "target_mean": target.mean()}
 
 
@@ -205,15 +225,20 @@ def actor_loss(
 
     Returns:
         The scalar loss and an info dict with ``entropy`` (``-mean log pi``, detached).
+
+    Example:
+        >>> loss, info = actor_loss(torch.tensor([[3.0], [1.0]]), torch.tensor([-2.0]), 0.5)
+        >>> loss.item(), info["entropy"].item()  # 0.5 * -2 - min(3, 1)
+        (-2.0, 2.0)
     """
-    loss = (alpha * log_prob - q_pi.min(dim=0).values).mean()
+    loss = (alpha * log_prob - q_pi.amin(dim=0)).mean()
     return loss, {"entropy": -log_prob.detach().mean()}
 
 
 def temperature_loss(
     log_alpha: Tensor, log_prob: Tensor, target_entropy: float
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """Temperature loss of Eq. 10: ``mean(-alpha log pi(a|s) - alpha H_bar)``, ``alpha = e^log_alpha``.
+    """Temperature loss of Eq. 10: ``mean(-alpha log pi(a|s) - alpha H_bar)``, alpha = e^log_alpha.
 
     Minimising it raises alpha while the policy's entropy ``-E[log pi]`` is below ``H_bar`` and
     lowers it while above. ``log_prob`` is detached here, so only ``log_alpha`` is trained, and
@@ -226,9 +251,15 @@ def temperature_loss(
 
     Returns:
         The scalar loss and an info dict with ``alpha`` (detached).
+
+    Example:
+        >>> loss, _ = temperature_loss(torch.zeros(()), torch.tensor([0.5, 1.5]), -1.0)
+        >>> loss.item()  # -1 * (mean(0.5, 1.5) - 1)
+        -0.0
     """
     alpha = log_alpha.exp()
-    loss = -(alpha * (log_prob.detach() + target_entropy)).mean()
+    # mean_b(-alpha (log pi_b + H)) = -alpha (mean_b log pi_b + H): alpha is shared by the batch.
+    loss = -alpha * (log_prob.detach().mean() + target_entropy)
     return loss, {"alpha": alpha.detach()}
 
 
@@ -292,7 +323,7 @@ class TwinCritic(nn.Module):
         self.n_critics = n_critics
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+        for fan_in, fan_out in itertools.pairwise(sizes):
             w = _uniform_(torch.empty(n_critics, fan_in, fan_out), fan_in, gen)
             b = _uniform_(torch.empty(n_critics, 1, fan_out), fan_in, gen)
             self.weights.append(nn.Parameter(w))
@@ -316,9 +347,13 @@ class TwinCritic(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if detach_params:
                 w, b = w.detach(), b.detach()
-            h = torch.baddbmm(b, h, w)
+            # bmm then an in-place broadcast add: baddbmm would first copy the stride-0 bias
+            # into the output, a slow strided copy (~25% of the critic's forward on CPU).
+            h = torch.bmm(h, w).add_(b)
             if i < last:
-                h = torch.relu(h)
+                # In place: the fresh matmul output is not needed by its own backward, and one
+                # fewer [n, B, width] buffer saves memory traffic (measured ~5% of an update).
+                h = torch.relu_(h)
         return h.squeeze(-1)
 
 
@@ -349,9 +384,7 @@ class SquashedGaussianActor(nn.Module):
         super().__init__()
         gen = generator if generator is not None else torch.Generator().manual_seed(0)
         sizes = [obs_dim, *hidden_sizes]
-        self.trunk = nn.ModuleList(
-            nn.Linear(i, o) for i, o in zip(sizes[:-1], sizes[1:], strict=True)
-        )
+        self.trunk = nn.ModuleList(nn.Linear(i, o) for i, o in itertools.pairwise(sizes))
         # One head for mean and log-std: a single matmul, split afterwards.
         self.head = nn.Linear(sizes[-1], 2 * action_dim)
         for layer in (*self.trunk, self.head):
@@ -371,9 +404,12 @@ class SquashedGaussianActor(nn.Module):
             ``(mean, log_std)``, each of shape ``[B, action_dim]``.
         """
         h = obs
-        for layer in self.trunk:
-            h = torch.relu(layer(h))
-        mean, log_std = self.head(h).split(self.action_dim, dim=-1)
+        for module in self.trunk:
+            layer = cast(nn.Linear, module)
+            # F.linear skips nn.Module.__call__'s hook handling; relu_ is safe in place because
+            # addmm's backward does not read its output.
+            h = torch.relu_(F.linear(h, layer.weight, layer.bias))
+        mean, log_std = F.linear(h, self.head.weight, self.head.bias).split(self.action_dim, -1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
     def sample(
@@ -390,8 +426,8 @@ class SquashedGaussianActor(nn.Module):
         """
         mean, log_std = self(obs)
         noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
-        u = mean + log_std.exp() * noise
-        return torch.tanh(u), squashed_gaussian_log_prob(u, mean, log_std)
+        u = torch.addcmul(mean, log_std.exp(), noise)
+        return torch.tanh(u), squashed_gaussian_log_prob(u, mean, log_std, noise)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -403,24 +439,19 @@ class BatchLike(Protocol):
     """What ``SAC.update`` reads from a batch (``cmpo.replay.Batch`` satisfies it)."""
 
     @property
-    def obs(self) -> Tensor:  # noqa: D102
-        ...
+    def obs(self) -> Tensor: ...
 
     @property
-    def action(self) -> Tensor:  # noqa: D102
-        ...
+    def action(self) -> Tensor: ...
 
     @property
-    def reward(self) -> Tensor:  # noqa: D102
-        ...
+    def reward(self) -> Tensor: ...
 
     @property
-    def next_obs(self) -> Tensor:  # noqa: D102
-        ...
+    def next_obs(self) -> Tensor: ...
 
     @property
-    def terminated(self) -> Tensor:  # noqa: D102
-        ...
+    def terminated(self) -> Tensor: ...
 
 
 class SAC:
@@ -459,7 +490,9 @@ class SAC:
         low = np.asarray(action_space.low, dtype=np.float64).reshape(-1)
         high = np.asarray(action_space.high, dtype=np.float64).reshape(-1)
         if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
-            raise ValueError(f"action_space needs finite bounds with high > low, got {action_space}")
+            raise ValueError(
+                f"action_space needs finite bounds with high > low, got {action_space}"
+            )
         self.config = config if config is not None else SACConfig()
         cfg = self.config
         self.obs_shape: tuple[int, ...] = tuple(observation_space.shape)
@@ -470,10 +503,12 @@ class SAC:
             float(cfg.target_entropy) if cfg.target_entropy is not None else -float(self.action_dim)
         )
         # env action = center + half_range * squashed action, and back again in ``update``.
-        self._center = torch.as_tensor((high + low) / 2.0, dtype=torch.float32)
-        self._half_range = torch.as_tensor((high - low) / 2.0, dtype=torch.float32)
-        self._center_np = self._center.numpy()
-        self._half_range_np = self._half_range.numpy()
+        center, half_range = (high + low) / 2.0, (high - low) / 2.0
+        self._center_np = center.astype(np.float32)
+        self._half_range_np = half_range.astype(np.float32)
+        self._inv_scale = torch.as_tensor(1.0 / half_range, dtype=torch.float32)
+        self._inv_offset = torch.as_tensor(-center / half_range, dtype=torch.float32)
+        self._unit_box = bool(np.all(center == 0.0) and np.all(half_range == 1.0))
 
         self.generator = torch.Generator()
         self.generator.manual_seed(
@@ -493,12 +528,12 @@ class SAC:
         self.log_alpha = torch.tensor(math.log(cfg.init_alpha), requires_grad=cfg.learn_alpha)
 
         self.actor_optimizer = torch.optim.Adam(
-            self.actor.parameters(), lr=cfg.lr_actor, foreach=True
+            self.actor.parameters(), lr=cfg.lr_actor, fused=True
         )
         self.critic_optimizer = torch.optim.Adam(
-            self.critic.parameters(), lr=cfg.lr_critic, foreach=True
+            self.critic.parameters(), lr=cfg.lr_critic, fused=True
         )
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=cfg.lr_alpha, foreach=True)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=cfg.lr_alpha, fused=True)
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
         self.num_updates = 0
@@ -528,17 +563,20 @@ class SAC:
                 f"obs must have shape {self.obs_shape} or (N, *{self.obs_shape}), got {obs_a.shape}"
             )
         x = torch.from_numpy(obs_a.reshape(-1, self.obs_dim))
-        with torch.no_grad():
-            if deterministic:
-                squashed = torch.tanh(self.actor(x)[0])
-            else:
-                squashed = self.actor.sample(x, self.generator)[0]
+        # Acting needs no log-probability: sample u and squash, nothing more (it runs once per
+        # env step, so its op count matters as much as the update's).
+        with torch.inference_mode():
+            pre_tanh, log_std = self.actor(x)
+            if not deterministic:
+                noise = torch.randn(pre_tanh.shape, generator=self.generator)
+                pre_tanh = torch.addcmul(pre_tanh, log_std.exp(), noise)
+            squashed = torch.tanh(pre_tanh)
         action = self._center_np + self._half_range_np * squashed.numpy()
         shape = self.action_shape if single else (obs_a.shape[0], *self.action_shape)
         return action.reshape(shape).astype(np.float32, copy=False)
 
     def update(self, batch: BatchLike) -> dict[str, float]:
-        """One gradient step on critics (Eq. 9), actor (Eq. 8) and temperature (Eq. 10), then Polyak.
+        """One gradient step on critics (Eq. 9), actor (Eq. 8), temperature (Eq. 10); then Polyak.
 
         Args:
             batch: Transitions with ``obs``, ``action`` (environment space), ``reward``,
@@ -552,9 +590,9 @@ class SAC:
         batch_size = batch.obs.shape[0]
         obs = batch.obs.reshape(batch_size, self.obs_dim)
         next_obs = batch.next_obs.reshape(batch_size, self.obs_dim)
-        action = (batch.action.reshape(batch_size, self.action_dim) - self._center) / (
-            self._half_range
-        )
+        action = batch.action.reshape(batch_size, self.action_dim)
+        if not self._unit_box:
+            action = torch.addcmul(self._inv_offset, action, self._inv_scale)
         alpha = self.log_alpha.detach().exp()
 
         with torch.no_grad():
@@ -628,7 +666,9 @@ class SAC:
             ValueError: If the state's version is unknown.
         """
         if state.get("version") != _STATE_VERSION:
-            raise ValueError(f"SAC state version {state.get('version')!r}, expected {_STATE_VERSION}")
+            raise ValueError(
+                f"SAC state version {state.get('version')!r}, expected {_STATE_VERSION}"
+            )
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.critic_target.load_state_dict(state["critic_target"])

@@ -1,0 +1,497 @@
+"""Tests of cmpo.agents.sac: the losses of Eqs. 8-10 on hand-computed cases, the squashed
+Gaussian density, the batched twin critic, the learner's contracts and a learning smoke test."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import itertools
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from cmpo.agents.sac import (
+    SAC,
+    SACConfig,
+    TwinCritic,
+    actor_loss,
+    critic_loss,
+    polyak_update,
+    squashed_gaussian_log_prob,
+    temperature_loss,
+)
+from cmpo.replay import ReplayBuffer
+
+TINY = SACConfig(hidden_sizes=(16, 16), batch_size=32)
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread() -> Iterator[None]:
+    # Tiny networks gain nothing from intra-op threads, and on a loaded 2-core machine OpenMP
+    # threads that wait for each other make these tests many times slower.
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def _box(*shape: int, low: float = -1.0, high: float = 1.0) -> gym.spaces.Box:
+    return gym.spaces.Box(low, high, shape, np.float32)
+
+
+def _filled_buffer(obs_dim: int = 3, act_dim: int = 2, n: int = 200, seed: int = 0) -> ReplayBuffer:
+    rng = np.random.default_rng(seed)
+    buf = ReplayBuffer(n, obs_shape=(obs_dim,), action_shape=(act_dim,))
+    buf.add(
+        rng.standard_normal((n, obs_dim)),
+        rng.uniform(-1, 1, (n, act_dim)),
+        rng.standard_normal(n),
+        rng.standard_normal((n, obs_dim)),
+        rng.random(n) < 0.1,
+        rng.random(n) < 0.1,
+    )
+    return buf
+
+
+# ----------------------------------------------------------------------------------------------
+# Configuration
+# ----------------------------------------------------------------------------------------------
+
+
+def test_config_defaults_match_the_spec() -> None:
+    cfg = SACConfig()
+    assert cfg.hidden_sizes == (256, 256)
+    assert (cfg.lr_actor, cfg.lr_critic, cfg.lr_alpha) == (3e-4, 3e-4, 3e-4)
+    assert (cfg.gamma, cfg.tau, cfg.batch_size) == (0.99, 0.005, 256)
+    assert cfg.target_entropy is None and cfg.learn_alpha is True
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.gamma = 0.5  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("hidden_sizes", ()),
+        ("hidden_sizes", (256, 0)),
+        ("hidden_sizes", [256, 256]),
+        ("lr_actor", 0.0),
+        ("lr_critic", -1e-3),
+        ("lr_alpha", float("nan")),
+        ("gamma", 1.5),
+        ("tau", 0.0),
+        ("tau", 1.01),
+        ("batch_size", 0),
+        ("init_alpha", 0.0),
+        ("target_entropy", float("inf")),
+        ("learn_alpha", 1),
+        ("log_std_min", 3.0),
+    ],
+)
+def test_config_rejects_bad_values_naming_the_field(field: str, value: object) -> None:
+    with pytest.raises(ValueError, match=rf"SACConfig\.{field}=.*accepted"):
+        SACConfig(**{field: value})  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------------------------
+# Pure losses on hand-computed cases
+# ----------------------------------------------------------------------------------------------
+
+
+def test_critic_loss_hand_computed_terminated_vs_truncated() -> None:
+    # Row 0 is terminated (no bootstrap); row 1 was cut by a time limit (terminated = 0), so it
+    # bootstraps through the target critics like any other step.
+    q = torch.tensor([[1.5, 3.08], [0.0, 4.08]], requires_grad=True)
+    reward = torch.tensor([1.0, 2.0])
+    terminated = torch.tensor([1.0, 0.0])
+    next_q_target = torch.tensor([[3.0, 5.0], [4.0, 1.0]], requires_grad=True)
+    next_log_prob = torch.tensor([0.5, -1.0])
+    alpha, gamma = 0.2, 0.9
+    loss, info = critic_loss(q, reward, terminated, next_q_target, next_log_prob, alpha, gamma)
+    # min over critics: (3, 1); soft values: 3 - 0.2*0.5 = 2.9 and 1 + 0.2*1 = 1.2;
+    # targets: 1 (terminated) and 2 + 0.9 * 1.2 = 3.08 (truncated row still bootstrapped).
+    assert info["target_mean"].item() == pytest.approx((1.0 + 3.08) / 2)
+    # residuals: critic 0 (0.5, 0.0), critic 1 (-1.0, 1.0) -> 0.5 * (0.125 + 1.0)
+    assert loss.item() == pytest.approx(0.5 * ((0.25 + 0.0) / 2 + (1.0 + 1.0) / 2), rel=1e-6)
+    assert info["q_mean"].item() == pytest.approx((1.5 + 3.08 + 0.0 + 4.08) / 4)
+    loss.backward()
+    assert q.grad is not None
+    # dL/dq_ib = (q_ib - y_b) / B
+    assert torch.allclose(q.grad, torch.tensor([[0.25, 0.0], [-0.5, 0.5]]), atol=1e-6)
+    assert next_q_target.grad is None  # the target is a constant of Eq. 9
+
+
+def test_critic_loss_treats_a_truncated_row_like_a_running_one() -> None:
+    args = dict(
+        q=torch.zeros(2, 1),
+        reward=torch.ones(1),
+        next_q_target=torch.full((2, 1), 10.0),
+        next_log_prob=torch.zeros(1),
+        alpha=0.0,
+        gamma=0.5,
+    )
+    running, _ = critic_loss(terminated=torch.zeros(1), **args)  # type: ignore[arg-type]
+    ended, _ = critic_loss(terminated=torch.ones(1), **args)  # type: ignore[arg-type]
+    # y = 1 + 0.5 * 10 = 6 when bootstrapped, 1 when terminated; loss = 0.5 * 2 * y^2.
+    assert running.item() == pytest.approx(36.0)
+    assert ended.item() == pytest.approx(1.0)
+
+
+def test_actor_loss_hand_computed() -> None:
+    q_pi = torch.tensor([[1.0, 4.0], [2.0, 3.0]], requires_grad=True)
+    log_prob = torch.tensor([-1.0, 0.5], requires_grad=True)
+    loss, info = actor_loss(q_pi, log_prob, alpha=0.5)
+    # min Q = (1, 3); mean(0.5 * (-1) - 1, 0.5 * 0.5 - 3) = mean(-1.5, -2.75)
+    assert loss.item() == pytest.approx(-2.125)
+    assert info["entropy"].item() == pytest.approx(0.25)
+    loss.backward()
+    assert log_prob.grad is not None and q_pi.grad is not None
+    assert torch.allclose(log_prob.grad, torch.tensor([0.25, 0.25]))
+    # Only the minimum critic of each row receives gradient, -1/B.
+    assert torch.allclose(q_pi.grad, torch.tensor([[-0.5, 0.0], [0.0, -0.5]]))
+
+
+def test_temperature_loss_hand_computed() -> None:
+    log_alpha = torch.tensor(math.log(0.5), requires_grad=True)
+    log_prob = torch.tensor([-1.0, -2.0], requires_grad=True)
+    loss, info = temperature_loss(log_alpha, log_prob, target_entropy=-1.0)
+    # -0.5 * (mean(-1, -2) + (-1)) = -0.5 * -2.5
+    assert loss.item() == pytest.approx(1.25)
+    assert info["alpha"].item() == pytest.approx(0.5)
+    loss.backward()
+    # d/dlog_alpha of -alpha (mean log pi + H) is the loss itself; positive, so gradient descent
+    # lowers alpha: the entropy (1.5) is above its bound (-1).
+    assert log_alpha.grad is not None
+    assert log_alpha.grad.item() == pytest.approx(1.25)
+    assert log_prob.grad is None  # Eq. 10 trains only the temperature
+
+
+def test_temperature_gradient_raises_alpha_when_entropy_is_too_low() -> None:
+    log_alpha = torch.zeros((), requires_grad=True)
+    loss, _ = temperature_loss(log_alpha, torch.tensor([3.0, 5.0]), target_entropy=-1.0)
+    loss.backward()
+    assert log_alpha.grad is not None and log_alpha.grad.item() == pytest.approx(-3.0)
+
+
+def test_polyak_update_on_known_tensors() -> None:
+    online = [torch.tensor([1.0, 2.0]), torch.tensor([[10.0]])]
+    target = [torch.tensor([3.0, 4.0]), torch.tensor([[0.0]])]
+    polyak_update(online, target, tau=0.25)
+    assert torch.allclose(target[0], torch.tensor([2.5, 3.5]))
+    assert torch.allclose(target[1], torch.tensor([[2.5]]))
+    assert torch.equal(online[0], torch.tensor([1.0, 2.0]))  # online untouched
+    polyak_update(online, target, tau=1.0)
+    assert torch.equal(target[0], online[0]) and torch.equal(target[1], online[1])
+    with pytest.raises(ValueError):
+        polyak_update(online, target[:1], tau=0.5)
+
+
+# ----------------------------------------------------------------------------------------------
+# The tanh-squashed Gaussian
+# ----------------------------------------------------------------------------------------------
+
+
+def test_squashed_log_prob_matches_change_of_variables_with_autograd_jacobian() -> None:
+    gen = torch.Generator().manual_seed(0)
+    mean = torch.randn(5, 3, generator=gen, dtype=torch.float64)
+    log_std = 0.5 * torch.randn(5, 3, generator=gen, dtype=torch.float64)
+    u = mean + log_std.exp() * torch.randn(5, 3, generator=gen, dtype=torch.float64)
+    got = squashed_gaussian_log_prob(u, mean, log_std)
+    for i in range(5):
+        jac = torch.autograd.functional.jacobian(torch.tanh, u[i])
+        _, log_abs_det = torch.linalg.slogdet(jac)
+        gauss = torch.distributions.Normal(mean[i], log_std[i].exp()).log_prob(u[i]).sum()
+        assert got[i].item() == pytest.approx((gauss - log_abs_det).item(), abs=1e-9)
+
+
+def test_squashed_log_prob_is_finite_and_exact_where_tanh_saturates() -> None:
+    u = torch.tensor([[-30.0], [-12.0], [12.0], [30.0]])
+    zero = torch.zeros_like(u)
+    got = squashed_gaussian_log_prob(u, zero, zero)
+    assert torch.all(torch.isfinite(got))
+    # log(1 - tanh(u)^2) = -2 log cosh(u) = -2 (|u| + log1p(exp(-2|u|)) - log 2), in float64.
+    u64 = u.double()
+    log_det = -2.0 * (u64.abs() + torch.log1p(torch.exp(-2.0 * u64.abs())) - math.log(2.0))
+    expected = (-0.5 * u64.square() - 0.5 * math.log(2 * math.pi) - log_det).squeeze(-1)
+    assert torch.allclose(got.double(), expected, rtol=1e-5)
+    # The naive formula is -inf here in float32: the stable form is not a cosmetic choice.
+    assert torch.isinf(torch.log(1 - torch.tanh(u[-1]) ** 2)).all()
+
+
+def test_squashed_log_prob_matches_a_histogram_of_samples() -> None:
+    gen = torch.Generator().manual_seed(1)
+    mu, sigma = 0.3, 0.8
+    a = torch.tanh(mu + sigma * torch.randn(400_000, generator=gen, dtype=torch.float64))
+    edges = torch.linspace(-0.95, 0.95, 39, dtype=torch.float64)
+    counts = torch.histc(a, bins=38, min=-0.95, max=0.95)
+    freq = counts / a.numel()
+    # Probability of each bin from the claimed density: trapezoid rule on a fine grid in a.
+    mass = []
+    for lo, hi in itertools.pairwise(edges):
+        grid = torch.linspace(float(lo), float(hi), 41, dtype=torch.float64)
+        u = torch.atanh(grid).unsqueeze(-1)
+        dens = squashed_gaussian_log_prob(
+            u, torch.full_like(u, mu), torch.full_like(u, math.log(sigma))
+        ).exp()
+        mass.append(torch.trapezoid(dens, grid))
+    expected = torch.stack(mass)
+    # ~10,000 samples per bin: binomial standard error about 1% of the bin's mass.
+    assert torch.allclose(freq, expected, rtol=0.05, atol=2e-4)
+
+
+def test_squashed_log_prob_noise_shortcut_equals_full_form() -> None:
+    gen = torch.Generator().manual_seed(2)
+    mean, log_std, noise = (torch.randn(6, 4, generator=gen) for _ in range(3))
+    u = mean + log_std.exp() * noise
+    assert torch.allclose(
+        squashed_gaussian_log_prob(u, mean, log_std, noise),
+        squashed_gaussian_log_prob(u, mean, log_std),
+        atol=1e-5,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# The batched twin critic
+# ----------------------------------------------------------------------------------------------
+
+
+def _separate_mlps(critic: TwinCritic) -> list[nn.Sequential]:
+    mlps = []
+    for i in range(critic.n_critics):
+        layers: list[nn.Module] = []
+        for k, (w, b) in enumerate(zip(critic.weights, critic.biases, strict=True)):
+            linear = nn.Linear(w.shape[1], w.shape[2])
+            with torch.no_grad():
+                linear.weight.copy_(w[i].T)
+                linear.bias.copy_(b[i, 0])
+            layers.append(linear)
+            if k < len(critic.weights) - 1:
+                layers.append(nn.ReLU())
+        mlps.append(nn.Sequential(*layers))
+    return mlps
+
+
+def test_twin_critic_equals_two_separate_mlps_with_the_same_weights() -> None:
+    critic = TwinCritic(5, 2, (16, 8), generator=torch.Generator().manual_seed(0))
+    assert [tuple(w.shape) for w in critic.weights] == [(2, 7, 16), (2, 16, 8), (2, 8, 1)]
+    mlps = _separate_mlps(critic)
+    obs, action = torch.randn(11, 5), torch.rand(11, 2) * 2 - 1
+    q = critic(obs, action)
+    assert q.shape == (2, 11)
+    x = torch.cat([obs, action], dim=-1)
+    for i, mlp in enumerate(mlps):
+        assert torch.allclose(q[i], mlp(x).squeeze(-1), atol=1e-6)
+    # Same gradients too (the batched layer is the same function of the same weights).
+    q.sum().backward()
+    for i, mlp in enumerate(mlps):
+        mlp(x).sum().backward()
+        first = mlp[0]
+        assert isinstance(first, nn.Linear) and first.weight.grad is not None
+        grad = critic.weights[0].grad
+        assert grad is not None
+        assert torch.allclose(grad[i].T, first.weight.grad, atol=1e-5)
+    # The members are initialised independently.
+    assert not torch.allclose(q[0], q[1])
+
+
+def test_detached_critic_passes_gradient_to_actions_only() -> None:
+    critic = TwinCritic(3, 1, (8,))
+    action = torch.zeros(4, 1, requires_grad=True)
+    critic(torch.randn(4, 3), action, detach_params=True).sum().backward()
+    assert action.grad is not None and action.grad.abs().sum() > 0
+    assert all(p.grad is None for p in critic.parameters())
+
+
+# ----------------------------------------------------------------------------------------------
+# The learner
+# ----------------------------------------------------------------------------------------------
+
+
+def test_target_entropy_defaults_to_minus_action_dim() -> None:
+    assert SAC(_box(3), _box(3), TINY, seed=0).target_entropy == -3.0
+    assert SAC(_box(3), _box(2, 2), TINY, seed=0).target_entropy == -4.0
+    cfg = dataclasses.replace(TINY, target_entropy=-1.5)
+    assert SAC(_box(3), _box(3), cfg, seed=0).target_entropy == -1.5
+
+
+def test_rejects_unsupported_spaces() -> None:
+    with pytest.raises(ValueError, match="Box"):
+        SAC(_box(3), gym.spaces.Discrete(3), TINY)
+    with pytest.raises(ValueError, match="finite"):
+        SAC(_box(3), _box(2, low=-np.inf, high=np.inf), TINY)
+
+
+def test_act_shapes_bounds_and_determinism() -> None:
+    space = gym.spaces.Box(
+        np.array([0.0, -3.0], np.float32), np.array([1.0, 5.0], np.float32), dtype=np.float32
+    )
+    agent = SAC(_box(4), space, TINY, seed=0)
+    one = agent.act(np.zeros(4), deterministic=True)
+    assert one.shape == (2,) and one.dtype == np.float32
+    assert np.array_equal(one, agent.act(np.zeros(4), deterministic=True))
+    batch = agent.act(np.random.default_rng(0).standard_normal((50, 4)) * 10, deterministic=False)
+    assert batch.shape == (50, 2)
+    assert np.all(batch >= space.low) and np.all(batch <= space.high)
+    assert not np.array_equal(agent.act(np.zeros(4)), agent.act(np.zeros(4)))
+    with pytest.raises(ValueError, match="shape"):
+        agent.act(np.zeros(3))
+
+
+def test_update_returns_the_fixed_metric_names() -> None:
+    agent = SAC(_box(3), _box(2), TINY, seed=0)
+    metrics = agent.update(_filled_buffer().sample(32, np.random.default_rng(0)))
+    assert set(metrics) == {
+        "losses/critic",
+        "losses/actor",
+        "losses/temperature",
+        "losses/alpha",
+        "losses/entropy",
+        "losses/q_mean",
+    }
+    assert all(isinstance(v, float) and math.isfinite(v) for v in metrics.values())
+    assert metrics["losses/alpha"] == pytest.approx(1.0)  # the alpha used by this first step
+    assert agent.num_updates == 1
+
+
+def test_update_moves_targets_by_polyak_after_the_step() -> None:
+    cfg = dataclasses.replace(TINY, tau=0.1)
+    agent = SAC(_box(3), _box(2), cfg, seed=0)
+    before_target = [p.detach().clone() for p in agent.critic_target.parameters()]
+    before_online = [p.detach().clone() for p in agent.critic.parameters()]
+    agent.update(_filled_buffer().sample(32, np.random.default_rng(0)))
+    for old_t, old_o, new_o, new_t in zip(
+        before_target,
+        before_online,
+        agent.critic.parameters(),
+        agent.critic_target.parameters(),
+        strict=True,
+    ):
+        assert not torch.equal(old_o, new_o)  # the critic took a step
+        assert torch.allclose(new_t, 0.9 * old_t + 0.1 * new_o.detach(), atol=1e-7)
+
+
+def test_alpha_stays_positive_and_fixed_alpha_stays_fixed() -> None:
+    buf = _filled_buffer()
+    rng = np.random.default_rng(0)
+    # An entropy bound far below the policy's entropy drives alpha down; lr 1 makes it fast.
+    cfg = dataclasses.replace(TINY, lr_alpha=1.0, target_entropy=-100.0)
+    agent = SAC(_box(3), _box(2), cfg, seed=0)
+    for _ in range(40):
+        metrics = agent.update(buf.sample(32, rng))
+    assert 0.0 < agent.alpha < 1e-3
+    assert math.isfinite(metrics["losses/critic"]) and math.isfinite(metrics["losses/actor"])
+    # A bound far above it drives alpha up.
+    cfg = dataclasses.replace(TINY, lr_alpha=0.1, target_entropy=100.0)
+    agent = SAC(_box(3), _box(2), cfg, seed=0)
+    for _ in range(10):
+        agent.update(buf.sample(32, rng))
+    assert agent.alpha > 2.0
+    fixed = SAC(_box(3), _box(2), dataclasses.replace(TINY, learn_alpha=False, init_alpha=0.3))
+    for _ in range(5):
+        metrics = fixed.update(buf.sample(32, rng))
+    assert fixed.alpha == pytest.approx(0.3) and metrics["losses/alpha"] == pytest.approx(0.3)
+
+
+def test_same_seed_gives_identical_updates_and_another_seed_does_not() -> None:
+    buf = _filled_buffer()
+
+    def run(seed: int) -> list[dict[str, float]]:
+        agent = SAC(_box(3), _box(2), TINY, seed=seed)
+        rng = np.random.default_rng(5)
+        return [agent.update(buf.sample(32, rng)) for _ in range(5)]
+
+    assert run(3) == run(3)
+    assert run(3) != run(4)
+
+
+def _round_trip(state: dict[str, object], tmp_path: Path) -> dict[str, object]:
+    path = tmp_path / "sac.pt"
+    torch.save(state, path)
+    loaded = torch.load(path, weights_only=True)
+    assert isinstance(loaded, dict)
+    return loaded
+
+
+def test_state_dict_round_trip_reproduces_actions_and_updates(tmp_path: Path) -> None:
+    buf = _filled_buffer()
+    rng = np.random.default_rng(0)
+    agent = SAC(_box(3), _box(2, low=-2.0, high=2.0), TINY, seed=0)
+    for _ in range(10):
+        agent.update(buf.sample(32, rng))
+    restored = SAC(_box(3), _box(2, low=-2.0, high=2.0), TINY, seed=123)
+    restored.load_state_dict(_round_trip(agent.state_dict(), tmp_path))
+    assert restored.num_updates == 10
+    obs = np.random.default_rng(1).standard_normal((7, 3))
+    assert np.array_equal(agent.act(obs, deterministic=True), restored.act(obs, deterministic=True))
+    # The generator state travels too: the same stochastic actions...
+    assert np.array_equal(agent.act(obs), restored.act(obs))
+    # ...and the same next updates, including the optimiser moments.
+    state = rng.bit_generator.state
+    first = [agent.update(buf.sample(32, rng)) for _ in range(3)]
+    rng.bit_generator.state = state
+    second = [restored.update(buf.sample(32, rng)) for _ in range(3)]
+    assert first == second
+    for a, b in zip(agent.actor.parameters(), restored.actor.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_state_dict_is_plain_data() -> None:
+    state = SAC(_box(3), _box(2), TINY, seed=0).state_dict()
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    buffer.seek(0)
+    loaded = torch.load(buffer, weights_only=True)
+    assert set(loaded) >= {
+        "actor",
+        "critic",
+        "critic_target",
+        "log_alpha",
+        "actor_optimizer",
+        "critic_optimizer",
+        "alpha_optimizer",
+        "generator",
+    }
+
+
+def test_load_state_dict_rejects_unknown_version() -> None:
+    agent = SAC(_box(3), _box(2), TINY, seed=0)
+    state = agent.state_dict()
+    state["version"] = 999
+    with pytest.raises(ValueError, match="version"):
+        agent.load_state_dict(state)
+
+
+# ----------------------------------------------------------------------------------------------
+# Learning smoke test
+# ----------------------------------------------------------------------------------------------
+
+
+def test_learns_the_best_action_of_a_one_step_task() -> None:
+    """One-step task r = -(a - 0.5)^2 on the box [-2, 2]; every step terminates.
+
+    The optimum 0.5 sits at 0.25 of the squashed range, so the test also fails if ``update``
+    forgot to map the stored environment actions back to (-1, 1).
+    """
+    obs_space, act_space = _box(2), _box(1, low=-2.0, high=2.0)
+    cfg = SACConfig(
+        hidden_sizes=(32, 32), lr_actor=1e-3, lr_critic=1e-3, lr_alpha=1e-3, batch_size=128
+    )
+    agent = SAC(obs_space, act_space, cfg, seed=0)
+    rng = np.random.default_rng(0)
+    buf = ReplayBuffer(4000, obs_shape=(2,), action_shape=(1,))
+    for _ in range(12):
+        obs = rng.uniform(-1, 1, (500, 2))
+        # Half the data from the current policy, half uniform: the critic sees the whole box.
+        action = np.where(rng.random((500, 1)) < 0.5, agent.act(obs), rng.uniform(-2, 2, (500, 1)))
+        reward = -((action[:, 0] - 0.5) ** 2)
+        buf.add(obs, action, reward, obs, np.ones(500, bool), np.zeros(500, bool))
+        for _ in range(50):
+            agent.update(buf.sample(cfg.batch_size, rng))
+    test_obs = rng.uniform(-1, 1, (20, 2))
+    greedy = agent.act(test_obs, deterministic=True)[:, 0]
+    assert np.all(np.abs(greedy - 0.5) < 0.1), greedy
