@@ -213,3 +213,21 @@ def test_batch_add_rejects_mismatched_leading_axis() -> None:
     with pytest.raises(ValueError, match="reward"):
         buf.add(**batch)
     assert len(buf) == 0
+
+
+def test_data_returns_the_stored_transitions_and_concat_batches() -> None:
+    from cmpo.replay import concat_batches
+
+    buf = ReplayBuffer(3, obs_shape=(2,), action_shape=(1,))
+    for i in range(5):  # wraps: keeps transitions 2, 3, 4
+        buf.add(np.full(2, i), np.full(1, i), float(i), np.full(2, i + 1), i == 4, False)
+    data = buf.data()
+    assert sorted(data["reward"].tolist()) == [2.0, 3.0, 4.0]
+    assert data["obs"].shape == (3, 2) and data["terminated"].sum() == 1.0
+    data["obs"][:] = -1  # a copy: the buffer is unchanged
+    assert buf.data()["obs"].min() >= 2
+    rng = np.random.default_rng(0)
+    a, b = buf.sample(4, rng), buf.sample(2, rng)
+    both = concat_batches(a, b)
+    assert both.obs.shape == (6, 2)
+    assert torch.equal(both.reward, torch.cat([a.reward, b.reward]))

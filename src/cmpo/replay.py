@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["Batch", "ReplayBuffer"]
+__all__ = ["Batch", "ReplayBuffer", "concat_batches"]
 
 # Keys of the arrays written by ``ReplayBuffer.save``; the counters travel beside them.
 _ARRAY_KEYS = ("obs", "action", "reward", "next_obs", "terminated", "truncated")
@@ -200,6 +200,23 @@ class ReplayBuffer:
             truncated=torch.from_numpy(self._truncated.take(idx)),
         )
 
+    def data(self) -> dict[str, np.ndarray]:
+        """Copies of every stored transition (in storage order), e.g. to fit a world model.
+
+        Returns:
+            ``obs``, ``action``, ``reward``, ``next_obs``, ``terminated`` and ``truncated``
+            arrays with ``len(self)`` rows (flags as float32 0/1).
+        """
+        n = self._size
+        return {
+            "obs": self._obs[:n].copy(),
+            "action": self._action[:n].copy(),
+            "reward": self._reward[:n].copy(),
+            "next_obs": self._next_obs[:n].copy(),
+            "terminated": self._terminated[:n].copy(),
+            "truncated": self._truncated[:n].copy(),
+        }
+
     def state_dict(self) -> dict[str, Any]:
         """Counters and shapes as plain data (the arrays are saved by ``save``).
 
@@ -295,3 +312,23 @@ class ReplayBuffer:
             buf._pos = pos
             buf._total_added = int(data["total_added"]) if "total_added" in data else size
         return buf
+
+
+def concat_batches(*batches: Batch) -> Batch:
+    """One batch from several (e.g. MBPO's real and model shares), in the given order.
+
+    Example:
+        >>> b = Batch(*(torch.zeros(2, 1) for _ in range(2)), *(torch.zeros(2) for _ in range(4)))
+        >>> concat_batches(b, b).reward.shape
+        torch.Size([4])
+    """
+    if not batches:
+        raise ValueError("concat_batches needs at least one batch")
+    return Batch(
+        obs=torch.cat([b.obs for b in batches]),
+        action=torch.cat([b.action for b in batches]),
+        reward=torch.cat([b.reward for b in batches]),
+        next_obs=torch.cat([b.next_obs for b in batches]),
+        terminated=torch.cat([b.terminated for b in batches]),
+        truncated=torch.cat([b.truncated for b in batches]),
+    )

@@ -38,6 +38,7 @@ from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.evaluation.metrics import flat_metrics, tracking_metrics
 from cmpo.evaluation.rollout import rollout
 from cmpo.io import atomic_write, atomic_write_json
+from cmpo.replay import ReplayBuffer
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -208,6 +209,15 @@ class Run:
                     f"--init-from {source}: networks do not fit this env: {err}"
                 ) from None
         return agent
+
+    def real_buffer(self, env: gym.Env[Any, Any]) -> ReplayBuffer:
+        """The buffer of real transitions: restored from the checkpoint, or a new one."""
+        if self.checkpoint is not None:
+            return ReplayBuffer.load(self.checkpoint.buffers["real"])
+        obs_shape, action_shape = env.observation_space.shape, env.action_space.shape
+        assert obs_shape is not None and action_shape is not None
+        capacity = min(self.config.train.buffer_size, self.config.total_steps)
+        return ReplayBuffer(capacity, obs_shape, action_shape)
 
     def reset_env(self, env: gym.Env[Any, Any]) -> np.ndarray:
         """Reset for the next episode: seeded at the first, the checkpoint's generator after."""

@@ -1,0 +1,58 @@
+"""Per-episode bookkeeping shared by every training loop: one ``metrics.csv`` row an episode."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cmpo.agents.sac import SAC
+from cmpo.engine.run import Run
+
+#: SAC's loss names (``losses/<name>`` in ``SAC.update``'s result).
+LOSS_KEYS = ("critic", "actor", "temperature", "alpha", "entropy", "q_mean")
+
+
+class EpisodeLog:
+    """Return, length and mean agent losses of the running training episode."""
+
+    def __init__(self) -> None:
+        self._reset()
+
+    def _reset(self) -> None:
+        self.ret = 0.0
+        self.length = 0
+        self._sums: dict[str, float] = {}
+        self._updates = 0
+
+    def step(self, reward: float) -> None:
+        """Count one env step's reward."""
+        self.ret += reward
+        self.length += 1
+
+    def add_losses(self, info: dict[str, float]) -> None:
+        """Add one agent update's ``losses/…`` values."""
+        for key, value in info.items():
+            name = key.split("/", 1)[-1]
+            self._sums[name] = self._sums.get(name, 0.0) + value
+        self._updates += 1
+
+    def loss_means(self) -> dict[str, float]:
+        """``loss_<name>`` means over the episode's updates (NaN before the first update)."""
+        if self._updates == 0:
+            return {f"loss_{k}": float(np.nan) for k in LOSS_KEYS}
+        return {f"loss_{k}": v / self._updates for k, v in self._sums.items()}
+
+    def finish(
+        self, run: Run, agent: SAC, terminated: bool, extra: dict[str, float] | None = None
+    ) -> None:
+        """Write the episode's ``metrics.csv`` row (and TensorBoard scalars) and start anew."""
+        run.episode += 1
+        run.logger.record("train/episode", run.episode)
+        run.logger.record("train/return", self.ret)
+        run.logger.record("train/length", self.length)
+        run.logger.record("train/diverged", float(terminated))
+        run.logger.record("train/alpha", agent.alpha)
+        for key, value in {**self.loss_means(), **(extra or {})}.items():
+            run.logger.record(f"train/{key}", value)
+        run.logger.dump(run.env_steps)
+        run.show(ret=self.ret)
+        self._reset()
