@@ -1,0 +1,58 @@
+"""Rollouts over a learned model: termination, NaN safety, schedule, branched rollouts."""
+
+import numpy as np
+import torch
+
+from cmpo.models.rollout import ModelEnv, branched_rollout, rollout_length
+from cmpo.models.termination import arm_termination, no_termination
+
+
+class FakeModel:
+    """Predicts Δs = 0.1·a (broadcast), r = 1; sample 0 turns NaN, sample 1 speeds up."""
+
+    def __init__(self) -> None:
+        self.calls = []
+
+    def predict(self, x, mode, member=None, generator=None):
+        self.calls.append(mode)
+        obs, action = x[:, :8], x[:, 8:]
+        delta = 0.1 * action[:, :1].expand(-1, 8).clone()
+        delta[:, 4] += 30.0 * (obs[:, 0] > 0.5)  # an arm above 0.5 rad spins up
+        mean = torch.cat([delta, torch.ones(len(x), 1)], dim=1)
+        mean[obs[:, 1] > 0.5] = float("nan")  # the model breaks down there
+        return mean, torch.full_like(mean, 1e-4)
+
+
+def test_model_env_never_emits_nan_and_flags_termination():
+    obs = torch.zeros(4, 8)
+    obs[1, 1] = 1.0  # NaN prediction
+    obs[2, 0] = 1.0  # |q̇| 30 → after two steps 60 > 50
+    env = ModelEnv(FakeModel(), arm_termination, generator=torch.Generator().manual_seed(0))
+    action = torch.ones(4, 6)
+    step = env.step(obs, action)
+    assert torch.isfinite(step.next_obs).all() and torch.isfinite(step.reward).all()
+    assert step.terminated.tolist() == [False, True, False, False]
+    assert torch.equal(step.next_obs[1], obs[1])  # the last finite state is reported
+    step2 = env.step(step.next_obs, action)
+    assert step2.terminated[2] and not step2.terminated[0]
+
+
+def test_branched_rollout_stops_terminated_samples_and_uses_the_policy():
+    start = np.zeros((5, 8), np.float32)
+    start[0, 1] = 1.0
+    model = FakeModel()
+    env = ModelEnv(model, arm_termination, noise=False)
+    batch = branched_rollout(env, lambda o: np.full((len(o), 6), 0.5, np.float32), start, 3)
+    # 5 samples at step 1, one of them terminated; 4 continue for steps 2 and 3.
+    assert len(batch) == 5 + 4 + 4
+    assert np.isfinite(batch.next_obs).all() and batch.terminated.sum() == 1
+    np.testing.assert_allclose(batch.next_obs[5:9, 2], 0.1)  # Δs = 0.1·a, twice
+    assert set(model.calls) == {"ts1"}
+    assert len(branched_rollout(env, lambda o: o[:, :6], start[:0], 3)) == 0
+
+
+def test_rollout_length_schedule_and_termination_functions():
+    assert [rollout_length(s, (0, 100, 1, 15)) for s in (0, 50, 100, 10**6)] == [1, 8, 15, 15]
+    assert rollout_length(10, (20, 20, 1, 4)) == 1 and rollout_length(30, (20, 20, 1, 4)) == 4
+    x = torch.tensor([[0.0] * 8, [float("inf")] + [0.0] * 7])
+    assert no_termination(x).tolist() == [False, True]
