@@ -38,6 +38,33 @@ TINY = [
 ]
 
 
+TINY_MBPO = [
+    "--algo",
+    "mbpo",
+    "--model.hidden-sizes",
+    "16",
+    "16",
+    "--model.ensemble-size",
+    "3",
+    "--model.num-elites",
+    "2",
+    "--mbpo.model-train-freq",
+    "100",
+    "--mbpo.rollout-batch-size",
+    "50",
+    "--mbpo.updates-per-step",
+    "2",
+    "--mbpo.rollout-schedule",
+    "100",
+    "500",
+    "1",
+    "3",
+    "--model-trainer.max-epochs",
+    "5",
+]
+ALGOS = {"sac": [], "mbpo": TINY_MBPO}
+
+
 def read_csv(path: Path) -> list[dict[str, str]]:
     with open(path) as f:
         return list(csv.DictReader(f))
@@ -47,16 +74,18 @@ def train(out: Path, *extra: str) -> None:
     main(["train", *TINY, "--out", str(out), *extra])
 
 
-def test_same_seed_same_csvs_and_smoke(tmp_path):
-    train(tmp_path / "a", "--seed", "3", "--total-steps", "500")
-    train(tmp_path / "b", "--seed", "3", "--total-steps", "500")
-    train(tmp_path / "c", "--seed", "4", "--total-steps", "500")
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_same_seed_same_csvs_and_smoke(tmp_path, algo):
+    extra = ALGOS[algo]
+    train(tmp_path / "a", "--seed", "3", "--total-steps", "500", *extra)
+    train(tmp_path / "b", "--seed", "3", "--total-steps", "500", *extra)
+    train(tmp_path / "c", "--seed", "4", "--total-steps", "500", *extra)
     a, b, c = (tmp_path / x for x in "abc")
     assert (a / "metrics.csv").read_text() == (b / "metrics.csv").read_text()
     assert (a / "eval.csv").read_text() == (b / "eval.csv").read_text()
     assert (a / "metrics.csv").read_text() != (c / "metrics.csv").read_text()
     config = json.loads((a / "config.json").read_text())
-    assert config["seed"] == 3 and config["algo"] == "sac"
+    assert config["seed"] == 3 and config["algo"] == algo
     rows = read_csv(a / "metrics.csv")
     assert [r["env_steps"] for r in rows] == ["200", "400"]
     assert [r["episode"] for r in rows] == ["1", "2"]
@@ -71,8 +100,9 @@ def test_same_seed_same_csvs_and_smoke(tmp_path):
     torch.load(a / "agent.pt", weights_only=True)
 
 
-def test_sigkill_mid_episode_then_resume_matches_uninterrupted(tmp_path):
-    args = [*TINY, "--seed", "5", "--total-steps", "1400", "--train.no-progress"]
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_sigkill_mid_episode_then_resume_matches_uninterrupted(tmp_path, algo):
+    args = [*TINY, "--seed", "5", "--total-steps", "1400", "--train.no-progress", *ALGOS[algo]]
     train(tmp_path / "full", *args[len(TINY) :])
     killed = tmp_path / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -95,6 +125,13 @@ def test_sigkill_mid_episode_then_resume_matches_uninterrupted(tmp_path):
     main(["train", "--resume", str(killed)])
     for name in ("eval.csv", "metrics.csv"):
         assert (killed / name).read_text() == (tmp_path / "full" / name).read_text(), name
+    if algo == "mbpo":  # the model's own log resumes exactly too (wall times aside)
+        drop = ("train_time_s", "rollout_time_s")
+        rows = [
+            [{k: v for k, v in r.items() if k not in drop} for r in read_csv(d / "model.csv")]
+            for d in (killed, tmp_path / "full")
+        ]
+        assert rows[0] == rows[1] and len(rows[0]) == 14
     full = torch.load(tmp_path / "full" / "agent.pt", weights_only=True)
     resumed = torch.load(killed / "agent.pt", weights_only=True)
     for key, tensor in full["actor"].items():
@@ -150,7 +187,7 @@ def test_agent_evaluation_writes_scheduled_gains(tmp_path):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--algo", "mbpo"], "not implemented in this version"),
+        (["--algo", "ampo"], "not implemented in this version"),
         (["--total-steps", "-5"], "total_steps=-5"),
         (["--sac.gamma", "2"], "gamma=2.0"),
         (["--task.disturbance-prob", "1.5"], "disturbance_prob=1.5"),

@@ -1,4 +1,4 @@
-"""Training algorithms, one loop per file: ``sac`` (here), ``mbpo``, ``ampo``, ``cmpo``."""
+"""Training algorithms, one loop per file: ``sac``, ``mbpo`` (here), ``ampo``, ``cmpo``."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from importlib import import_module
 from cmpo.engine.run import Run
 
 #: Algorithm name → module holding its ``train(run)`` loop.
-LOOPS = {"sac": "cmpo.algos.sac"}
+LOOPS = {"sac": "cmpo.algos.sac", "mbpo": "cmpo.algos.mbpo"}
 #: Algorithms of the paper that later issues add (SPEC §9 names them already).
-PLANNED = {"mbpo": "issue 4", "ampo": "issue 6", "cmpo": "issue 5"}
+PLANNED = {"ampo": "issue 6", "cmpo": "issue 5"}
 
 
 def training_loop(algo: str) -> Callable[[Run], None]:

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from cmpo.agents.sac import SACConfig
+from cmpo.models.ensemble import EnsembleConfig
+from cmpo.models.trainer import TrainerConfig
 
 ALGORITHMS = ("sac", "mbpo", "ampo", "cmpo")
 Algo = Literal["sac", "mbpo", "ampo", "cmpo"]
@@ -82,6 +84,48 @@ class TrainSettings:
 
 
 @dataclass(frozen=True)
+class MBPOSettings:
+    """MBPO's model schedule (Janner et al. 2019; SPEC §6 where it gives a value)."""
+
+    model_train_freq: int = 250
+    """Env steps between world-model retrains (warm started)."""
+    rollout_batch_size: int = 1000
+    """Real start states of each round of branched rollouts."""
+    rollout_schedule: tuple[int, int, int, int] = (5_000, 15_000, 1, 5)
+    """Rollout length k: (start step, end step, k at start, k at end), linear in between."""
+    retain_rollouts: int = 20
+    """Rounds of rollouts the model buffer keeps (FIFO), across retrains."""
+    real_ratio: float = 0.05
+    """Share of real transitions in every agent batch."""
+    updates_per_step: int = 5
+    """Agent gradient steps per env step once model data exist (MBPO uses 20)."""
+    propagation: Literal["ts1", "member", "mean"] = "ts1"
+    """How rollouts pick members: a random elite per sample per step (TS1), one member, or the
+    elite mean."""
+    model_noise: bool = True
+    """Sample the model's Gaussian (True) or roll out its mean."""
+
+    def __post_init__(self) -> None:
+        _check(self, "model_train_freq", self.model_train_freq >= 1, ">= 1")
+        _check(self, "rollout_batch_size", self.rollout_batch_size >= 1, ">= 1")
+        start, end, low, high = self.rollout_schedule
+        _check(
+            self,
+            "rollout_schedule",
+            0 <= start <= end and 1 <= low and 1 <= high,
+            "(start <= end, k_min >= 1, k_max >= 1)",
+        )
+        _check(self, "retain_rollouts", self.retain_rollouts >= 1, ">= 1")
+        _check(self, "real_ratio", 0.0 <= self.real_ratio <= 1.0, "in [0, 1]")
+        _check(self, "updates_per_step", self.updates_per_step >= 0, ">= 0")
+
+    @property
+    def model_buffer_size(self) -> int:
+        """Capacity that keeps ``retain_rollouts`` rounds of the longest rollouts."""
+        return self.rollout_batch_size * max(self.rollout_schedule[2:]) * self.retain_rollouts
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """Everything that defines a training run."""
 
@@ -101,6 +145,9 @@ class RunConfig:
     task: TaskSettings = field(default_factory=TaskSettings)
     train: TrainSettings = field(default_factory=TrainSettings)
     sac: SACConfig = field(default_factory=SACConfig)
+    mbpo: MBPOSettings = field(default_factory=MBPOSettings)
+    model: EnsembleConfig = field(default_factory=EnsembleConfig)
+    model_trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
     def __post_init__(self) -> None:
         _check(self, "algo", self.algo in ALGORITHMS, f"one of {', '.join(ALGORITHMS)}")
