@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from cmpo.engine.episodes import EpisodeLog
+from cmpo.engine.episodes import EpisodeLog, collect, evaluate_if_due
 from cmpo.engine.run import Run
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.models.ensemble import GaussianEnsemble
@@ -69,19 +69,10 @@ def train(run: Run) -> None:
 
     obs = run.reset_env(env)
     episode = EpisodeLog()
-    with run.progress() as bar:
+    with run.progress():
         while run.env_steps < cfg.total_steps:
             # -- collect one real transition with the current policy
-            if run.env_steps < cfg.train.learning_starts:
-                action = run.random_action(env)
-            else:
-                action = agent.act(obs)
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            stored = run.learning_reward(env, float(reward), info, cfg.sac.gamma)
-            real.add(obs, action, stored, next_obs, terminated, truncated)
-            episode.step(float(reward))
-            run.env_steps += 1
-            bar.update(1)
+            next_obs, terminated, truncated = collect(run, env, agent, real, obs, episode)
 
             # -- retrain the world model (Eq. 15) and branch rollouts from real states
             learning = run.env_steps >= cfg.train.learning_starts
@@ -121,9 +112,7 @@ def train(run: Run) -> None:
                     episode.add_losses(agent.update(batch))
 
             # -- periodic "checkpoint simulation" with the deterministic policy
-            if run.eval_due():
-                metrics = run.evaluate(policy, eval_env)
-                run.show(ret=episode.ret, eval=metrics.get("rmse_1", metrics["return"]))
+            evaluate_if_due(run, policy, eval_env, episode)
 
             # -- episode end: log the row, checkpoint, reset
             if terminated or truncated:

@@ -1,11 +1,19 @@
-"""Per-episode bookkeeping shared by every training loop: one ``metrics.csv`` row an episode."""
+"""What every training loop does with the real env.
+
+Collect a step, evaluate when due, and keep one ``metrics.csv`` row per episode.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
 import numpy as np
 
 from cmpo.agents.sac import SAC
 from cmpo.engine.run import Run
+from cmpo.replay import ReplayBuffer
 
 #: SAC's loss names (``losses/<name>`` in ``SAC.update``'s result).
 LOSS_KEYS = ("critic", "actor", "temperature", "alpha", "entropy", "q_mean")
@@ -56,3 +64,41 @@ class EpisodeLog:
         run.logger.dump(run.env_steps)
         run.show(ret=self.ret)
         self._reset()
+
+
+def collect(
+    run: Run,
+    env: gym.Env[Any, Any],
+    agent: SAC,
+    buffer: ReplayBuffer,
+    obs: np.ndarray,
+    episode: EpisodeLog,
+) -> tuple[np.ndarray, bool, bool]:
+    """One real env step with the actor's gains (Algorithm 1, "collect environment data").
+
+    Uniformly random actions until ``learning_starts``; the transition is stored with its
+    learning reward (``Run.learning_reward``). Returns ``(next_obs, terminated, truncated)``.
+    """
+    cfg = run.config
+    if run.env_steps < cfg.train.learning_starts:
+        action = run.random_action(env)
+    else:
+        action = agent.act(obs)
+    next_obs, reward, terminated, truncated, info = env.step(action)
+    stored = run.learning_reward(env, float(reward), info, cfg.sac.gamma)
+    buffer.add(obs, action, stored, next_obs, terminated, truncated)
+    episode.step(float(reward))
+    run.advance()
+    return np.asarray(next_obs), bool(terminated), bool(truncated)
+
+
+def evaluate_if_due(
+    run: Run,
+    policy: Callable[[np.ndarray], np.ndarray],
+    eval_env: gym.Env[Any, Any],
+    episode: EpisodeLog,
+) -> None:
+    """The periodic "checkpoint simulation" with the deterministic policy, when it is due."""
+    if run.eval_due():
+        metrics = run.evaluate(policy, eval_env)
+        run.show(ret=episode.ret, eval=metrics.get("rmse_1", metrics["return"]))

@@ -345,6 +345,12 @@ class Run:
         )
         return self._bar
 
+    def advance(self) -> None:
+        """Count one real env step (and move the progress bar)."""
+        self.env_steps += 1
+        if self._bar is not None:
+            self._bar.update(1)
+
     def show(self, **values: float) -> None:
         """Update the progress bar's postfix (episode return, last eval RMSE …)."""
         if self._bar is not None and not self._bar.disable:
