@@ -8,6 +8,7 @@ from cmpo.cli import main
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # MBPO takes ~10 min on one shared core
 @pytest.mark.parametrize("algo", ["sac", "mbpo"])
 def test_learns_pendulum(tmp_path, algo):
     """SAC and MBPO swing Pendulum-v1 up within 6k steps (BENCHMARKS.md: −97 and −191)."""
