@@ -637,7 +637,7 @@ class SAC:
                 info_q["q_mean"],
             ]
         ).tolist()
-        return dict(zip(_METRIC_KEYS, values, strict=True))
+        return dict(zip(METRIC_KEYS, values, strict=True))
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume bit-exactly, as tensors and plain data.
@@ -684,7 +684,8 @@ class SAC:
         self.num_updates = int(state["num_updates"])
 
 
-_METRIC_KEYS = (
+#: Names of the scalars ``SAC.update`` returns, in its order.
+METRIC_KEYS = (
     "losses/critic",
     "losses/actor",
     "losses/temperature",

@@ -42,6 +42,4 @@ def train(run: Run) -> None:
             else:
                 obs = next_obs
 
-    if run.last_eval_step != run.env_steps:  # the final evaluation, unless one just ran
-        run.evaluate(policy, eval_env)
-    run.finish(agent.state_dict())
+    run.finish(agent.state_dict(), policy, eval_env)

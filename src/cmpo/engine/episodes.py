@@ -11,12 +11,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from cmpo.agents.sac import SAC
+from cmpo.agents.sac import METRIC_KEYS, SAC
 from cmpo.engine.run import Run
 from cmpo.replay import ReplayBuffer
 
 #: SAC's loss names (``losses/<name>`` in ``SAC.update``'s result).
-LOSS_KEYS = ("critic", "actor", "temperature", "alpha", "entropy", "q_mean")
+LOSS_KEYS = tuple(key.split("/", 1)[1] for key in METRIC_KEYS)
 
 
 class EpisodeLog:

@@ -360,8 +360,16 @@ class Run:
         """Seconds spent on this run, summed over resumed sessions."""
         return self.wall_time_before + time.perf_counter() - self._started
 
-    def finish(self, agent_state: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
-        """Write ``agent.pt`` and ``summary.json``; the run is then complete."""
+    def finish(
+        self,
+        agent_state: dict[str, Any],
+        policy: Policy,
+        eval_env: gym.Env[Any, Any],
+        extra: dict[str, Any] | None = None,
+    ) -> None:
+        """The final evaluation (unless one just ran), then ``agent.pt`` and ``summary.json``."""
+        if self.last_eval_step != self.env_steps:
+            self.evaluate(policy, eval_env)
         atomic_write(self.folder / "agent.pt", lambda tmp: torch.save(agent_state, tmp))
         wall = self.wall_time()
         summary = {
