@@ -1,0 +1,187 @@
+"""The world-model part every model-based loop shares (MBPO, AMPO, CMPO).
+
+:class:`WorldModel` bundles the Gaussian ensemble (Eqs. 13-15), its trainer, the model buffer
+and the rollout machinery, so that ``algos/mbpo.py``, ``algos/ampo.py`` and ``algos/cmpo.py``
+hold only what their algorithm adds: one call retrains the ensemble on all real data and
+branches ``k``-step rollouts from real states into the model buffer, logging one ``model.csv``
+row (the ``model/`` namespace).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+from cmpo.engine.run import Run
+from cmpo.envs.tracking_env import ManipulatorTrackingEnv
+from cmpo.models.ensemble import GaussianEnsemble
+from cmpo.models.rollout import ModelEnv, Termination, branched_rollout, rollout_length
+from cmpo.models.termination import arm_termination, no_termination
+from cmpo.models.trainer import ModelTrainer, TrainReport
+from cmpo.replay import ReplayBuffer
+
+__all__ = ["RetrainLog", "WorldModel", "model_data", "termination_for"]
+
+
+def termination_for(env: gym.Env[Any, Any]) -> Termination:
+    """The pure termination function matching a real env."""
+    base = env.unwrapped
+    if isinstance(base, ManipulatorTrackingEnv):
+        limit = base.config.velocity_limit
+        return lambda next_obs: arm_termination(next_obs, limit)
+    return no_termination
+
+
+def model_data(buffer: ReplayBuffer) -> tuple[np.ndarray, np.ndarray]:
+    """Raw inputs ``(s, a)`` and targets ``(Δs, r)`` of every real transition (Eq. 14).
+
+    The inputs are raw: an ``input_transform`` on the ensemble (CMPO's ``φ``) maps them.
+    """
+    d = buffer.data()
+    inputs = np.concatenate([d["obs"], d["action"]], axis=1)
+    targets = np.concatenate([d["next_obs"] - d["obs"], d["reward"][:, None]], axis=1)
+    return inputs, targets
+
+
+@dataclass(frozen=True)
+class RetrainLog:
+    """What one retrain-and-rollout round did (also written to ``model.csv``)."""
+
+    report: TrainReport
+    rollout_length: int
+    rollout_transitions: int
+    train_time_s: float
+    rollout_time_s: float
+
+
+class WorldModel:
+    """Ensemble, trainer, model buffer and rollouts of one run, restored on resume.
+
+    Args:
+        run: The run (its config's ``model``, ``model_trainer``, ``mbpo`` and ``seed``).
+        env: The real env (spaces and termination function).
+        in_dim: Input size the ensemble's networks see; ``obs + act`` unless an
+            ``input_transform`` changes it.
+        input_transform: Optional map of raw ``(s, a)`` inputs (CMPO's ``(s, φ(s), a)``).
+    """
+
+    def __init__(
+        self,
+        run: Run,
+        env: gym.Env[Any, Any],
+        in_dim: int | None = None,
+        input_transform: Callable[[Tensor], Tensor] | None = None,
+    ) -> None:
+        cfg = run.config
+        assert cfg.seed is not None
+        obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
+        assert obs_shape is not None and act_shape is not None
+        obs_dim, act_dim = obs_shape[0], act_shape[0]
+        self.settings = cfg.mbpo
+        self.model = GaussianEnsemble(
+            in_dim if in_dim is not None else obs_dim + act_dim,
+            obs_dim + 1,
+            cfg.model,
+            seed=cfg.seed,
+            input_transform=input_transform,
+        )
+        self.trainer = ModelTrainer(self.model, cfg.model_trainer, seed=cfg.seed)
+        self.rollout_generator = torch.Generator().manual_seed(cfg.seed + 1)
+        self.buffer = ReplayBuffer(self.settings.model_buffer_size, obs_shape, act_shape)
+        if run.checkpoint is not None:
+            tensors = run.checkpoint.tensors
+            self.model.load_state_dict(tensors["model"])
+            self.trainer.optimizer.load_state_dict(tensors["model_optimizer"])
+            self.trainer.generator.set_state(tensors["model_generator"])
+            self.rollout_generator.set_state(tensors["rollout_generator"])
+            self.buffer = ReplayBuffer.load(run.checkpoint.buffers["model"])
+        self.env = ModelEnv(
+            self.model,
+            termination_for(env),
+            self.settings.propagation,
+            self.settings.model_noise,
+            self.rollout_generator,
+        )
+
+    def due(self, run: Run) -> bool:
+        """Whether the model is retrained at this env step (every ``model_train_freq``)."""
+        learning = run.env_steps >= run.config.train.learning_starts
+        return learning and run.env_steps % self.settings.model_train_freq == 0
+
+    def retrain(self, real: ReplayBuffer) -> tuple[TrainReport, float]:
+        """Fit the ensemble (Eq. 15) on all real data, warm started; returns report and seconds."""
+        start = time.perf_counter()
+        report = self.trainer.train(*model_data(real))
+        return report, time.perf_counter() - start
+
+    def rollout(
+        self, run: Run, real: ReplayBuffer, policy: Callable[[np.ndarray], np.ndarray]
+    ) -> tuple[int, int, float]:
+        """Branch ``k``-step rollouts (Eq. 14, TS1) from real states into the model buffer.
+
+        Returns ``(k, transitions added, seconds)``.
+        """
+        m = self.settings
+        k = rollout_length(run.env_steps, m.rollout_schedule)
+        start_obs = real.sample(m.rollout_batch_size, run.rng).obs.numpy()
+        start = time.perf_counter()
+        rollouts = branched_rollout(self.env, policy, start_obs, k)
+        self.buffer.add(
+            rollouts.obs,
+            rollouts.action,
+            rollouts.reward,
+            rollouts.next_obs,
+            rollouts.terminated,
+            np.zeros(len(rollouts), dtype=bool),
+        )
+        return k, len(rollouts), time.perf_counter() - start
+
+    def retrain_and_rollout(
+        self,
+        run: Run,
+        real: ReplayBuffer,
+        policy: Callable[[np.ndarray], np.ndarray],
+        log: bool = True,
+    ) -> RetrainLog:
+        """:meth:`retrain`, then :meth:`rollout`; one ``model.csv`` row unless ``log=False``."""
+        report, fit_time = self.retrain(real)
+        k, count, rollout_time = self.rollout(run, real, policy)
+        result = RetrainLog(report, k, count, fit_time, rollout_time)
+        if log:
+            self.record(run, result)
+            run.logger.dump(run.env_steps)
+        return result
+
+    def record(self, run: Run, result: RetrainLog) -> None:
+        """Record the ``model/`` namespace of one round (the caller dumps)."""
+        record, report = run.logger.record, result.report
+        record("model/train_nll", report.train_nll)
+        mse = list(report.holdout_mse)
+        record("model/holdout_mse", float(np.mean(mse)))
+        for i, value in enumerate(mse):
+            record(f"model/holdout_mse_{i}", value)
+        record("model/elite_mask", float(sum(1 << i for i in report.elites)))
+        record("model/logvar_min", report.logvar_min)
+        record("model/logvar_max", report.logvar_max)
+        record("model/epochs", report.epochs)
+        record("model/rollout_length", result.rollout_length)
+        record("model/rollout_transitions", result.rollout_transitions)
+        record("model/buffer_size", len(self.buffer))
+        record("model/train_time_s", result.train_time_s)
+        record("model/rollout_time_s", result.rollout_time_s)
+
+    def tensors(self) -> dict[str, Any]:
+        """The checkpoint tensors of the world model (state dicts and generator states)."""
+        return {
+            "model": self.model.state_dict(),
+            "model_optimizer": self.trainer.optimizer.state_dict(),
+            "model_generator": self.trainer.generator.get_state(),
+            "rollout_generator": self.rollout_generator.get_state(),
+        }
