@@ -62,7 +62,22 @@ TINY_MBPO = [
     "--model-trainer.max-epochs",
     "5",
 ]
-ALGOS = {"sac": [], "mbpo": TINY_MBPO}
+TINY_CMPO = [
+    *TINY_MBPO,
+    "--algo",
+    "cmpo",
+    "--curiosity.hidden-size",
+    "16",
+    "--curiosity.feature-dim",
+    "8",
+    "--curiosity.updates-per-retrain",
+    "5",
+    "--curiosity.batch-size",
+    "32",
+    "--cmpo.novelty-samples",
+    "64",
+]
+ALGOS = {"sac": [], "mbpo": TINY_MBPO, "cmpo": TINY_CMPO}
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
@@ -125,13 +140,17 @@ def test_sigkill_mid_episode_then_resume_matches_uninterrupted(tmp_path, algo):
     main(["train", "--resume", str(killed)])
     for name in ("eval.csv", "metrics.csv"):
         assert (killed / name).read_text() == (tmp_path / "full" / name).read_text(), name
-    if algo == "mbpo":  # the model's own log resumes exactly too (wall times aside)
+    if algo in ("mbpo", "cmpo"):  # the model's own log resumes exactly too (wall times aside)
         drop = ("train_time_s", "rollout_time_s")
         rows = [
             [{k: v for k, v in r.items() if k not in drop} for r in read_csv(d / "model.csv")]
             for d in (killed, tmp_path / "full")
         ]
         assert rows[0] == rows[1] and len(rows[0]) == 14
+    if algo == "cmpo":
+        assert (killed / "curiosity.csv").read_text() == (
+            tmp_path / "full" / "curiosity.csv"
+        ).read_text()
     full = torch.load(tmp_path / "full" / "agent.pt", weights_only=True)
     resumed = torch.load(killed / "agent.pt", weights_only=True)
     for key, tensor in full["actor"].items():
@@ -187,7 +206,8 @@ def test_agent_evaluation_writes_scheduled_gains(tmp_path):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--algo", "ampo"], "not implemented in this version"),
+        (["--cmpo.eta-init", "-1"], "eta_init=-1.0"),
+        (["--curiosity.beta", "1.5"], "beta=1.5"),
         (["--total-steps", "-5"], "total_steps=-5"),
         (["--sac.gamma", "2"], "gamma=2.0"),
         (["--task.disturbance-prob", "1.5"], "disturbance_prob=1.5"),

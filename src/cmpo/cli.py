@@ -68,6 +68,7 @@ class Train:
 
     RUN_DIR gets config.json, metrics.csv, eval.csv, tb/, checkpoint/ and, when finished,
     agent.pt and summary.json. --preset sets the defaults that the other options override.
+    CMPO's ablations (Fig. 11): --no-expansion, --no-posneg, --no-scheduler.
     """
 
     config: Annotated[RunConfig, tyro.conf.arg(name="")] = field(default_factory=RunConfig)
@@ -141,6 +142,14 @@ def run_tune_pid(args: TunePid) -> None:
     )
 
 
+#: Short ablation flags of ``cmpo train --algo cmpo`` (Fig. 11) and the options they stand for.
+ABLATION_FLAGS = {
+    "--no-expansion": "--cmpo.no-expansion",
+    "--no-posneg": "--cmpo.no-posneg",
+    "--no-scheduler": "--cmpo.no-scheduler",
+}
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``cmpo`` command."""
     import torch
@@ -148,6 +157,8 @@ def main(argv: list[str] | None = None) -> None:
     # One thread: two threads collapse ~7x on this 2-core machine when another process competes.
     torch.set_num_threads(1)
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["train"]:  # the paper's ablation names (Fig. 11) as short flags
+        argv = [ABLATION_FLAGS.get(a, a) for a in argv]
     try:
         # Presets are plain values: the chosen one supplies the defaults of `cmpo train`.
         pre = argparse.ArgumentParser(add_help=False)

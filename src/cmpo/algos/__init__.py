@@ -8,9 +8,14 @@ from importlib import import_module
 from cmpo.engine.run import Run
 
 #: Algorithm name → module holding its ``train(run)`` loop.
-LOOPS = {"sac": "cmpo.algos.sac", "mbpo": "cmpo.algos.mbpo", "cmpo": "cmpo.algos.cmpo"}
+LOOPS = {
+    "sac": "cmpo.algos.sac",
+    "mbpo": "cmpo.algos.mbpo",
+    "ampo": "cmpo.algos.ampo",
+    "cmpo": "cmpo.algos.cmpo",
+}
 #: Algorithms of the paper that later issues add (SPEC §9 names them already).
-PLANNED = {"ampo": "issue 6"}
+PLANNED: dict[str, str] = {}
 
 
 def training_loop(algo: str) -> Callable[[Run], None]:

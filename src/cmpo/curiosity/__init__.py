@@ -4,8 +4,8 @@
 named pure function; ``learner`` the state that training updates (networks, optimiser, η, ξ).
 """
 
+from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
 from cmpo.curiosity.networks import (
-    CuriosityConfig,
     CuriosityModule,
     FeatureNetwork,
     InverseModel,
@@ -13,6 +13,7 @@ from cmpo.curiosity.networks import (
 )
 
 __all__ = [
+    "CMPOSettings",
     "CuriosityConfig",
     "CuriosityModule",
     "FeatureNetwork",

@@ -9,71 +9,18 @@ every parameter.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from cmpo.curiosity.config import CuriosityConfig
+
 __all__ = [
-    "CuriosityConfig",
     "CuriosityModule",
     "FeatureNetwork",
     "InverseModel",
     "ResidualForwardModel",
 ]
-
-
-@dataclass(frozen=True)
-class CuriosityConfig:
-    """Architecture, loss weight and optimiser of the curiosity module (SPEC.md section 7)."""
-
-    feature_dim: int = 32
-    """Size of the L2-normalised feature ``φ(s)``."""
-    hidden_size: int = 128
-    """Width of the hidden layers of the feature, inverse and forward networks."""
-    feature_layers: int = 2
-    """Hidden layers of the feature network."""
-    forward_blocks: int = 2
-    """Residual blocks of the forward model; the action enters every block."""
-    beta: float = 0.2
-    """Weight of the forward loss in Eq. 18, ``β L_fwd + (1 − β) L_inv``, in [0, 1]."""
-    lr: float = 1e-3
-    """Adam learning rate of the curiosity network (the paper's λ_icm, Fig. 12C)."""
-    batch_size: int = 256
-    """Real transitions per curiosity (and η) update."""
-    updates_per_retrain: int = 50
-    """Curiosity updates (each with an η step) after every world-model retrain."""
-
-    def __post_init__(self) -> None:
-        """Reject values outside the accepted ranges with the field, value and range."""
-
-        def bad(name: str, accepted: str) -> ValueError:
-            return ValueError(
-                f"CuriosityConfig.{name}={getattr(self, name)!r}; accepted: {accepted}"
-            )
-
-        for name in ("feature_dim", "hidden_size", "feature_layers", "forward_blocks"):
-            if not _is_int(getattr(self, name)) or getattr(self, name) < 1:
-                raise bad(name, "an int >= 1")
-        for name in ("batch_size",):
-            if not _is_int(getattr(self, name)) or getattr(self, name) < 1:
-                raise bad(name, "an int >= 1")
-        if not _is_int(self.updates_per_retrain) or self.updates_per_retrain < 0:
-            raise bad("updates_per_retrain", "an int >= 0")
-        if not _is_real(self.beta) or not 0.0 <= self.beta <= 1.0:
-            raise bad("beta", "a float in [0, 1]")
-        if not _is_real(self.lr) or not math.isfinite(self.lr) or self.lr <= 0:
-            raise bad("lr", "a finite float > 0")
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 def _mlp(sizes: list[int]) -> nn.Sequential:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from cmpo.agents.sac import SACConfig
-from cmpo.curiosity.networks import CuriosityConfig
+from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
 from cmpo.models.adaptation import AdaptationConfig
 from cmpo.models.ensemble import EnsembleConfig
 from cmpo.models.trainer import TrainerConfig
@@ -128,63 +128,6 @@ class MBPOSettings:
 
 
 @dataclass(frozen=True)
-class CMPOSettings:
-    """CMPO's curiosity expansion, buffer schedule and ablations (Eqs. 20-26; SPEC.md §7)."""
-
-    eta_init: float = 0.1
-    """Initial curiosity ratio η; the fixed ratio when ``expansion`` is off (Fig. 7D's "fixed")."""
-    eta_lr: float = 0.01
-    """Step size λ_η of the η update (the gradient of Eq. 24), one step per curiosity batch."""
-    eta_target: float = 0.01
-    """Lower bound R̄ of the mean forward error in Eq. 21 (η grows while it is below R̄)."""
-    eta_max: float = 1.0
-    """Upper clip of η (η is never below 0)."""
-    kappa: float = 1.0
-    """Scale κ of the novelty distance in Eq. 26."""
-    xi_min: float = 0.05
-    """Lower clip ξ_min of the real-data share (Eq. 26)."""
-    xi_max: float = 0.5
-    """Upper clip ξ_max of the real-data share (Eq. 26)."""
-    xi_init: float = 0.05
-    """Real-data share before the first Eq. 26 evaluation; the fixed share when ``scheduler``
-    is off (MBPO's real ratio)."""
-    novelty_samples: int = 1024
-    """Fresh samples drawn from each buffer for Eq. 26's means."""
-    model_input: Literal["state_features", "features"] = "state_features"
-    """World-model input (Eq. 14): ``(s, φ(s).detach(), a)`` or, as printed, ``(φ(s), a)``."""
-    expansion: bool = True
-    """Curiosity expansion (Eqs. 21-24): adapt η; off (``--no-expansion``) keeps η = eta_init."""
-    posneg: bool = True
-    """Positive-negative intrinsic (Eq. 20); off (``--no-posneg``) makes every sign +1."""
-    scheduler: bool = True
-    """Adaptive buffer schedule (Eq. 26); off (``--no-scheduler``) keeps ξ = xi_init."""
-
-    def __post_init__(self) -> None:
-        for name in ("eta_init", "eta_lr", "eta_target", "eta_max", "kappa"):
-            _check(self, name, _real(getattr(self, name)) and getattr(self, name) >= 0, ">= 0")
-        _check(self, "eta_init", self.eta_init <= self.eta_max, f"<= eta_max={self.eta_max}")
-        for name in ("xi_min", "xi_max", "xi_init"):
-            _check(
-                self,
-                name,
-                _real(getattr(self, name)) and 0 <= getattr(self, name) <= 1,
-                "in [0, 1]",
-            )
-        _check(self, "xi_min", self.xi_min <= self.xi_max, f"<= xi_max={self.xi_max}")
-        _check(self, "novelty_samples", self.novelty_samples >= 1, ">= 1")
-        _check(
-            self,
-            "model_input",
-            self.model_input in ("state_features", "features"),
-            "'state_features' or 'features'",
-        )
-
-
-def _real(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-@dataclass(frozen=True)
 class RunConfig:
     """Everything that defines a training run."""
 
@@ -233,8 +176,19 @@ def _check(obj: object, name: str, ok: bool, accepted: str) -> None:
 
 
 def quick_preset() -> RunConfig:
-    """Fits this 2-core machine: 20k env steps (4 training episodes of 50 s)."""
-    return RunConfig(preset="quick")
+    """Fits this 2-core machine: 20k env steps (4 training episodes of 50 s).
+
+    The model-based algorithms get a lighter world-model schedule than MBPO's reference
+    (SPEC.md section 6 keeps that for ``paper``) so that a run takes well under 30 minutes on
+    one core: 3 x 128 members, at most 10 warm-started epochs per retrain every 500 env steps,
+    and 3 agent updates per env step. Measured in BENCHMARKS.md; docs/spec-notes.md records it.
+    """
+    return RunConfig(
+        preset="quick",
+        mbpo=MBPOSettings(model_train_freq=500, updates_per_step=3),
+        model=EnsembleConfig(hidden_sizes=(128, 128, 128)),
+        model_trainer=TrainerConfig(max_epochs=10),
+    )
 
 
 def paper_preset() -> RunConfig:

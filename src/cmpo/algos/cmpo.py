@@ -1,0 +1,186 @@
+"""Curiosity Model Policy Optimization (paper Section 5, Algorithm 1; SPEC.md section 7).
+
+MBPO's loop (:mod:`cmpo.algos.mbpo`, the world model of :mod:`cmpo.models.world`) with
+curiosity: the world model reads the curiosity's features (Eq. 14); every agent batch draws
+ξ·N real and (1 − ξ)·N model samples and learns from the total reward
+``r^e + η·r^o`` (Eqs. 20, 25), recomputed with the current curiosity network; at the model
+frequency the curiosity network and η are trained on real batches (Eqs. 18, 24) and ξ is
+recomputed (Eq. 26). The banner comments name Algorithm 1's lines.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from cmpo.curiosity.learner import BatchStats, CuriosityLearner
+from cmpo.engine.episodes import EpisodeLog, collect, evaluate_if_due
+from cmpo.engine.run import Run
+from cmpo.models.world import WorldModel
+from cmpo.replay import Batch, ReplayBuffer, concat_batches
+
+#: Per-episode means of the agent batches' curiosity, as ``metrics.csv`` columns.
+EPISODE_KEYS = (
+    "eta",
+    "xi",
+    "ro_real",
+    "ro_model",
+    "negative_share",
+    "intrinsic",
+    "intrinsic_fixed",
+)
+
+
+def train(run: Run) -> None:
+    """Train CMPO for ``run.config.total_steps`` env steps (resuming where ``run`` stopped)."""
+    cfg, c = run.config, run.config.cmpo
+    assert cfg.seed is not None
+    env, eval_env = run.make_env(), run.make_env(evaluation=True)
+    agent = run.make_agent(env)
+    real = run.real_buffer(env)
+    obs_dim = real.obs_shape[0]
+    act_dim = real.action_shape[0]
+    space = env.action_space
+    curiosity = CuriosityLearner(
+        obs_dim,
+        np.asarray(space.low),  # type: ignore[attr-defined]
+        np.asarray(space.high),  # type: ignore[attr-defined]
+        cfg.curiosity,
+        c,
+        seed=cfg.seed + 2,
+    )
+    features_only = c.model_input == "features"
+    in_dim = cfg.curiosity.feature_dim + act_dim + (0 if features_only else obs_dim)
+    world = WorldModel(
+        run, env, in_dim, input_transform=lambda x: curiosity.model_input(x, features_only)
+    )
+    if run.checkpoint is not None:
+        curiosity.load_state_dict(run.checkpoint.tensors["curiosity"])
+    policy = lambda o: agent.act(o, deterministic=True)  # noqa: E731
+    episode, stats = EpisodeLog(), CuriosityMeans()
+
+    obs = run.reset_env(env)
+    with run.progress():
+        while run.env_steps < cfg.total_steps:
+            # -- collect environment data: a_t ~ π(a_t|s_t), Eq. 29's torques, D_env ∪= {..}
+            next_obs, terminated, truncated = collect(run, env, agent, real, obs, episode)
+
+            # -- at the world-model frequency (Algorithm 1's second block)
+            if world.due(run):
+                # update the ensemble by Eq. 15 on all of D_env, its input (s, φ(s)) read
+                # through the features as they are now; D_model ∪= branched rollouts
+                curiosity.refresh_snapshot()
+                rollout = world.retrain_and_rollout(run, real, agent.act, log=False)
+                world.record(run, rollout)
+                # update the curiosity network by Eq. 18 and η by Eq. 24 on batches of D_env
+                losses = [
+                    curiosity.update(real.sample(cfg.curiosity.batch_size, run.rng))
+                    for _ in range(cfg.curiosity.updates_per_retrain)
+                ]
+                # buffer ratio ξ by Eq. 26, from fresh samples of both buffers
+                fresh_real = real.sample(c.novelty_samples, run.rng)
+                fresh_model = world.buffer.sample(c.novelty_samples, run.rng)
+                curiosity.update_xi(fresh_real, fresh_model)
+                _, fresh_stats = shaped(
+                    curiosity, world, concat_batches(fresh_real, fresh_model), c.novelty_samples
+                )
+                log_retrain(run, curiosity, losses, fresh_stats)
+
+            # -- agent training: ξ·N real and (1 − ξ)·N model samples, total reward by Eq. 25
+            if run.env_steps >= cfg.train.learning_starts and len(world.buffer) > 0:
+                for _ in range(cfg.mbpo.updates_per_step):
+                    batch, batch_stats = curious_batch(run, curiosity, world, real)
+                    stats.add(batch_stats)
+                    # actor (Eq. 8), critics (Eq. 9), temperature (Eq. 10), soft targets
+                    episode.add_losses(agent.update(batch))
+
+            # -- periodic "checkpoint simulation" with the deterministic policy
+            evaluate_if_due(run, policy, eval_env, episode)
+
+            # -- episode end ("until environment DONE"): log, checkpoint, reset
+            if terminated or truncated:
+                episode.finish(run, agent, terminated, stats.means(curiosity))
+                stats = CuriosityMeans()
+                if run.checkpoint_due():
+                    tensors = {
+                        "agent": agent.state_dict(),
+                        "curiosity": curiosity.state_dict(),
+                        **world.tensors(),
+                    }
+                    run.save(tensors, {"real": real, "model": world.buffer}, env)
+                obs = run.reset_env(env)
+            else:
+                obs = next_obs
+
+    run.finish(agent.state_dict(), policy, eval_env, {"eta": curiosity.eta, "xi": curiosity.xi})
+
+
+def curious_batch(
+    run: Run, curiosity: CuriosityLearner, world: WorldModel, real: ReplayBuffer
+) -> tuple[Batch, BatchStats]:
+    """One agent batch: ``ξ·N`` real and ``(1 − ξ)·N`` model rows, rewards by Eq. 25."""
+    n = run.config.sac.batch_size
+    n_real = curiosity.real_count(n)
+    batch = concat_batches(real.sample(n_real, run.rng), world.buffer.sample(n - n_real, run.rng))
+    return shaped(curiosity, world, batch, n_real)
+
+
+def shaped(
+    curiosity: CuriosityLearner, world: WorldModel, batch: Batch, n_real: int
+) -> tuple[Batch, BatchStats]:
+    """Total rewards (Eqs. 20, 25) of a batch whose first ``n_real`` rows are real.
+
+    ``r̂_t`` of Eq. 20 is the world model's elite-mean reward for the real rows (SPEC.md §7);
+    it is not needed (and not computed) with ``--no-posneg``.
+    """
+    if n_real > 0 and curiosity.schedule.posneg:
+        x = torch.cat([batch.obs[:n_real], batch.action[:n_real]], dim=-1)
+        predicted_reward = world.model.predict(x, "mean")[0][:, -1]
+    else:
+        predicted_reward = torch.zeros(n_real)
+    return curiosity.shape_batch(batch, n_real, predicted_reward)
+
+
+class CuriosityMeans:
+    """Running means of the agent batches' :class:`BatchStats` over a training episode."""
+
+    def __init__(self) -> None:
+        self._sums: dict[str, float] = {}
+        self._counts: dict[str, int] = {}
+
+    def add(self, stats: BatchStats) -> None:
+        """Add one batch's statistics (NaN entries are skipped)."""
+        for key in EPISODE_KEYS[2:]:
+            value = float(getattr(stats, key))
+            if math.isfinite(value):
+                self._sums[key] = self._sums.get(key, 0.0) + value
+                self._counts[key] = self._counts.get(key, 0) + 1
+
+    def means(self, curiosity: CuriosityLearner) -> dict[str, float]:
+        """``curiosity_<name>`` columns: η and ξ now, and the episode's means (NaN if none)."""
+        values = {"eta": curiosity.eta, "xi": curiosity.xi}
+        for key in EPISODE_KEYS[2:]:
+            count = self._counts.get(key, 0)
+            values[key] = self._sums[key] / count if count else float("nan")
+        return {f"curiosity_{key}": values[key] for key in EPISODE_KEYS}
+
+
+def log_retrain(
+    run: Run, curiosity: CuriosityLearner, losses: list[dict[str, float]], fresh: BatchStats
+) -> None:
+    """One ``curiosity.csv`` row per world-model retrain (the ``curiosity/`` namespace).
+
+    ``fresh`` holds the curiosity of the fresh samples Eq. 26 was computed from.
+    """
+    record = run.logger.record
+    nan = float("nan")
+    record("curiosity/eta", curiosity.eta)
+    record("curiosity/xi", curiosity.xi)
+    for key in ("forward_loss", "inverse_loss"):
+        record(f"curiosity/{key}", float(np.mean([x[key] for x in losses])) if losses else nan)
+        record(f"curiosity/{key}_last", losses[-1][key] if losses else nan)
+    for key in EPISODE_KEYS[2:]:
+        record(f"curiosity/{key}", getattr(fresh, key))
+    run.logger.dump(run.env_steps)

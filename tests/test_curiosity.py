@@ -1,0 +1,332 @@
+"""CMPO's curiosity: every equation on hand-computed tensors, the networks, η, ξ, ablations."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from cmpo.cli import main
+from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
+from cmpo.curiosity.equations import (
+    curiosity_loss,
+    eta_loss,
+    forward_error,
+    inverse_loss,
+    novelty_ratio,
+    positive_negative_intrinsic,
+    total_reward,
+    update_eta,
+)
+from cmpo.curiosity.learner import CuriosityLearner
+from cmpo.curiosity.networks import CuriosityModule
+from cmpo.replay import Batch
+
+SMALL = CuriosityConfig(feature_dim=8, hidden_size=32)
+
+
+def batch_of(obs, action, next_obs, reward=None):
+    n = obs.shape[0]
+    zeros = torch.zeros(n)
+    return Batch(obs, action, zeros if reward is None else reward, next_obs, zeros, zeros)
+
+
+def learner(settings=None, config=SMALL, obs_dim=4, act_dim=2, seed=0):
+    return CuriosityLearner(
+        obs_dim, -np.ones(act_dim), np.ones(act_dim), config, settings or CMPOSettings(), seed
+    )
+
+
+# ----------------------------------------------------------------------- the equations
+def test_inverse_loss_eq16_hand_value():
+    a = torch.tensor([[1.0, -1.0], [0.5, 0.0]])
+    a_hat = torch.tensor([[0.0, -1.0], [0.0, 1.0]])
+    # squared errors 1, 0, 0.25, 1 -> mean 0.5625
+    assert inverse_loss(a, a_hat).item() == pytest.approx(0.5625)
+
+
+def test_forward_error_eq17_hand_value_and_detached_target():
+    pred = torch.tensor([[0.6, 0.8], [1.0, 0.0]], requires_grad=True)
+    target = torch.tensor([[1.0, 0.0], [1.0, 0.0]], requires_grad=True)
+    err = forward_error(pred, target)
+    # (0.4^2 + 0.8^2) = 0.8 and 0
+    assert err.tolist() == pytest.approx([0.8, 0.0])
+    err.sum().backward()
+    assert target.grad is None  # no gradient reaches the target features
+    assert pred.grad is not None and pred.grad.abs().sum() > 0
+
+
+def test_curiosity_loss_eq18_and_beta_range():
+    assert curiosity_loss(torch.tensor(3.0), torch.tensor(1.0), 0.25).item() == pytest.approx(1.5)
+    assert curiosity_loss(torch.tensor(3.0), torch.tensor(1.0), 1.0).item() == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="beta=1.5"):
+        curiosity_loss(torch.tensor(1.0), torch.tensor(1.0), 1.5)
+
+
+def test_positive_negative_intrinsic_eq20_sign_cases():
+    error = torch.tensor([0.5, 0.5, 0.5, 0.5, 0.5])
+    reward = torch.tensor([1.0, -1.0, 0.2, -3.0, 0.0])
+    predicted = torch.tensor([0.0, 0.0, 0.2, 5.0, 9.0])
+    is_real = torch.tensor([True, True, True, False, False])
+    r_o = positive_negative_intrinsic(error, reward, predicted, is_real)
+    # real: better than predicted -> +, worse -> -, equal -> 0; model samples always +
+    assert r_o.tolist() == [0.5, -0.5, 0.0, 0.5, 0.5]
+
+
+def test_eta_loss_eq24_gradient_is_mean_curiosity_minus_target():
+    eta = torch.tensor(0.3, requires_grad=True)
+    r_o = torch.tensor(0.7)
+    loss = eta_loss(eta, r_o, 0.2)
+    assert loss.item() == pytest.approx((0.3 - 1.0) * 0.7 - 0.3 * 0.2)
+    loss.backward()
+    assert eta.grad.item() == pytest.approx(0.7 - 0.2)
+
+
+def test_update_eta_steps_along_eq24_and_never_leaves_its_bounds():
+    assert update_eta(0.5, 0.3, 0.1, 0.5, 1.0) == pytest.approx(0.4)  # above R-bar: shrink
+    assert update_eta(0.5, 0.0, 0.1, 0.5, 1.0) == pytest.approx(0.55)  # below R-bar: grow
+    assert update_eta(0.01, 4.0, 0.0, 1.0, 1.0) == 0.0
+    assert update_eta(0.99, 0.0, 0.5, 1.0, 1.0) == 1.0
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        value = update_eta(*rng.uniform(0, 2, 2), rng.uniform(0, 1), rng.uniform(0, 3), 1.5)
+        assert 0.0 <= value <= 1.5
+    with pytest.raises(ValueError, match="mean_curiosity=nan"):
+        update_eta(0.5, float("nan"), 0.1, 0.1, 1.0)
+
+
+def test_total_reward_eq25():
+    out = total_reward(torch.tensor([0.25, -1.0]), torch.tensor([0.5, -2.0]), 0.5)
+    assert out.tolist() == [0.5, -2.0]
+
+
+def test_novelty_ratio_eq26_value_and_clip_bounds():
+    # |r_o| of env samples: mean(0.5, 0.25) = 0.375; model mean 0.125 -> d = 0.25
+    value = novelty_ratio(torch.tensor([-0.5, 0.25]), torch.tensor([0.125]), 2.0, 0.0, 1.0)
+    assert value == pytest.approx(np.exp(-2.0 * 0.25**2))
+    assert novelty_ratio(torch.tensor([3.0]), torch.tensor([0.0])) == 0.05  # clipped at min
+    assert novelty_ratio(torch.tensor([0.1]), torch.tensor([0.1])) == 0.5  # clipped at max
+    with pytest.raises(ValueError, match="xi_min=0.6"):
+        novelty_ratio(torch.tensor([0.1]), torch.tensor([0.1]), 1.0, 0.6, 0.5)
+
+
+# ----------------------------------------------------------------------- the networks
+def test_every_submodule_is_registered_and_optimised():
+    lrn = learner()
+    module = lrn.module
+    for sub in (module.phi, module.inverse, module.forward_model):
+        names = {id(p) for p in sub.parameters()}
+        assert names and names <= {id(p) for p in module.parameters()}
+    in_optimizer = {id(p) for g in lrn.optimizer.param_groups for p in g["params"]}
+    assert in_optimizer == {id(p) for p in module.parameters()}
+    keys = module.state_dict().keys()
+    assert any(k.startswith("phi.") for k in keys)
+    assert any(k.startswith("inverse.") for k in keys)
+    assert any(k.startswith("forward_model.blocks.1.") for k in keys)
+
+
+def test_features_are_unit_norm_and_curiosity_in_0_4():
+    module = CuriosityModule(4, 2, SMALL, seed=1)
+    x = torch.randn(64, 4) * 10
+    assert torch.allclose(module.phi(x).norm(dim=-1), torch.ones(64), atol=1e-5)
+    err = learner().error(x, torch.rand(64, 2) * 2 - 1, torch.randn(64, 4))
+    assert bool(((err >= 0) & (err <= 4 + 1e-5)).all())
+
+
+def test_forward_model_feeds_the_action_to_every_block():
+    module = CuriosityModule(4, 2, CuriosityConfig(feature_dim=8, hidden_size=16), seed=0)
+    fwd = module.forward_model
+    assert fwd.inp.in_features == 8 + 2 and fwd.out.in_features == 16 + 2
+    assert all(block[0].in_features == 16 + 2 for block in fwd.blocks)
+
+
+def toy_linear_data(n=512, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    A = torch.tensor([[1.0, 0.1, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.9, 0.2], [0, 0, 0, 1]])
+    B = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    s = torch.randn(n, 4, generator=gen)
+    a = torch.rand(n, 2, generator=gen) * 2 - 1
+    return s, a, s @ A.T + a @ B.T
+
+
+def test_inverse_model_recovers_actions_on_a_toy_linear_system():
+    s, a, s_next = toy_linear_data(256)
+    lrn = learner(config=dataclasses.replace(SMALL, beta=0.0, lr=3e-3))
+    batch = batch_of(s, a, s_next)
+    with torch.no_grad():
+        phi = lrn.module.phi
+        before = inverse_loss(a, lrn.module.inverse(phi(s), phi(s_next))).item()
+    for _ in range(300):
+        info = lrn.update(batch)
+    # uniform actions on [-1, 1] have variance 1/3: a constant guess scores 0.33
+    assert before > 0.2 and info["inverse_loss"] < 0.02
+    held_s, held_a, held_next = toy_linear_data(256, seed=1)
+    with torch.no_grad():
+        held = inverse_loss(held_a, lrn.module.inverse(phi(held_s), phi(held_next))).item()
+    assert held < 0.05
+
+
+def test_forward_error_on_a_repeated_batch_falls_while_training():
+    s, a, s_next = toy_linear_data(256)
+    lrn = learner()
+    batch = batch_of(s, a, s_next)
+    first = lrn.error(s, a, s_next).mean().item()
+    for _ in range(200):
+        lrn.update(batch)
+    assert lrn.error(s, a, s_next).mean().item() < 0.3 * first
+
+
+def test_feature_gradient_flows_only_through_phi_of_s_t():
+    # The forward loss with the target computed by phi equals the loss with the target
+    # computed by a frozen copy: no gradient reaches phi through phi(s_{t+1}).
+    s, a, s_next = toy_linear_data(64)
+    module = CuriosityModule(4, 2, SMALL, seed=0)
+    frozen = CuriosityModule(4, 2, SMALL, seed=0).phi.requires_grad_(False)
+    grads = []
+    for target_net in (module.phi, frozen):
+        module.zero_grad()
+        pred = module.forward_model(module.phi(s), a)
+        forward_error(pred, target_net(s_next)).mean().backward()
+        grads.append([p.grad.clone() for p in module.phi.parameters()])
+    for g_live, g_frozen in zip(*grads, strict=True):
+        assert torch.equal(g_live, g_frozen)
+
+
+def test_snapshot_is_what_the_world_model_reads_until_refreshed():
+    lrn = learner()
+    s, a, s_next = toy_linear_data(32)
+    x = torch.cat([s, a], dim=-1)
+    before = lrn.model_input(x, features_only=False)
+    assert before.shape == (32, 4 + 8 + 2)
+    assert torch.equal(before[:, :4], s) and torch.equal(before[:, -2:], a)
+    lrn.update(batch_of(s, a, s_next))
+    assert torch.equal(lrn.model_input(x, False), before)  # phi changed, the snapshot did not
+    lrn.refresh_snapshot()
+    assert not torch.equal(lrn.model_input(x, False), before)
+    assert lrn.model_input(x, features_only=True).shape == (32, 8 + 2)
+
+
+# ----------------------------------------------------------------------- η, ξ and ablations
+def test_eta_follows_the_dual_update_per_batch():
+    s, a, s_next = toy_linear_data(64)
+    settings = CMPOSettings(eta_init=0.5, eta_lr=0.1, eta_target=0.05)
+    lrn = learner(settings)
+    error = lrn.error(s, a, s_next).mean().item()
+    info = lrn.update(batch_of(s, a, s_next))
+    assert info["forward_loss"] == pytest.approx(error, rel=1e-5)
+    assert lrn.eta == pytest.approx(0.5 - 0.1 * (error - 0.05), rel=1e-5)
+
+
+def shaped_rewards(lrn, n_real=3):
+    s, a, s_next = toy_linear_data(8, seed=3)
+    reward = torch.tensor([0.1, -0.2, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    batch = batch_of(s, a, s_next, reward)
+    return lrn.shape_batch(batch, n_real, torch.tensor([0.0, 0.0, 0.5]))
+
+
+def test_shape_batch_gives_eq25_with_signed_curiosity_on_real_rows():
+    lrn = learner(CMPOSettings(eta_init=0.5))
+    s, a, s_next = toy_linear_data(8, seed=3)
+    error = lrn.error(s, a, s_next)
+    out, stats = shaped_rewards(lrn)
+    sign = torch.tensor([1.0, -1.0, -1.0, 1, 1, 1, 1, 1])
+    base = torch.tensor([0.1, -0.2, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert torch.allclose(out.reward, base + 0.5 * sign * error)
+    assert stats.negative_share == pytest.approx(2 / 3)
+    assert stats.intrinsic == pytest.approx(stats.intrinsic_fixed)  # eta == eta_init here
+
+
+def run_one_update(settings):
+    lrn = learner(settings)
+    s, a, s_next = toy_linear_data(64)
+    info = lrn.update(batch_of(s, a, s_next))
+    s2, a2, n2 = toy_linear_data(64, seed=5)
+    xi = lrn.update_xi(batch_of(s, a, s_next), batch_of(s2, a2, n2))
+    out, stats = shaped_rewards(lrn)
+    return lrn, info, xi, out.reward, stats
+
+
+@pytest.mark.parametrize("switch", ["expansion", "posneg", "scheduler"])
+def test_each_ablation_changes_exactly_its_module(switch):
+    full = CMPOSettings(eta_init=0.5, eta_lr=0.1, xi_init=0.2)
+    f_lrn, f_info, f_xi, f_reward, _ = run_one_update(full)
+    a_lrn, a_info, a_xi, a_reward, _ = run_one_update(dataclasses.replace(full, **{switch: False}))
+    # the curiosity networks learn the same in every variant
+    assert a_info["forward_loss"] == f_info["forward_loss"]
+    assert a_info["inverse_loss"] == f_info["inverse_loss"]
+    for p, q in zip(f_lrn.module.parameters(), a_lrn.module.parameters(), strict=True):
+        assert torch.equal(p, q)
+    if switch == "expansion":
+        assert a_lrn.eta == 0.5 and f_lrn.eta != 0.5
+        assert a_xi == f_xi
+    elif switch == "scheduler":
+        assert a_xi == 0.2 and f_xi != 0.2
+        assert a_lrn.eta == f_lrn.eta
+        assert torch.equal(a_reward, f_reward)
+    else:  # posneg: only the sign of negative real rows flips; eta and xi untouched
+        assert a_lrn.eta == f_lrn.eta and a_xi == f_xi
+        s, a, s_next = toy_linear_data(8, seed=3)
+        error = f_lrn.error(s, a, s_next)
+        diff = a_reward - f_reward
+        assert torch.allclose(diff[:3], torch.tensor([0.0, 2.0, 2.0]) * f_lrn.eta * error[:3])
+        assert torch.equal(diff[3:], torch.zeros(5))
+
+
+def test_state_dict_round_trip_restores_everything():
+    lrn = learner(CMPOSettings(eta_lr=0.1))
+    s, a, s_next = toy_linear_data(64)
+    for _ in range(3):
+        lrn.update(batch_of(s, a, s_next))
+    lrn.refresh_snapshot()
+    state = lrn.state_dict()
+    path = "/tmp/_cmpo_curiosity_state.pt"
+    torch.save(state, path)
+    other = learner(CMPOSettings(eta_lr=0.1), seed=9)
+    other.load_state_dict(torch.load(path, weights_only=True))
+    assert other.eta == lrn.eta and other.xi == lrn.xi
+    x = torch.cat([s, a], dim=-1)
+    assert torch.equal(other.model_input(x, False), lrn.model_input(x, False))
+    lrn.update(batch_of(s, a, s_next))
+    other.update(batch_of(s, a, s_next))  # the optimiser moments came along
+    assert torch.equal(lrn.error(s, a, s_next), other.error(s, a, s_next))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"eta_init": -0.1}, "eta_init=-0.1"),
+        ({"eta_init": 2.0}, "eta_init=2.0"),
+        ({"xi_min": 0.6}, "xi_min=0.6"),
+        ({"xi_init": 1.5}, "xi_init=1.5"),
+        ({"kappa": float("inf")}, "kappa=inf"),
+        ({"model_input": "pixels"}, "model_input='pixels'"),
+    ],
+)
+def test_bad_cmpo_settings_are_rejected(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        CMPOSettings(**kwargs)
+
+
+def test_bad_curiosity_config_is_rejected():
+    with pytest.raises(ValueError, match="feature_dim=0"):
+        CuriosityConfig(feature_dim=0)
+    with pytest.raises(ValueError, match="lr=-1"):
+        CuriosityConfig(lr=-1)
+
+
+def test_short_ablation_flags_reach_the_config(tmp_path):
+    from test_engine import TINY, TINY_CMPO
+
+    out = tmp_path / "run"
+    main(["train", *TINY, *TINY_CMPO, "--total-steps", "250", "--out", str(out),
+          "--no-expansion", "--no-posneg", "--no-scheduler"])  # fmt: skip
+    import json
+
+    cfg = json.loads((out / "config.json").read_text())["cmpo"]
+    assert (cfg["expansion"], cfg["posneg"], cfg["scheduler"]) == (False, False, False)
+    import csv
+
+    rows = list(csv.DictReader(open(out / "curiosity.csv")))
+    assert rows and all(float(r["xi"]) == cfg["xi_init"] for r in rows)
+    assert all(float(r["eta"]) == cfg["eta_init"] for r in rows)
+    assert all(float(r["negative_share"]) == 0.0 for r in rows)
