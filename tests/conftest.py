@@ -3,11 +3,11 @@
 import pytest
 import torch
 
+from cmpo.envs.tracking_env import ManipulatorTrackingEnv
+
 # One thread, as the entry points do: two threads collapse ~7x on a 2-core machine whose
 # other core is busy.
 torch.set_num_threads(1)
-
-from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 
 
 @pytest.fixture

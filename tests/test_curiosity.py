@@ -59,7 +59,7 @@ def test_forward_error_eq17_hand_value_and_detached_target():
 def test_curiosity_loss_eq18_and_beta_range():
     assert curiosity_loss(torch.tensor(3.0), torch.tensor(1.0), 0.25).item() == pytest.approx(1.5)
     assert curiosity_loss(torch.tensor(3.0), torch.tensor(1.0), 1.0).item() == pytest.approx(3.0)
-    with pytest.raises(ValueError, match="beta=1.5"):
+    with pytest.raises(ValueError, match=r"beta=1\.5"):
         curiosity_loss(torch.tensor(1.0), torch.tensor(1.0), 1.5)
 
 
@@ -106,7 +106,7 @@ def test_novelty_ratio_eq26_value_and_clip_bounds():
     assert value == pytest.approx(np.exp(-2.0 * 0.25**2))
     assert novelty_ratio(torch.tensor([3.0]), torch.tensor([0.0])) == 0.05  # clipped at min
     assert novelty_ratio(torch.tensor([0.1]), torch.tensor([0.1])) == 0.5  # clipped at max
-    with pytest.raises(ValueError, match="xi_min=0.6"):
+    with pytest.raises(ValueError, match=r"xi_min=0\.6"):
         novelty_ratio(torch.tensor([0.1]), torch.tensor([0.1]), 1.0, 0.6, 0.5)
 
 
@@ -142,7 +142,9 @@ def test_forward_model_feeds_the_action_to_every_block():
 
 def toy_linear_data(n=512, seed=0):
     gen = torch.Generator().manual_seed(seed)
-    A = torch.tensor([[1.0, 0.1, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.9, 0.2], [0, 0, 0, 1]])
+    A = torch.tensor(
+        [[1.0, 0.1, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.9, 0.2], [0.0, 0.0, 0.0, 1.0]]
+    )
     B = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
     s = torch.randn(n, 4, generator=gen)
     a = torch.rand(n, 2, generator=gen) * 2 - 1
