@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from cmpo.engine.episodes import EpisodeLog, collect, evaluate_if_due
+from cmpo.engine.episodes import EpisodeLog, collect, end_episode, evaluate_if_due
 from cmpo.engine.run import Run
 from cmpo.models.adaptation import AdaptReport, ModelAdapter, elite_mse
 from cmpo.models.world import WorldModel, model_data
-from cmpo.replay import ReplayBuffer, concat_batches
+from cmpo.replay import ReplayBuffer
 
 
 def train(run: Run) -> None:
@@ -54,27 +54,22 @@ def train(run: Run) -> None:
             # -- update SAC (Eqs. 8-10) on batches of real and model data
             if run.env_steps >= cfg.train.learning_starts and len(world.buffer) > 0:
                 for _ in range(m.updates_per_step):
-                    batch = concat_batches(
-                        real.sample(n_real, run.rng),
-                        world.buffer.sample(cfg.sac.batch_size - n_real, run.rng),
-                    )
-                    episode.add_losses(agent.update(batch))
+                    episode.add_losses(agent.update(world.mixed_batch(run, real, n_real)))
 
             # -- periodic "checkpoint simulation" with the deterministic policy
             evaluate_if_due(run, policy, eval_env, episode)
 
             # -- episode end: log the row, checkpoint, reset
             if terminated or truncated:
-                episode.finish(run, agent, terminated)
-                if run.checkpoint_due():
-                    tensors = {
-                        "agent": agent.state_dict(),
-                        **world.tensors(),
-                        "adapter": adapter.state_dict(),
-                        "adapt_generator": adapt_generator.get_state(),
-                    }
-                    run.save(tensors, {"real": real, "model": world.buffer}, env)
-                obs = run.reset_env(env)
+                tensors = lambda: {  # noqa: E731
+                    "agent": agent.state_dict(),
+                    **world.tensors(),
+                    "adapter": adapter.state_dict(),
+                    "adapt_generator": adapt_generator.get_state(),
+                }
+                obs = end_episode(
+                    run, env, agent, episode, terminated, tensors, world.buffers(real)
+                )
             else:
                 obs = next_obs
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from cmpo.curiosity.learner import BatchStats, CuriosityLearner
-from cmpo.engine.episodes import EpisodeLog, collect, evaluate_if_due
+from cmpo.engine.episodes import EpisodeLog, collect, end_episode, evaluate_if_due
 from cmpo.engine.run import Run
 from cmpo.models.world import WorldModel
 from cmpo.replay import Batch, ReplayBuffer, concat_batches
@@ -101,16 +101,16 @@ def train(run: Run) -> None:
 
             # -- episode end ("until environment DONE"): log, checkpoint, reset
             if terminated or truncated:
-                episode.finish(run, agent, terminated, stats.means(curiosity))
+                tensors = lambda: {  # noqa: E731
+                    "agent": agent.state_dict(),
+                    "curiosity": curiosity.state_dict(),
+                    **world.tensors(),
+                }
+                extra = stats.means(curiosity)
+                obs = end_episode(
+                    run, env, agent, episode, terminated, tensors, world.buffers(real), extra
+                )
                 stats = CuriosityMeans()
-                if run.checkpoint_due():
-                    tensors = {
-                        "agent": agent.state_dict(),
-                        "curiosity": curiosity.state_dict(),
-                        **world.tensors(),
-                    }
-                    run.save(tensors, {"real": real, "model": world.buffer}, env)
-                obs = run.reset_env(env)
             else:
                 obs = next_obs
 
@@ -121,10 +121,8 @@ def curious_batch(
     run: Run, curiosity: CuriosityLearner, world: WorldModel, real: ReplayBuffer
 ) -> tuple[Batch, BatchStats]:
     """One agent batch: ``ξ·N`` real and ``(1 − ξ)·N`` model rows, rewards by Eq. 25."""
-    n = run.config.sac.batch_size
-    n_real = curiosity.real_count(n)
-    batch = concat_batches(real.sample(n_real, run.rng), world.buffer.sample(n - n_real, run.rng))
-    return shaped(curiosity, world, batch, n_real)
+    n_real = curiosity.real_count(run.config.sac.batch_size)
+    return shaped(curiosity, world, world.mixed_batch(run, real, n_real), n_real)
 
 
 def shaped(

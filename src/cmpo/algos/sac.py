@@ -6,7 +6,7 @@ One loop, CleanRL style: act, store, update, evaluate, and at each episode end l
 
 from __future__ import annotations
 
-from cmpo.engine.episodes import EpisodeLog, collect, evaluate_if_due
+from cmpo.engine.episodes import EpisodeLog, collect, end_episode, evaluate_if_due
 from cmpo.engine.run import Run
 
 
@@ -35,10 +35,8 @@ def train(run: Run) -> None:
 
             # -- episode end: log the row, checkpoint, reset
             if terminated or truncated:
-                episode.finish(run, agent, terminated)
-                if run.checkpoint_due():
-                    run.save({"agent": agent.state_dict()}, {"real": buffer}, env)
-                obs = run.reset_env(env)
+                tensors = lambda: {"agent": agent.state_dict()}  # noqa: E731
+                obs = end_episode(run, env, agent, episode, terminated, tensors, {"real": buffer})
             else:
                 obs = next_obs
 

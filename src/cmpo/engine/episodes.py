@@ -92,6 +92,27 @@ def collect(
     return np.asarray(next_obs), bool(terminated), bool(truncated)
 
 
+def end_episode(
+    run: Run,
+    env: gym.Env[Any, Any],
+    agent: SAC,
+    episode: EpisodeLog,
+    terminated: bool,
+    tensors: Callable[[], dict[str, Any]],
+    buffers: dict[str, ReplayBuffer],
+    extra: dict[str, float] | None = None,
+) -> np.ndarray:
+    """Episode end ("until environment DONE"): log the row, checkpoint when due, reset.
+
+    ``tensors`` is called only when a checkpoint is due. Returns the first observation of the
+    next episode.
+    """
+    episode.finish(run, agent, terminated, extra)
+    if run.checkpoint_due():
+        run.save(tensors(), buffers, env)
+    return run.reset_env(env)
+
+
 def evaluate_if_due(
     run: Run,
     policy: Callable[[np.ndarray], np.ndarray],

@@ -37,6 +37,10 @@ from torch import Tensor, nn
 
 from cmpo.models.ensemble import EnsembleLinear, GaussianEnsemble
 
+_BETAS = (0.0, 0.9)
+"""Adam's betas in WGAN-GP's Algorithm 1 (Gulrajani et al. 2017), whose other defaults (lambda
+10, 5 critic steps, rate 1e-4) are SPEC.md's."""
+
 __all__ = [
     "AdaptReport",
     "AdaptationConfig",
@@ -57,10 +61,10 @@ class AdaptationConfig:
     critic_hidden_sizes: tuple[int, ...] = (64, 64)
     """Widths of the hidden layers of each member's Wasserstein critic (ReLU)."""
     lr: float = 1e-4
-    """Adam learning rate of the critics (SPEC.md section 6)."""
+    """Adam learning rate of the critics (SPEC.md section 6; betas (0, 0.9) as in WGAN-GP)."""
     feature_lr: float = 1e-4
     """Adam learning rate of the trunk during adaptation (SPEC.md's 1e-4 read as the rate of
-    both; a smaller one lets a 5-step critic keep up with the trunk, docs/spec-notes.md)."""
+    both; a critic faster than the trunk keeps up better, docs/spec-notes.md)."""
     gradient_penalty: float = 10.0
     """Weight of the WGAN-GP gradient penalty (norm over the feature axis)."""
     critic_steps: int = 5
@@ -335,8 +339,12 @@ class ModelAdapter:
         )
         # The trunk: every hidden layer's weights and biases (not the output head or bounds).
         self.trunk_parameters: list[nn.Parameter] = list(model.hidden.parameters())
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=self.config.lr)
-        self.trunk_optimizer = torch.optim.Adam(self.trunk_parameters, lr=self.config.feature_lr)
+        self.critic_optimizer = torch.optim.Adam(
+            self.critic.parameters(), lr=self.config.lr, betas=_BETAS
+        )
+        self.trunk_optimizer = torch.optim.Adam(
+            self.trunk_parameters, lr=self.config.feature_lr, betas=_BETAS
+        )
 
     # -- steps ----------------------------------------------------------------------------------
 

@@ -25,7 +25,7 @@ from cmpo.models.ensemble import GaussianEnsemble
 from cmpo.models.rollout import ModelEnv, Termination, branched_rollout, rollout_length
 from cmpo.models.termination import arm_termination, no_termination
 from cmpo.models.trainer import ModelTrainer, TrainReport
-from cmpo.replay import ReplayBuffer
+from cmpo.replay import Batch, ReplayBuffer, concat_batches
 
 __all__ = ["RetrainLog", "WorldModel", "model_data", "termination_for"]
 
@@ -176,6 +176,15 @@ class WorldModel:
         record("model/buffer_size", len(self.buffer))
         record("model/train_time_s", result.train_time_s)
         record("model/rollout_time_s", result.rollout_time_s)
+
+    def mixed_batch(self, run: Run, real: ReplayBuffer, n_real: int) -> Batch:
+        """An agent batch: ``n_real`` real rows first, then model rows up to ``sac.batch_size``."""
+        n = run.config.sac.batch_size
+        return concat_batches(real.sample(n_real, run.rng), self.buffer.sample(n - n_real, run.rng))
+
+    def buffers(self, real: ReplayBuffer) -> dict[str, ReplayBuffer]:
+        """The buffers a checkpoint holds: the real one and the model buffer."""
+        return {"real": real, "model": self.buffer}
 
     def tensors(self) -> dict[str, Any]:
         """The checkpoint tensors of the world model (state dicts and generator states)."""

@@ -1,0 +1,159 @@
+"""SAC, MBPO and CMPO on `basic` (quick preset, same seeds): curves, η/ξ and a table.
+
+Reads finished or partial run folders (it trains nothing; `runs/q-basic/run_*.sh` do):
+``{root}/{algo}-s{seed}`` for the model-based algorithms and the SAC runs of
+``benchmarks/sac_arm.py``. Writes ``benchmarks/results/algos_basic.{md,png}`` and
+``benchmarks/results/cmpo_eta_xi.png``. Example:
+``.venv/bin/python benchmarks/algos_basic.py --root runs/q-basic
+--sac runs/bench-sac-arm/sac-absorbing``
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from cmpo.control.fixed_pid import FixedGainPID
+from cmpo.engine.config import TaskSettings
+from cmpo.evaluation.evaluate import evaluation_config
+from cmpo.evaluation.metrics import tracking_metrics
+from cmpo.evaluation.rollout import rollout
+
+COLORS = {"sac": "C0", "mbpo": "C1", "cmpo": "C2"}
+
+
+def read(path: Path) -> list[dict[str, str]]:
+    """Rows of a CSV (empty if it does not exist)."""
+    if not path.exists():
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def eval_curve(folder: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Env steps, joint-mean eval RMSE and eval return of a run."""
+    rows = read(folder / "eval.csv")
+    steps = np.array([int(r["env_steps"]) for r in rows])
+    rmse = np.array([(float(r["rmse_1"]) + float(r["rmse_2"])) / 2 for r in rows])
+    ret = np.array([float(r["return"]) for r in rows])
+    return steps, rmse, ret
+
+
+def first_reach(steps: np.ndarray, rmse: np.ndarray, level: float) -> int | None:
+    """First env step whose eval RMSE is at most ``level`` (None if never)."""
+    hits = np.nonzero(rmse <= level)[0]
+    return int(steps[hits[0]]) if len(hits) else None
+
+
+def pid_rmse() -> float:
+    """Joint-mean RMSE of the tuned PID on the periodic evaluation's task and seed."""
+    task = TaskSettings()
+    config = evaluation_config("basic", task.eval_duration, task.disturbance_prob)
+    r = rollout(FixedGainPID(), config, task.eval_seed)
+    metrics = tracking_metrics(r.t, r.error, r.torque, r.saturated, r.reward, config.dt)
+    return float(metrics["rmse"].mean())
+
+
+def main() -> None:
+    """Aggregate the runs into the table and figures."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--root", type=Path, default=Path("runs/q-basic"))
+    parser.add_argument("--sac", type=Path, default=Path("runs/bench-sac-arm/sac-absorbing"))
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--results", type=Path, default=Path("benchmarks/results"))
+    args = parser.parse_args()
+
+    folders: dict[str, dict[int, Path]] = {
+        "sac": {s: args.sac / f"seed{s}" for s in args.seeds},
+        "mbpo": {s: args.root / f"mbpo-s{s}" for s in args.seeds},
+        "cmpo": {s: args.root / f"cmpo-s{s}" for s in args.seeds},
+    }
+    pid = pid_rmse()
+    sac_curves = [eval_curve(f)[1] for f in folders["sac"].values() if (f / "eval.csv").exists()]
+    # SAC degrades on this task, so its best level is the meaningful bar besides its final one
+    sac_level = float(np.exp(np.mean(np.log([c[-1] for c in sac_curves])))) if sac_curves else 0
+    sac_best = float(np.exp(np.mean(np.log([c.min() for c in sac_curves])))) if sac_curves else 0
+
+    fig, (ax_rmse, ax_ret) = plt.subplots(1, 2, figsize=(12, 4.2))
+    lines = [
+        "| algo | seed | env steps | final eval RMSE [mrad] | best [mrad] (step) | "
+        f"steps to SAC's final level ({1e3 * sac_level:.0f} mrad) | steps to SAC's best level "
+        f"({1e3 * sac_best:.0f} mrad) | steps to PID ({1e3 * pid:.2f} mrad) | final eval return "
+        "| wall-clock [s] | finished |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for algo, runs in folders.items():
+        for seed, folder in runs.items():
+            if not (folder / "eval.csv").exists():
+                lines.append(f"| {algo} | {seed} | — | not run | | | | | | | no |")
+                continue
+            steps, rmse, ret = eval_curve(folder)
+            summary_path = folder / "summary.json"
+            summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+            wall = summary.get("wall_time_s")
+            best = int(np.argmin(rmse))
+            reach = first_reach(steps, rmse, sac_level)
+            reach_best = first_reach(steps, rmse, sac_best)
+            reach_pid = first_reach(steps, rmse, pid)
+            lines.append(
+                f"| {algo} | {seed} | {steps[-1]} | {1e3 * rmse[-1]:.1f} | "
+                f"{1e3 * rmse[best]:.1f} ({steps[best]}) | {reach if reach else 'never'} | "
+                f"{reach_best if reach_best else 'never'} | "
+                f"{reach_pid if reach_pid else 'never'} | {ret[-1]:.0f} | "
+                f"{f'{wall:.0f}' if wall else '—'} | {'yes' if summary else 'no'} |"
+            )
+            label = f"{algo}" if seed == args.seeds[0] else None
+            ax_rmse.plot(steps, rmse, color=COLORS[algo], lw=1, alpha=0.7, label=label)
+            ax_ret.plot(steps, ret, color=COLORS[algo], lw=1, alpha=0.7, label=label)
+    for ax in (ax_rmse, ax_ret):
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+    ax_rmse.axhline(pid, color="C3", ls="--", label=f"tuned PID ({1e3 * pid:.2f} mrad)")
+    ax_rmse.set_yscale("log")
+    ax_rmse.set_ylabel("eval RMSE after 5 s, mean of joints [rad]")
+    ax_ret.set_ylabel("eval return (30 s, Eq. 27)")
+    ax_rmse.legend(fontsize=8)
+    ax_ret.legend(fontsize=8)
+    fig.suptitle("basic, quick preset: one line per seed", fontsize=10)
+    fig.tight_layout()
+    args.results.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.results / "algos_basic.png", dpi=110)
+
+    fig, (ax_eta, ax_xi, ax_ro) = plt.subplots(1, 3, figsize=(13, 3.8))
+    for seed, folder in folders["cmpo"].items():
+        rows = read(folder / "curiosity.csv")
+        if not rows:
+            continue
+        steps = np.array([int(r["env_steps"]) for r in rows])
+        ax_eta.plot(steps, [float(r["eta"]) for r in rows], label=f"seed {seed}")
+        ax_xi.plot(steps, [float(r["xi"]) for r in rows], label=f"seed {seed}")
+        ax_ro.plot(steps, [float(r["forward_loss"]) for r in rows], label=f"fwd loss s{seed}")
+        ax_ro.plot(steps, [float(r["intrinsic"]) for r in rows], ls="--", label=f"η·r^o s{seed}")
+        ax_ro.plot(
+            steps, [float(r["intrinsic_fixed"]) for r in rows], ls=":", label=f"fixed η s{seed}"
+        )
+    ax_eta.set_title("η (Eq. 24)")
+    ax_xi.set_title("ξ, real share (Eq. 26)")
+    ax_ro.set_title("forward loss; intrinsic reward, adaptive vs fixed η")
+    for ax in (ax_eta, ax_xi, ax_ro):
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(args.results / "cmpo_eta_xi.png", dpi=110)
+
+    text = "\n".join(lines)
+    (args.results / "algos_basic.md").write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

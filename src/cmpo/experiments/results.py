@@ -1,0 +1,144 @@
+"""Reading what the runs wrote: the CSVs and JSONs of run and evaluation folders.
+
+Figures and reports are built from these files only (STYLE.md §7), never from live objects,
+so that a finished experiment can be re-plotted from its folder alone. Per-joint metrics are
+reduced to one number per run by :func:`joint_metric`: the mean over joints for errors, the
+sum over joints for input, as the tables of ``make demo`` do.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cmpo.evaluation.rollout import EpisodeRecord
+
+__all__ = [
+    "JOINT_REDUCTION",
+    "joint_metric",
+    "read_csv",
+    "read_json",
+    "read_trajectory",
+]
+
+#: How each per-joint metric of SPEC §4 becomes one number: mean, sum or max over joints.
+JOINT_REDUCTION = {
+    "rmse": "mean",
+    "max_abs_error": "max",
+    "iae": "sum",
+    "input_cost": "sum",
+    "input_fluctuation": "sum",
+}
+
+
+def read_csv(path: str | Path) -> dict[str, NDArray[np.float64]] | None:
+    """The columns of a numeric CSV (empty cells as NaN), or None if the file is absent.
+
+    Rows that do not parse (a half-written last line of a killed run) are skipped.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if not header:
+            return None
+        rows: list[list[float]] = []
+        for row in reader:
+            if len(row) != len(header):
+                continue
+            try:
+                rows.append([float(v) if v != "" else math.nan for v in row])
+            except ValueError:
+                continue
+    table = np.asarray(rows, dtype=np.float64).reshape(len(rows), len(header))
+    return {name: table[:, i] for i, name in enumerate(header)}
+
+
+def read_json(path: str | Path) -> dict[str, Any] | None:
+    """A JSON object from ``path``, or None if the file is absent or unreadable."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _reduce(values: list[float], how: str) -> float:
+    arr = np.asarray(values, dtype=np.float64)
+    if how == "sum":
+        return float(arr.sum())
+    if how == "max":
+        return float(arr.max())
+    return float(arr.mean())
+
+
+def joint_metric(metrics: Mapping[str, Any], key: str) -> float:
+    """One number for metric ``key`` from ``metrics.json`` or from an ``eval.csv`` row.
+
+    Accepts lists per joint (``{"rmse": [a, b]}``) and flat columns (``rmse_1``, ``rmse_2``),
+    reduced by :data:`JOINT_REDUCTION`; scalars are returned as they are. NaN if absent.
+
+    >>> joint_metric({"rmse": [0.002, 0.004], "return": 900.0}, "rmse")
+    0.003
+    >>> joint_metric({"input_cost_1": 100.0, "input_cost_2": 50.0}, "input_cost")
+    150.0
+    >>> joint_metric({"return": 900.0}, "return")
+    900.0
+    """
+    how = JOINT_REDUCTION.get(key, "mean")
+    if key in metrics:
+        value = metrics[key]
+        if isinstance(value, list | tuple | np.ndarray):
+            return _reduce([float(v) for v in value], how)
+        return float(value)
+    columns = sorted(
+        (k for k in metrics if k.startswith(f"{key}_") and k[len(key) + 1 :].isdigit()),
+        key=lambda k: int(k[len(key) + 1 :]),
+    )
+    if not columns:
+        return math.nan
+    return _reduce([float(metrics[k]) for k in columns], how)
+
+
+def read_trajectory(path: str | Path) -> EpisodeRecord | None:
+    """An :class:`EpisodeRecord` rebuilt from a ``trajectory.csv`` of ``cmpo evaluate``.
+
+    The CSV has no per-step reward (NaN here); a joint counts as saturated where the applied
+    torque differs from the commanded one; gains are NaN unless the controller scheduled them.
+    """
+    table = read_csv(path)
+    if table is None or "t" not in table:
+        return None
+
+    def pair(prefix: str) -> NDArray[np.float64]:
+        return np.stack([table[f"{prefix}_1"], table[f"{prefix}_2"]], axis=1)
+
+    torque, command = pair("tau"), pair("tau_cmd")
+    gain_columns = ("Kp1", "Kp2", "Ki1", "Ki2", "Kd1", "Kd2")
+    n = len(table["t"])
+    if all(c in table for c in gain_columns):
+        gains = np.stack([table[c] for c in gain_columns], axis=1)
+    else:
+        gains = np.full((n, 6), np.nan)
+    return EpisodeRecord(
+        t=table["t"],
+        q=pair("q"),
+        q_des=pair("q_d"),
+        error=pair("e"),
+        torque=torque,
+        torque_unclipped=command,
+        disturbance=pair("d"),
+        gains=gains,
+        saturated=~np.isclose(torque, command),
+        reward=np.full(n, np.nan),
+        diverged=False,
+    )

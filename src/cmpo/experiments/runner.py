@@ -1,0 +1,427 @@
+"""Running a plan: what is missing is started, what is partial resumed, what is done skipped.
+
+Every run and evaluation is a :class:`Job`, executed as a subprocess of the ``cmpo`` command
+line (``python -m cmpo.cli train …`` / ``evaluate …``), so a job's state lives entirely in
+its folder:
+
+- a training folder with ``summary.json`` is **done**; one with ``config.json`` but no
+  ``summary.json`` is **partial** and continues with ``cmpo train --resume``; anything else is
+  **missing** and starts afresh;
+- an evaluation writes into ``NAME.partial/`` and is renamed to ``NAME/`` when it succeeds, so
+  an evaluation folder is either complete or absent.
+
+A lock file per job (held by the runner and inherited by its subprocess) keeps two runners,
+or a runner and the orphan of a killed one, from writing the same folder. A failed job is
+retried ``retries`` times (a retried training resumes from its checkpoint); one that still
+fails is reported, and the jobs that depend on it are reported as blocked, never dropped.
+The ``local`` backend runs up to ``jobs`` subprocesses at once (:func:`run_local`); the
+``ray`` backend (:mod:`cmpo.experiments.ray_backend`) runs the same jobs as Ray Tune trials.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import fcntl
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from cmpo.engine.config import to_dict
+from cmpo.experiments.spec import EvalSpec, Layout, Plan, RunSpec, override_args
+
+__all__ = [
+    "BACKENDS",
+    "Job",
+    "Outcome",
+    "RunnerError",
+    "build_jobs",
+    "check_existing",
+    "default_command",
+    "execute_job",
+    "job_state",
+    "run_jobs",
+    "run_local",
+]
+
+BACKENDS = ("local", "ray")
+JobState = Literal["done", "partial", "missing"]
+Status = Literal["skipped", "started", "resumed", "failed", "blocked"]
+Echo = Callable[[str], None]
+
+
+class RunnerError(ValueError):
+    """A plan cannot be run as declared (e.g. a folder holds a different run)."""
+
+
+def default_command() -> tuple[str, ...]:
+    """The ``cmpo`` command line of this interpreter: ``python -m cmpo.cli``."""
+    return (sys.executable, "-m", "cmpo.cli")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One subprocess of the ``cmpo`` command line and the folder it fills."""
+
+    key: str
+    """Unique key, ``train:NAME`` or ``evaluate:NAME``."""
+    kind: Literal["train", "evaluate"]
+    """Which ``cmpo`` subcommand runs it."""
+    folder: str
+    """Absolute path of the run or evaluation folder."""
+    args: tuple[str, ...]
+    """Options of the subcommand that starts it, without ``--out``."""
+    log: str
+    """Absolute path of the log file that every attempt appends to."""
+    depends: tuple[str, ...] = ()
+    """Keys of the jobs that must have finished before this one starts."""
+
+    @property
+    def name(self) -> str:
+        """The folder's name."""
+        return Path(self.folder).name
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (for a Ray trial's config)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Job:
+        """Inverse of :meth:`to_dict`."""
+        return cls(
+            key=data["key"],
+            kind=data["kind"],
+            folder=data["folder"],
+            args=tuple(data["args"]),
+            log=data["log"],
+            depends=tuple(data["depends"]),
+        )
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What happened to a job in one invocation of the runner."""
+
+    key: str
+    """The job's key."""
+    status: Status
+    """skipped (already done), started, resumed, failed, or blocked (a dependency failed)."""
+    seconds: float = 0.0
+    """Wall-clock seconds of its subprocesses in this invocation."""
+    attempts: int = 0
+    """Subprocesses started (1 + retries used)."""
+    message: str = ""
+    """Why it failed or was blocked (the end of its log)."""
+
+    @property
+    def ok(self) -> bool:
+        """Whether the job's folder is complete."""
+        return self.status in ("skipped", "started", "resumed")
+
+
+# ----------------------------------------------------------------------------- planning
+def build_jobs(plan: Plan, layout: Layout) -> list[Job]:
+    """The jobs of ``plan`` under ``layout``, in dependency order (runs, then evaluations)."""
+    jobs: list[Job] = []
+    for spec in plan.runs:
+        folder = layout.run_folder(spec)
+        args = ["--preset", layout.budget.preset, "--algo", spec.algo, "--env", spec.env]
+        args += ["--seed", str(spec.seed)]
+        args += override_args(layout.budget.overrides) + override_args(spec.overrides)
+        depends: tuple[str, ...] = ()
+        if spec.init_from is not None:
+            args += ["--init-from", str(layout.run_folder(spec.init_from))]
+            depends = (f"train:{spec.init_from.name}",)
+        jobs.append(
+            Job(
+                key=f"train:{spec.name}",
+                kind="train",
+                folder=str(folder),
+                args=tuple(args),
+                log=str(layout.log_file("train", spec.name)),
+                depends=depends,
+            )
+        )
+    for ev in plan.evals:
+        args = ev.args()
+        depends = ()
+        if ev.run is not None:
+            args += ["--run", str(layout.run_folder(ev.run))]
+            depends = (f"train:{ev.run.name}",)
+        jobs.append(
+            Job(
+                key=f"evaluate:{ev.name}",
+                kind="evaluate",
+                folder=str(layout.eval_folder(ev)),
+                args=tuple(args),
+                log=str(layout.log_file("evaluate", ev.name)),
+                depends=depends,
+            )
+        )
+    return jobs
+
+
+def job_state(job: Job) -> JobState:
+    """``done``, ``partial`` (a training to resume) or ``missing``, from the folder alone."""
+    folder = Path(job.folder)
+    if job.kind == "train":
+        if (folder / "summary.json").is_file():
+            return "done"
+        return "partial" if (folder / "config.json").is_file() else "missing"
+    done = (folder / "metrics.json").is_file() and (folder / "trajectory.csv").is_file()
+    return "done" if done else "missing"
+
+
+def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out: list[str] = []
+        for key in sorted(set(a) | set(b)):
+            out += _differences(a.get(key), b.get(key), f"{prefix}{key}.")
+        return out
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        a, b = list(a), list(b)
+    return [] if a == b else [f"{prefix.rstrip('.')}: {a!r} (folder) vs {b!r} (declared)"]
+
+
+def check_existing(plan: Plan, layout: Layout) -> None:
+    """Fail if a training folder that exists holds a different config than declared.
+
+    Guards against mixing runs of another code version or budget into a report; the fix is to
+    delete that folder (or to use another ``--out``).
+    """
+    from cmpo.engine.run import RunError, read_config
+
+    for spec in plan.runs:
+        folder = layout.run_folder(spec)
+        if not (folder / "config.json").is_file():
+            continue
+        source = layout.run_folder(spec.init_from) if spec.init_from is not None else None
+        expected = to_dict(spec.config(layout.budget, source))
+        try:
+            found = to_dict(read_config(folder))
+        except RunError as err:
+            raise RunnerError(f"{err}; delete {folder} to start it again") from None
+        diff = _differences(found, expected)
+        if diff:
+            raise RunnerError(
+                f"run folder {folder} holds a different config than declared "
+                f"({'; '.join(diff[:5])}{' …' if len(diff) > 5 else ''}); delete the folder "
+                "to train it again, or use another --out"
+            )
+
+
+# ----------------------------------------------------------------------------- execution
+@contextlib.contextmanager
+def _job_lock(job: Job, echo: Echo | None) -> Iterator[int]:
+    """An exclusive lock on the job, waited for if another runner holds it."""
+    path = Path(job.log).with_suffix(".lock")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if echo is not None:
+                echo(f"waiting for {job.name}: another process is running it")
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield fd
+    finally:
+        os.close(fd)
+
+
+def _tail(path: Path, start: int, lines: int = 15) -> str:
+    try:
+        with open(path, "rb") as f:
+            f.seek(start)
+            text = f.read().decode(errors="replace")
+    except OSError:
+        return ""
+    return "\n".join(text.strip().splitlines()[-lines:])
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    # One thread per worker: the CLI sets torch's; BLAS pools would oversubscribe the cores.
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        env[name] = "1"
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def execute_job(job: Job, command: Sequence[str] | None = None, echo: Echo | None = None) -> Outcome:
+    """Run one attempt of ``job`` (started, resumed, or skipped if already done).
+
+    The subprocess's output is appended to ``job.log``. Returns a failed :class:`Outcome`
+    (never raises) when the subprocess fails or leaves its folder incomplete.
+    """
+    command = tuple(command) if command is not None else default_command()
+    folder = Path(job.folder)
+    log = Path(job.log)
+    with _job_lock(job, echo) as lock_fd:
+        state = job_state(job)
+        if state == "done":
+            return Outcome(job.key, "skipped")
+        status: Status = "started"
+        target = folder
+        if job.kind == "train":
+            if state == "partial":
+                argv = ["train", "--resume", str(folder)]
+                status = "resumed"
+            else:
+                argv = ["train", *job.args, "--out", str(folder)]
+                if folder.exists() and any(folder.iterdir()):
+                    argv.append("--overwrite")  # debris without config.json: nothing to keep
+        else:
+            target = folder.with_name(folder.name + ".partial")
+            shutil.rmtree(target, ignore_errors=True)
+            argv = ["evaluate", *job.args, "--out", str(target)]
+        log.parent.mkdir(parents=True, exist_ok=True)
+        start = log.stat().st_size if log.exists() else 0
+        begin = time.perf_counter()
+        with open(log, "ab") as out:
+            header = f"\n=== {time.strftime('%Y-%m-%dT%H:%M:%S')} {status}: {' '.join(argv)}\n"
+            out.write(header.encode())
+            out.flush()
+            proc = subprocess.run(
+                [*command, *argv],
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=_child_env(),
+                pass_fds=(lock_fd,),  # the lock stays held while the child lives
+                check=False,
+            )
+        seconds = time.perf_counter() - begin
+        if proc.returncode != 0:
+            tail = _tail(log, start)
+            return Outcome(job.key, "failed", seconds, 1, f"exit code {proc.returncode}: {tail}")
+        if job.kind == "evaluate":
+            shutil.rmtree(folder, ignore_errors=True)
+            os.replace(target, folder)
+        if job_state(job) != "done":
+            return Outcome(
+                job.key, "failed", seconds, 1, f"exited 0 but {folder} is incomplete"
+            )
+        return Outcome(job.key, status, seconds, 1)
+
+
+def _merge(first: Outcome, later: Outcome) -> Outcome:
+    """The outcome of several attempts: the last status, summed time and attempts."""
+    status = later.status
+    if later.ok and first.status in ("started", "resumed"):
+        status = first.status if later.status == "skipped" else later.status
+    return Outcome(
+        later.key, status, first.seconds + later.seconds, first.attempts + later.attempts,
+        later.message,
+    )
+
+
+def blocked_by_failure(job: Job, outcomes: dict[str, Outcome]) -> Outcome | None:
+    for dep in job.depends:
+        if dep in outcomes and not outcomes[dep].ok:
+            return Outcome(job.key, "blocked", message=f"needs {dep}, which {outcomes[dep].status}")
+    return None
+
+
+def run_local(
+    jobs: Sequence[Job],
+    workers: int,
+    retries: int = 1,
+    command: Sequence[str] | None = None,
+    echo: Echo | None = None,
+) -> dict[str, Outcome]:
+    """Run ``jobs`` with up to ``workers`` subprocesses at once, each job when its deps are done.
+
+    Dependencies on keys outside ``jobs`` count as satisfied (those jobs were done already).
+    """
+    pending = {job.key: job for job in jobs}
+    outcomes: dict[str, Outcome] = {}
+    total = len(pending)
+    say = echo or (lambda _: None)
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        running: dict[Future[Outcome], tuple[Job, int, Outcome | None]] = {}
+
+        def submit(job: Job, attempt: int, before: Outcome | None) -> None:
+            running[pool.submit(execute_job, job, command, echo)] = (job, attempt, before)
+
+        while pending or running:
+            for key, job in list(pending.items()):
+                blocked = blocked_by_failure(job, outcomes)
+                if blocked is not None:
+                    outcomes[key] = blocked
+                    del pending[key]
+                    say(f"[{len(outcomes)}/{total}] blocked {job.name}: {blocked.message}")
+                    continue
+                if len(running) >= workers:
+                    continue
+                active = {r[0].key for r in running.values()}
+                if all(d not in pending and d not in active for d in job.depends):
+                    del pending[key]
+                    say(f"running {job.kind} {job.name}")
+                    submit(job, 1, None)
+            if not running:
+                continue
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                job, attempt, before = running.pop(future)
+                outcome = future.result()
+                if before is not None:
+                    outcome = _merge(before, outcome)
+                if not outcome.ok and attempt <= retries:
+                    say(f"retrying {job.name} (attempt {attempt + 1}): {outcome.message[-300:]}")
+                    submit(job, attempt + 1, outcome)
+                    continue
+                outcomes[job.key] = outcome
+                say(
+                    f"[{len(outcomes)}/{total}] {outcome.status} {job.name} "
+                    f"({outcome.seconds:.0f} s)"
+                    + (f": {outcome.message[-500:]}" if not outcome.ok else "")
+                )
+    return outcomes
+
+
+def run_jobs(
+    jobs: Sequence[Job],
+    backend: str = "local",
+    workers: int | None = None,
+    retries: int = 1,
+    command: Sequence[str] | None = None,
+    echo: Echo | None = None,
+    storage: Path | None = None,
+) -> dict[str, Outcome]:
+    """Run the jobs that are not done with ``backend``; done ones are reported as skipped."""
+    if backend not in BACKENDS:
+        raise RunnerError(f"unknown backend {backend!r}: expected one of {', '.join(BACKENDS)}")
+    workers = workers if workers is not None else (os.cpu_count() or 1)
+    if workers < 1:
+        raise RunnerError(f"jobs={workers!r}: expected an integer >= 1")
+    if retries < 0:
+        raise RunnerError(f"retries={retries!r}: expected an integer >= 0")
+    outcomes = {j.key: Outcome(j.key, "skipped") for j in jobs if job_state(j) == "done"}
+    todo = [j for j in jobs if j.key not in outcomes]
+    if not todo:
+        return outcomes
+    if backend == "local":
+        outcomes.update(run_local(todo, workers, retries, command, echo))
+    else:
+        from cmpo.experiments.ray_backend import run_ray
+
+        outcomes.update(run_ray(todo, workers, retries, command, echo, storage))
+    return outcomes
+
+
+def plan_states(jobs: Sequence[Job]) -> dict[str, JobState]:
+    """The state of every job (for ``--dry-run`` and the progress line)."""
+    return {job.key: job_state(job) for job in jobs}
+
+
+def spec_key(spec: RunSpec | EvalSpec) -> str:
+    """The job key of a spec."""
+    return f"train:{spec.name}" if isinstance(spec, RunSpec) else f"evaluate:{spec.name}"

@@ -1,0 +1,489 @@
+"""Declaring runs: what an experiment trains and evaluates, and where each result lives.
+
+A :class:`RunSpec` is one ``cmpo train`` run (algorithm × arm variant × seed × overrides,
+optionally fine-tuned from another run); an :class:`EvalSpec` is one ``cmpo evaluate`` of a
+classical controller or of a trained run's agent. Both are frozen and hashable, and their
+folder names are derived from their fields alone, so that experiments sharing a run (every
+experiment needs CMPO on ``basic``) share its folder and train it once. A :class:`Budget` is
+the preset plus the overrides applied to every run (e.g. a tiny budget for tests); a
+:class:`Layout` maps specs to absolute folders under the experiment's ``--out``::
+
+    OUT/runs/<budget>/<run name>/      cmpo train folders
+    OUT/evals/<budget>/<eval name>/    cmpo evaluate folders (metrics.json, trajectory.csv, …)
+    OUT/logs/<budget>/<name>.log       the output of each attempt
+    OUT/<experiment>/                  figures, report.md, claims.json
+    OUT/REPORT.md                      every claim measured so far
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import re
+import types
+import typing
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from cmpo.engine.config import ALGORITHMS, PRESETS, RunConfig, preset_config
+from cmpo.envs.config import EVALUATION_DURATION
+from cmpo.envs.presets import VARIANTS
+
+__all__ = [
+    "Budget",
+    "EvalSpec",
+    "Layout",
+    "Overrides",
+    "Plan",
+    "RunSpec",
+    "apply_overrides",
+    "config_value",
+    "normalize_overrides",
+    "override_args",
+    "parse_override",
+]
+
+#: ``((dotted field, value), ...)``, sorted by field: hashable and order-independent.
+Overrides = tuple[tuple[str, Any], ...]
+#: Fields a :class:`RunSpec` sets itself; they are not overrides.
+SPEC_FIELDS = ("algo", "env", "seed", "preset", "init_from")
+CONTROLLERS = ("pid", "smc", "agent")
+#: Folder names longer than this use a hash of the overrides instead of spelling them out.
+MAX_SLUG = 80
+
+
+# ------------------------------------------------------------------------- overrides
+def _canonical_key(key: str) -> str:
+    """``--sac.lr-actor`` / ``sac.lr-actor`` / ``sac.lr_actor`` → ``sac.lr_actor``."""
+    return key.strip().lstrip("-").replace("-", "_")
+
+
+def _field_hint(obj: Any, name: str, key: str) -> Any:
+    names = [f.name for f in dataclasses.fields(obj)]
+    if name not in names:
+        raise ValueError(
+            f"unknown override {key!r}: {type(obj).__name__} has no field {name!r}; "
+            f"its fields are {', '.join(names)}"
+        )
+    return typing.get_type_hints(type(obj))[name]
+
+
+def _coerce(hint: Any, value: Any, key: str) -> Any:
+    """``value`` as the type ``hint`` of field ``key`` (ints for floats, lists for tuples)."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in typing.get_args(hint):
+            return None
+        inner = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _coerce(inner[0], value, key)
+    if origin is Literal:
+        choices = typing.get_args(hint)
+        if value not in choices:
+            raise ValueError(f"override {key}={value!r}: expected one of {list(choices)}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, tuple | list):
+            value = (value,)
+        args = typing.get_args(hint)
+        item = args[0] if args else Any
+        return tuple(_coerce(item, v, key) for v in value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"override {key}={value!r}: expected True or False")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"override {key}={value!r}: expected an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"override {key}={value!r}: expected a number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"override {key}={value!r}: expected a string")
+        return value
+    return value
+
+
+def config_value(config: RunConfig, key: str) -> Any:
+    """The value of the dotted field ``key`` (e.g. ``"sac.lr_actor"``) of ``config``.
+
+    >>> config_value(RunConfig(), "sac.lr_actor")
+    0.0003
+    """
+    obj: Any = config
+    for name in _canonical_key(key).split("."):
+        _field_hint(obj, name, key)
+        obj = getattr(obj, name)
+    return obj
+
+
+def _set(obj: Any, path: list[str], value: Any, key: str) -> Any:
+    hint = _field_hint(obj, path[0], key)
+    if len(path) == 1:
+        return dataclasses.replace(obj, **{path[0]: _coerce(hint, value, key)})
+    inner = getattr(obj, path[0])
+    if not dataclasses.is_dataclass(inner):
+        raise ValueError(f"unknown override {key!r}: {path[0]!r} has no sub-fields")
+    return dataclasses.replace(obj, **{path[0]: _set(inner, path[1:], value, key)})
+
+
+def apply_overrides(config: RunConfig, overrides: Iterable[tuple[str, Any]]) -> RunConfig:
+    """``config`` with each dotted field set to its value, validated by the configs.
+
+    >>> apply_overrides(RunConfig(), [("sac.lr_actor", 1e-3), ("total_steps", 500)]).sac.lr_actor
+    0.001
+    """
+    for key, value in overrides:
+        canonical = _canonical_key(key)
+        if canonical in SPEC_FIELDS:
+            raise ValueError(
+                f"override {key!r}: {canonical} is set by the run declaration, not an override"
+            )
+        try:
+            config = _set(config, canonical.split("."), value, key)
+        except (TypeError, ValueError) as err:
+            raise ValueError(str(err)) from None
+    return config
+
+
+def normalize_overrides(
+    overrides: Mapping[str, Any] | Iterable[tuple[str, Any]], base: RunConfig | None = None
+) -> Overrides:
+    """Overrides as sorted, typed ``(dotted_field, value)`` pairs.
+
+    With ``base``, overrides that equal ``base``'s value are dropped, so that spelling out a
+    default names the same run (and folder) as leaving it out.
+
+    >>> normalize_overrides({"sac.lr-actor": 3e-4, "model.lr": 1e-4}, base=RunConfig())
+    (('model.lr', 0.0001),)
+    """
+    items = list(overrides.items() if isinstance(overrides, Mapping) else overrides)
+    reference = base if base is not None else RunConfig()
+    canonical = [(_canonical_key(key), value) for key, value in items]
+    # applied together: some fields are only valid in combination (eta_init <= eta_max)
+    configured = apply_overrides(reference, canonical)
+    typed = {key: config_value(configured, key) for key, _ in canonical}
+    if base is not None:
+        typed = {k: v for k, v in typed.items() if config_value(base, k) != v}
+    return tuple(sorted(typed.items()))
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"KEY=VALUE"`` from the command line as a ``(key, value)`` pair.
+
+    The value is read as a Python literal where it is one (``1e-3``, ``8,8`` as a tuple,
+    ``False``, ``None``), else kept as a string.
+
+    >>> parse_override("sac.hidden-sizes=8,8")
+    ('sac.hidden_sizes', (8, 8))
+    >>> parse_override("train.divergence=terminal")
+    ('train.divergence', 'terminal')
+    """
+    import ast
+
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"--override {text!r}: expected KEY=VALUE, e.g. sac.lr-actor=1e-3")
+    try:
+        value = ast.literal_eval(raw.strip())
+    except (ValueError, SyntaxError):
+        value = raw.strip()
+    return _canonical_key(key), value
+
+
+def _arg_value(value: Any) -> list[str]:
+    if value is None:
+        return ["None"]
+    if isinstance(value, tuple):
+        return [a for v in value for a in _arg_value(v)]
+    if isinstance(value, float):
+        return [repr(value)]
+    return [str(value)]
+
+
+def override_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
+    """``cmpo train`` options for the overrides (tyro's spelling: dashes, ``--no-`` flags).
+
+    >>> override_args([("cmpo.expansion", False), ("sac.hidden_sizes", (8, 8))])
+    ['--cmpo.no-expansion', '--sac.hidden-sizes', '8', '8']
+    """
+    args: list[str] = []
+    for key, value in overrides:
+        parts = _canonical_key(key).split(".")
+        if isinstance(value, bool):
+            leaf = parts[-1].replace("_", "-")
+            name = ".".join([*[p.replace("_", "-") for p in parts[:-1]], leaf])
+            if not value:
+                name = ".".join([*[p.replace("_", "-") for p in parts[:-1]], "no-" + leaf])
+            args.append("--" + name)
+        else:
+            args += ["--" + ".".join(p.replace("_", "-") for p in parts), *_arg_value(value)]
+    return args
+
+
+def _format_value(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, tuple):
+        return "x".join(_format_value(v) for v in value)
+    return str(value)
+
+
+def _slug(overrides: Overrides) -> str:
+    """Readable folder-name part of the overrides (a hash when that would be too long)."""
+    parts = []
+    for key, value in overrides:
+        leaf = key.split(".")[-1]
+        if isinstance(value, bool):
+            parts.append(leaf if value else f"no_{leaf}")
+        else:
+            parts.append(f"{key}={_format_value(value)}")
+    slug = re.sub(r"[^A-Za-z0-9._=+-]", "_", "-".join(parts))
+    if len(slug) > MAX_SLUG:
+        digest = hashlib.sha1(json.dumps(overrides, default=str).encode()).hexdigest()[:10]
+        slug = f"cfg{digest}"
+    return slug
+
+
+# ------------------------------------------------------------------------- specs
+@dataclass(frozen=True)
+class Budget:
+    """The preset and the overrides that every run of an experiment gets.
+
+    >>> Budget().tag
+    'quick'
+    >>> Budget("quick", (("total_steps", 200),)).tag
+    'quick-6d7ad2ab'
+    """
+
+    preset: str = "quick"
+    """Named preset of ``cmpo train`` (quick or paper)."""
+    overrides: Overrides = ()
+    """Overrides applied to every run before the run's own (e.g. a tiny test budget)."""
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}: expected one of {', '.join(PRESETS)}")
+        object.__setattr__(self, "overrides", normalize_overrides(self.overrides))
+
+    def config(self) -> RunConfig:
+        """The preset's config with the budget overrides applied."""
+        return apply_overrides(preset_config(self.preset), self.overrides)
+
+    @property
+    def tag(self) -> str:
+        """Folder name of this budget: the preset, plus a hash of any overrides."""
+        if not self.overrides:
+            return self.preset
+        text = json.dumps([[k, v] for k, v in self.overrides], default=str)
+        return f"{self.preset}-{hashlib.sha1(text.encode()).hexdigest()[:8]}"
+
+    def run(
+        self,
+        algo: str,
+        env: str,
+        seed: int,
+        overrides: Mapping[str, Any] | None = None,
+        init_from: RunSpec | None = None,
+    ) -> RunSpec:
+        """A :class:`RunSpec` whose overrides are normalised against this budget's config."""
+        return RunSpec(
+            algo, env, seed, normalize_overrides(overrides or {}, self.config()), init_from
+        )
+
+    def describe(self) -> str:
+        """One line for reports: the preset and the budget overrides."""
+        if not self.overrides:
+            return f"preset {self.preset}"
+        extra = " ".join(override_args(self.overrides))
+        return f"preset {self.preset} with {extra}"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One ``cmpo train`` run: algorithm × variant × seed × overrides (× a source run).
+
+    >>> RunSpec("cmpo", "basic", 0).name
+    'cmpo-basic-s0'
+    >>> RunSpec("cmpo", "basic", 3, (("cmpo.expansion", False),)).name
+    'cmpo-basic-no_expansion-s3'
+    >>> src = RunSpec("cmpo", "basic", 1)
+    >>> RunSpec("cmpo", "large-change", 1, (("total_steps", 4000),), src).name
+    'cmpo-large-change-total_steps=4000-from_cmpo-basic-s1-s1'
+    """
+
+    algo: str
+    """Algorithm: sac, mbpo, ampo or cmpo."""
+    env: str
+    """Arm variant (or any env id ``cmpo train`` accepts)."""
+    seed: int
+    """Training seed."""
+    overrides: Overrides = ()
+    """Dotted config fields and values on top of the budget (see :func:`apply_overrides`)."""
+    init_from: RunSpec | None = None
+    """Run whose trained networks start this one (fine-tuning); it must finish first."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {self.algo!r}: expected one of {ALGORITHMS}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed={self.seed!r}: expected an integer >= 0")
+        object.__setattr__(self, "overrides", normalize_overrides(self.overrides))
+
+    @property
+    def name(self) -> str:
+        """Folder name, derived from the fields alone."""
+        parts = [self.algo, self.env]
+        if self.overrides:
+            parts.append(_slug(self.overrides))
+        if self.init_from is not None:
+            parts.append(f"from_{self.init_from.name}")
+        parts.append(f"s{self.seed}")
+        return "-".join(parts)
+
+    def config(self, budget: Budget, source_folder: Path | None = None) -> RunConfig:
+        """The resolved config this run trains with (as its ``config.json`` will hold it)."""
+        config = apply_overrides(budget.config(), self.overrides)
+        init = None
+        if self.init_from is not None:
+            if source_folder is None:
+                raise ValueError(f"run {self.name}: its source run's folder is needed")
+            init = str(source_folder)
+        return dataclasses.replace(
+            config, algo=self.algo, env=self.env, seed=self.seed, init_from=init  # type: ignore[arg-type]
+        )
+
+    def describe(self) -> str:
+        """Human-readable: algorithm, variant, overrides, source and seed."""
+        text = f"{self.algo} on {self.env}"
+        if self.overrides:
+            text += " with " + " ".join(override_args(self.overrides))
+        if self.init_from is not None:
+            text += f", fine-tuned from {self.init_from.name}"
+        return f"{text}, seed {self.seed}"
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """One ``cmpo evaluate``: a controller on a variant with a disturbance seed.
+
+    >>> EvalSpec("pid", "basic", 1000).name
+    'pid-basic-p0.75-d30-s1000'
+    >>> EvalSpec("smc", "basic", 1000, model_error=0.2).name
+    'smc-e0.2-basic-p0.75-d30-s1000'
+    >>> EvalSpec("agent", "small-change", 1000, run=RunSpec("cmpo", "basic", 0)).name
+    'agent_cmpo-basic-s0-small-change-p0.75-d30-s1000'
+    """
+
+    controller: str
+    """pid (the shipped tuned gains), smc (sliding mode) or agent (``run``'s trained agent)."""
+    env: str
+    """Arm variant of the plant."""
+    seed: int
+    """Disturbance seed."""
+    run: RunSpec | None = None
+    """The trained run (for ``agent``); it must finish first."""
+    model_error: float = 0.0
+    """Relative model error ε of the sliding-mode controller."""
+    disturbance_prob: float = 0.75
+    """Probability p_d that a joint is disturbed at a step."""
+    duration: float = EVALUATION_DURATION
+    """Seconds simulated."""
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ValueError(
+                f"unknown controller {self.controller!r}: expected one of {CONTROLLERS}"
+            )
+        if self.env not in VARIANTS:
+            raise ValueError(f"unknown arm variant {self.env!r}: expected one of {VARIANTS}")
+        if (self.controller == "agent") != (self.run is not None):
+            raise ValueError("an agent evaluation needs run=..., and only it takes one")
+        if self.model_error != 0.0 and self.controller != "smc":
+            raise ValueError("model_error applies only to the sliding-mode controller 'smc'")
+        if not 0.0 <= self.disturbance_prob <= 1.0:
+            raise ValueError(f"disturbance_prob={self.disturbance_prob!r}: expected [0, 1]")
+        if not (math.isfinite(self.duration) and self.duration > 5.0):
+            raise ValueError(f"duration={self.duration!r}: expected > 5 s (metrics skip 5 s)")
+
+    @property
+    def name(self) -> str:
+        """Folder name, derived from the fields alone."""
+        who = self.controller
+        if self.controller == "smc":
+            who += f"-e{self.model_error:g}"
+        if self.run is not None:
+            who += f"_{self.run.name}"
+        return f"{who}-{self.env}-p{self.disturbance_prob:g}-d{self.duration:g}-s{self.seed}"
+
+    def args(self) -> list[str]:
+        """``cmpo evaluate`` options, without ``--run`` and ``--out``."""
+        args = ["--controller", self.controller, "--env", self.env, "--seed", str(self.seed)]
+        args += ["--disturbance-prob", repr(float(self.disturbance_prob))]
+        args += ["--duration", repr(float(self.duration))]
+        if self.controller == "smc":
+            args += ["--model-error", repr(float(self.model_error))]
+        return args
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The runs and evaluations of an experiment (order kept, duplicates dropped)."""
+
+    runs: tuple[RunSpec, ...] = ()
+    """Training runs, sources included."""
+    evals: tuple[EvalSpec, ...] = ()
+    """Evaluations."""
+
+    def __post_init__(self) -> None:
+        runs: list[RunSpec] = []
+        for spec in self.runs:  # sources first, so a plan is always in dependency order
+            chain = []
+            s: RunSpec | None = spec
+            while s is not None:
+                chain.append(s)
+                s = s.init_from
+            runs += [r for r in reversed(chain) if r not in runs]
+        for ev in self.evals:
+            if ev.run is not None and ev.run not in runs:
+                runs.append(ev.run)
+        object.__setattr__(self, "runs", tuple(dict.fromkeys(runs)))
+        object.__setattr__(self, "evals", tuple(dict.fromkeys(self.evals)))
+
+    def __add__(self, other: Plan) -> Plan:
+        return Plan(self.runs + other.runs, self.evals + other.evals)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the specs of one ``--out`` folder and budget live (absolute paths)."""
+
+    out: Path
+    """The experiment output folder (``--out``), made absolute."""
+    budget: Budget = field(default_factory=Budget)
+    """The budget, whose tag names the runs' and evaluations' parent folders."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "out", Path(self.out).expanduser().resolve())
+
+    def run_folder(self, spec: RunSpec) -> Path:
+        """``OUT/runs/<budget>/<name>``."""
+        return self.out / "runs" / self.budget.tag / spec.name
+
+    def eval_folder(self, spec: EvalSpec) -> Path:
+        """``OUT/evals/<budget>/<name>``."""
+        return self.out / "evals" / self.budget.tag / spec.name
+
+    def log_file(self, kind: str, name: str) -> Path:
+        """``OUT/logs/<budget>/<kind>-<name>.log``."""
+        return self.out / "logs" / self.budget.tag / f"{kind}-{name}.log"
+
+    def experiment_folder(self, name: str) -> Path:
+        """``OUT/<experiment>``: its figures, ``report.md`` and ``claims.json``."""
+        return self.out / name
