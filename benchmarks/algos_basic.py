@@ -1,4 +1,4 @@
-"""SAC, MBPO and CMPO on `basic` (quick preset, same seeds): curves, η/ξ and a table.
+"""SAC, MBPO, AMPO and CMPO on `basic` (quick preset, same seeds): curves, η/ξ and a table.
 
 Reads finished or partial run folders (it trains nothing; `runs/q-basic/run_*.sh` do):
 ``{root}/{algo}-s{seed}`` for the model-based algorithms and the SAC runs of
@@ -27,7 +27,7 @@ from cmpo.evaluation.evaluate import evaluation_config
 from cmpo.evaluation.metrics import tracking_metrics
 from cmpo.evaluation.rollout import rollout
 
-COLORS = {"sac": "C0", "mbpo": "C1", "cmpo": "C2"}
+COLORS = {"sac": "C0", "mbpo": "C1", "ampo": "C4", "cmpo": "C2"}
 
 
 def read(path: Path) -> list[dict[str, str]]:
@@ -74,6 +74,7 @@ def main() -> None:
     folders: dict[str, dict[int, Path]] = {
         "sac": {s: args.sac / f"seed{s}" for s in args.seeds},
         "mbpo": {s: args.root / f"mbpo-s{s}" for s in args.seeds},
+        "ampo": {s: args.root / f"ampo-s{s}" for s in args.seeds},
         "cmpo": {s: args.root / f"cmpo-s{s}" for s in args.seeds},
     }
     pid = pid_rmse()
