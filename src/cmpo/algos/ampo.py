@@ -1,7 +1,8 @@
 """AMPO: MBPO with unsupervised model adaptation (Shen et al. 2020; SPEC.md section 6).
 
-MBPO's loop (``algos/mbpo.py``) with one addition: after each model training and rollout, and
-until ``ampo.stop_after`` env steps, an adaptation phase aligns the ensemble trunk's features of
+MBPO's loop (``algos/mbpo.py``, called, not copied) with one addition: after each model
+training and rollout, and until ``ampo.stop_after`` env steps, an adaptation phase aligns the
+ensemble trunk's features of
 real and model-buffer ``(s, a)`` by minimising a WGAN-GP estimate of their Wasserstein-1
 distance (:class:`cmpo.models.adaptation.ModelAdapter`); the next model training warm-starts
 from the adapted trunk. Each phase writes one ``adapt.csv`` row (the ``adapt/`` namespace).
@@ -9,10 +10,12 @@ from the adapted trunk. Each phase writes one ``adapt.csv`` row (the ``adapt/`` 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
-from cmpo.engine.episodes import EpisodeLog, collect, end_episode, evaluate_if_due
+from cmpo.algos import mbpo
 from cmpo.engine.run import Run
 from cmpo.models.adaptation import AdaptReport, ModelAdapter, elite_mse
 from cmpo.models.world import WorldModel, model_data
@@ -20,60 +23,37 @@ from cmpo.replay import ReplayBuffer
 
 
 def train(run: Run) -> None:
-    """Train AMPO for ``run.config.total_steps`` env steps (resuming where ``run`` stopped)."""
-    cfg, m = run.config, run.config.mbpo
-    assert cfg.seed is not None
-    env, eval_env = run.make_env(), run.make_env(evaluation=True)
-    agent = run.make_agent(env)
-    real = run.real_buffer(env)
-    world = WorldModel(run, env)
-    # AMPO's part: critics and optimisers attached to the world model's ensemble, and the
-    # generator of the adaptation minibatches (WorldModel uses seed and seed + 1).
-    adapter = ModelAdapter(world.model, cfg.ampo, seed=cfg.seed + 3)
-    adapt_generator = torch.Generator().manual_seed(cfg.seed + 2)
-    if run.checkpoint is not None:
-        adapter.load_state_dict(run.checkpoint.tensors["adapter"])
-        adapt_generator.set_state(run.checkpoint.tensors["adapt_generator"])
-    policy = lambda o: agent.act(o, deterministic=True)  # noqa: E731
-    n_real = round(m.real_ratio * cfg.sac.batch_size)
+    """Train AMPO for ``run.config.total_steps`` env steps: MBPO's loop with :class:`Adaptation`."""
+    mbpo.train(run, attach=Adaptation)
 
-    obs = run.reset_env(env)
-    episode = EpisodeLog()
-    with run.progress():
-        while run.env_steps < cfg.total_steps:
-            # -- collect one real transition with the current policy
-            next_obs, terminated, truncated = collect(run, env, agent, real, obs, episode)
 
-            # -- retrain the world model (Eq. 15) and branch rollouts from real states
-            if world.due(run):
-                world.retrain_and_rollout(run, real, agent.act)
-                # -- AMPO: align the trunk's features of real and model (s, a)
-                if run.env_steps <= cfg.ampo.stop_after and len(world.buffer) > 0:
-                    adaptation_phase(run, world, adapter, real, adapt_generator)
+class Adaptation:
+    """AMPO's part: critics and optimisers attached to the world model's ensemble.
 
-            # -- update SAC (Eqs. 8-10) on batches of real and model data
-            if run.env_steps >= cfg.train.learning_starts and len(world.buffer) > 0:
-                for _ in range(m.updates_per_step):
-                    episode.add_losses(agent.update(world.mixed_batch(run, real, n_real)))
+    After each retrain-and-rollout round, and until ``ampo.stop_after`` env steps, one
+    adaptation phase (:func:`adaptation_phase`) aligns the trunk's features of real and model
+    ``(s, a)``; the next retrain warm-starts from the adapted trunk.
+    """
 
-            # -- periodic "checkpoint simulation" with the deterministic policy
-            evaluate_if_due(run, policy, eval_env, episode)
+    def __init__(self, run: Run, world: WorldModel) -> None:
+        cfg = run.config
+        assert cfg.seed is not None
+        self.world = world
+        self.adapter = ModelAdapter(world.model, cfg.ampo, seed=cfg.seed + 3)
+        # the adaptation minibatches' generator (WorldModel uses seed and seed + 1)
+        self.generator = torch.Generator().manual_seed(cfg.seed + 2)
+        if run.checkpoint is not None:
+            self.adapter.load_state_dict(run.checkpoint.tensors["adapter"])
+            self.generator.set_state(run.checkpoint.tensors["adapt_generator"])
 
-            # -- episode end: log the row, checkpoint, reset
-            if terminated or truncated:
-                tensors = lambda: {  # noqa: E731
-                    "agent": agent.state_dict(),
-                    **world.tensors(),
-                    "adapter": adapter.state_dict(),
-                    "adapt_generator": adapt_generator.get_state(),
-                }
-                obs = end_episode(
-                    run, env, agent, episode, terminated, tensors, world.buffers(real)
-                )
-            else:
-                obs = next_obs
+    def after_rollout(self, run: Run, real: ReplayBuffer) -> None:
+        """One adaptation phase while adaptation is on and model data exist."""
+        if run.env_steps <= run.config.ampo.stop_after and len(self.world.buffer) > 0:
+            adaptation_phase(run, self.world, self.adapter, real, self.generator)
 
-    run.finish(agent.state_dict(), policy, eval_env)
+    def tensors(self) -> dict[str, Any]:
+        """The adapter's state and the minibatch generator's state."""
+        return {"adapter": self.adapter.state_dict(), "adapt_generator": self.generator.get_state()}
 
 
 def adaptation_phase(

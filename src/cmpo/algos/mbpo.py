@@ -9,18 +9,38 @@ times on batches that mix a fixed real share with model data. The world-model pa
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, Protocol
+
 from cmpo.engine.episodes import EpisodeLog, collect, end_episode, evaluate_if_due
 from cmpo.engine.run import Run
 from cmpo.models.world import WorldModel
+from cmpo.replay import ReplayBuffer
 
 
-def train(run: Run) -> None:
-    """Train MBPO for ``run.config.total_steps`` env steps (resuming where ``run`` stopped)."""
+class Attachment(Protocol):
+    """A part attached to the world model by a variant of MBPO (AMPO's adaptation)."""
+
+    def after_rollout(self, run: Run, real: ReplayBuffer) -> None:
+        """Runs after every retrain-and-rollout round."""
+        ...
+
+    def tensors(self) -> dict[str, Any]:
+        """Its checkpoint tensors (restored by its own constructor from ``run.checkpoint``)."""
+        ...
+
+
+def train(run: Run, attach: Callable[[Run, WorldModel], Attachment] | None = None) -> None:
+    """Train MBPO for ``run.config.total_steps`` env steps (resuming where ``run`` stopped).
+
+    ``attach`` builds a part that works on the world model after each rollout round (AMPO).
+    """
     cfg, m = run.config, run.config.mbpo
     env, eval_env = run.make_env(), run.make_env(evaluation=True)
     agent = run.make_agent(env)
     real = run.real_buffer(env)
     world = WorldModel(run, env)
+    part = attach(run, world) if attach is not None else None
     policy = lambda o: agent.act(o, deterministic=True)  # noqa: E731
     n_real = round(m.real_ratio * cfg.sac.batch_size)
 
@@ -34,6 +54,8 @@ def train(run: Run) -> None:
             # -- retrain the world model (Eq. 15) and branch rollouts from real states
             if world.due(run):
                 world.retrain_and_rollout(run, real, agent.act)
+                if part is not None:
+                    part.after_rollout(run, real)
 
             # -- update SAC (Eqs. 8-10) on batches of real and model data
             if run.env_steps >= cfg.train.learning_starts and len(world.buffer) > 0:
@@ -45,7 +67,11 @@ def train(run: Run) -> None:
 
             # -- episode end: log the row, checkpoint, reset
             if terminated or truncated:
-                tensors = lambda: {"agent": agent.state_dict(), **world.tensors()}  # noqa: E731
+                tensors = lambda: {  # noqa: E731
+                    "agent": agent.state_dict(),
+                    **world.tensors(),
+                    **(part.tensors() if part is not None else {}),
+                }
                 obs = end_episode(
                     run, env, agent, episode, terminated, tensors, world.buffers(real)
                 )
