@@ -495,3 +495,34 @@ def test_learns_the_best_action_of_a_one_step_task() -> None:
     test_obs = rng.uniform(-1, 1, (20, 2))
     greedy = agent.act(test_obs, deterministic=True)[:, 0]
     assert np.all(np.abs(greedy - 0.5) < 0.1), greedy
+
+
+def test_policy_regularizer_pulls_saturated_means_back() -> None:
+    # Rewards that do not depend on the action: only the regulariser shapes the actor's mean,
+    # which starts saturated (a large head bias) and must shrink towards 0 with policy_reg > 0.
+    space = _box(2)
+    buffer = _filled_buffer()
+    means = {}
+    for reg in (0.0, 1.0):
+        agent = SAC(
+            _box(3),
+            space,
+            dataclasses.replace(
+                TINY, policy_reg=reg, learn_alpha=False, init_alpha=1e-8, lr_actor=1e-2
+            ),
+            seed=0,
+        )
+        with torch.no_grad():
+            agent.actor.head.bias[:2] = 4.0
+        rng = np.random.default_rng(0)
+        for _ in range(100):
+            agent.update(buffer.sample(32, rng))
+        obs = torch.as_tensor(buffer.data()["obs"][:64], dtype=torch.float32)
+        means[reg] = agent.actor(obs)[0].abs().mean().item()
+    assert means[1.0] < 0.5 * means[0.0]
+
+
+def test_policy_regularizer_off_by_default_and_validated() -> None:
+    assert SACConfig().policy_reg == 0.0
+    with pytest.raises(ValueError, match="policy_reg=-1"):
+        SACConfig(policy_reg=-1.0)

@@ -80,6 +80,10 @@ class SACConfig:
     """Lower clamp of the actor's log standard deviation (the SAC reference value)."""
     log_std_max: float = 2.0
     """Upper clamp of the actor's log standard deviation; std <= e^2 keeps tanh informative."""
+    policy_reg: float = 0.0
+    """Weight of ``mean(μ² + (log σ)²)`` of the actor's pre-squash Gaussian added to Eq. 8 (the
+    1e-3 policy regulariser of softlearning and rlkit): keeps the tanh from drifting into
+    saturation, where its gradient vanishes, when Q is nearly flat in the action. 0 is off."""
 
     def __post_init__(self) -> None:
         """Reject values outside the accepted ranges with the field, value and range."""
@@ -119,6 +123,12 @@ class SACConfig:
                 raise bad(name, "a finite float")
         if self.log_std_min >= self.log_std_max:
             raise bad("log_std_min", f"a float < log_std_max={self.log_std_max!r}")
+        if (
+            not _is_real(self.policy_reg)
+            or not math.isfinite(self.policy_reg)
+            or self.policy_reg < 0
+        ):
+            raise bad("policy_reg", "a finite float >= 0")
 
 
 def _is_real(value: object) -> bool:
@@ -233,6 +243,17 @@ def actor_loss(
     """
     loss = (alpha * log_prob - q_pi.amin(dim=0)).mean()
     return loss, {"entropy": -log_prob.detach().mean()}
+
+
+def policy_regularizer(mean: Tensor, log_std: Tensor, weight: float) -> Tensor:
+    """``weight · mean(μ² + (log σ)²)`` over batch and action dimensions (softlearning, rlkit).
+
+    Not part of Eq. 8; added to it when ``SACConfig.policy_reg > 0``.
+
+    >>> policy_regularizer(torch.tensor([[1.0, 3.0]]), torch.tensor([[0.0, 2.0]]), 0.5).item()
+    3.5
+    """
+    return weight * (mean.pow(2).mean() + log_std.pow(2).mean())
 
 
 def temperature_loss(
@@ -609,6 +630,9 @@ class SAC:
         action_pi, log_prob = self.actor.sample(obs, self.generator)
         q_pi = self.critic(obs, action_pi, detach_params=True)
         loss_pi, info_pi = actor_loss(q_pi, log_prob, alpha)
+        if cfg.policy_reg > 0:
+            mean, log_std = self.actor(obs)
+            loss_pi = loss_pi + policy_regularizer(mean, log_std, cfg.policy_reg)
         loss_alpha, _ = temperature_loss(self.log_alpha, log_prob, self.target_entropy)
 
         self.critic_optimizer.zero_grad(set_to_none=True)
