@@ -9,12 +9,13 @@ STAMP  := $(VENV)/.installed
 install: $(STAMP)
 
 # torch is pinned and installed first: pip takes the CPU build of 2.13.0 from local disk,
-# an unpinned torch would pull a multi-GB CUDA build.
+# an unpinned torch would pull a multi-GB CUDA build. The ray extra is for the tests of
+# `cmpo experiment --backend ray`; nothing else imports it.
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -e '.[dev,ray]'
 	touch $(STAMP)
 
 demo: install

@@ -1,4 +1,4 @@
-"""The ``cmpo`` command line: ``cmpo train``, ``cmpo evaluate``, ``cmpo tune-pid`` (SPEC §9)."""
+"""The ``cmpo`` command line: ``train``, ``evaluate``, ``tune-pid``, ``experiment`` (SPEC §9)."""
 
 from __future__ import annotations
 
@@ -60,6 +60,48 @@ class TunePid:
     """Independent starts."""
     seed: int = 0
     """Seed of the optimiser."""
+
+
+ExperimentName = Literal[
+    "generalization",
+    "finetune",
+    "training",
+    "advanced",
+    "disturbance",
+    "ablation",
+    "sensitivity",
+    "all",
+]
+
+
+@dataclass(frozen=True)
+class RunExperiment:
+    """Run one of SPEC §8's experiments, resumably, and write its figures and report.md.
+
+    Trains and evaluates what is missing (a partial run resumes, a finished one is skipped),
+    then writes OUT/NAME/report.md with its figures and OUT/REPORT.md. Re-running a finished
+    experiment only re-plots. NAME: generalization (C1, C2), finetune (C3), training (C4-C7),
+    advanced (C8), disturbance (C9), ablation (C10), sensitivity (C11) or all.
+    """
+
+    name: Annotated[ExperimentName, tyro.conf.Positional]
+    """Experiment (claim group) to run."""
+    out: Path
+    """Output folder: runs/, evals/, logs/, one folder per experiment, REPORT.md."""
+    seeds: int | None = None
+    """Seeds 0 … K−1 (default: the experiment's own, 5 for training and ablation, else 3)."""
+    preset: Literal["quick", "paper"] = "quick"
+    """Preset of every `cmpo train` run."""
+    backend: Literal["local", "ray"] = "local"
+    """local (a pool of subprocesses) or ray (Ray Tune trials; RAY_ADDRESS joins a cluster)."""
+    jobs: int | None = None
+    """Runs at once (and CPUs of a local Ray; default: the machine's CPU count)."""
+    retries: int = 1
+    """Retries of a failed run before it is reported as failed."""
+    override: tuple[str, ...] = ()
+    """KEY=VALUE config overrides for every run, e.g. total_steps=2000 sac.hidden-sizes=64,64."""
+    dry_run: bool = False
+    """Only list the runs and evaluations with their states."""
 
 
 @dataclass(frozen=True)
@@ -142,6 +184,33 @@ def run_tune_pid(args: TunePid) -> None:
     )
 
 
+def run_experiment_command(args: RunExperiment) -> None:
+    """Run ``cmpo experiment``."""
+    from cmpo.experiments import run_experiment
+    from cmpo.experiments.spec import parse_override
+
+    result = run_experiment(
+        args.name,
+        args.out,
+        seeds=args.seeds,
+        preset=args.preset,
+        backend=args.backend,
+        jobs=args.jobs,
+        retries=args.retries,
+        overrides=[parse_override(o) for o in args.override],
+        dry_run=args.dry_run,
+    )
+    if result.failed:
+        for outcome in result.failed:
+            print(f"cmpo: {outcome.status}: {outcome.key}", file=sys.stderr)
+        print(
+            f"cmpo: {len(result.failed)} of {len(result.outcomes)} jobs did not finish; their "
+            f"logs are under {result.out / 'logs'}; run the same command again to retry them",
+            file=sys.stderr,
+        )
+        raise SystemExit(1)
+
+
 #: Short ablation flags of ``cmpo train --algo cmpo`` (Fig. 11) and the options they stand for.
 ABLATION_FLAGS = {
     "--no-expansion": "--cmpo.no-expansion",
@@ -169,6 +238,7 @@ def main(argv: list[str] | None = None) -> None:
             Annotated[Train, tyro.conf.subcommand("train", default=train_default)]
             | Annotated[Evaluate, tyro.conf.subcommand("evaluate")]
             | Annotated[TunePid, tyro.conf.subcommand("tune-pid")]
+            | Annotated[RunExperiment, tyro.conf.subcommand("experiment")]
         )
         command = tyro.cli(
             commands,
@@ -182,6 +252,8 @@ def main(argv: list[str] | None = None) -> None:
             run_evaluate(command)
         elif isinstance(command, TunePid):
             run_tune_pid(command)
+        elif isinstance(command, RunExperiment):
+            run_experiment_command(command)
     except ValueError as err:
         print(f"cmpo: error: {err}", file=sys.stderr)
         raise SystemExit(2) from None

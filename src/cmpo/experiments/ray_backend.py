@@ -21,7 +21,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from cmpo.experiments.runner import Echo, Job, Outcome, blocked_by_failure, execute_job
+from cmpo.experiments.runner import (
+    Echo,
+    Job,
+    Outcome,
+    RunnerError,
+    blocked_by_failure,
+    execute_job,
+)
 
 __all__ = ["ray_trial", "run_ray"]
 
@@ -87,7 +94,8 @@ def _run_wave(
     )
     grid = tuner.fit()
     outcomes: dict[str, Outcome] = {}
-    for result in grid:
+    for index in range(len(grid)):
+        result = grid[index]
         key = result.config["job"]["key"] if result.config else None
         if key is None:
             continue
@@ -131,7 +139,7 @@ def run_ray(
     try:
         import ray
     except ImportError as err:
-        raise RuntimeError(
+        raise RunnerError(
             "the ray backend needs Ray Tune: pip install 'cmpo[ray]' "
             f"(or pip install 'ray[tune]'); import failed: {err}"
         ) from None

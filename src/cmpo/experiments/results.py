@@ -18,10 +18,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cmpo.control.gains import ACTION_LABELS
 from cmpo.evaluation.rollout import EpisodeRecord
 
 __all__ = [
     "JOINT_REDUCTION",
+    "joint_column",
     "joint_metric",
     "read_csv",
     "read_json",
@@ -109,6 +111,30 @@ def joint_metric(metrics: Mapping[str, Any], key: str) -> float:
     return _reduce([float(metrics[k]) for k in columns], how)
 
 
+def joint_column(table: Mapping[str, NDArray[np.float64]], key: str) -> NDArray[np.float64]:
+    """Column ``key`` of a CSV table, reducing per-joint columns ``key_1, key_2, …`` row-wise.
+
+    >>> t = {"rmse_1": np.array([1.0, 3.0]), "rmse_2": np.array([3.0, 5.0])}
+    >>> joint_column(t, "rmse").tolist()
+    [2.0, 4.0]
+    """
+    if key in table:
+        return np.asarray(table[key], dtype=np.float64)
+    columns = sorted(
+        (k for k in table if k.startswith(f"{key}_") and k[len(key) + 1 :].isdigit()),
+        key=lambda k: int(k[len(key) + 1 :]),
+    )
+    if not columns:
+        raise KeyError(f"no column {key!r} (nor {key}_1, …) among {sorted(table)}")
+    stacked = np.stack([np.asarray(table[k], dtype=np.float64) for k in columns], axis=1)
+    how = JOINT_REDUCTION.get(key, "mean")
+    if how == "sum":
+        return stacked.sum(axis=1)
+    if how == "max":
+        return stacked.max(axis=1)
+    return stacked.mean(axis=1)
+
+
 def read_trajectory(path: str | Path) -> EpisodeRecord | None:
     """An :class:`EpisodeRecord` rebuilt from a ``trajectory.csv`` of ``cmpo evaluate``.
 
@@ -123,7 +149,7 @@ def read_trajectory(path: str | Path) -> EpisodeRecord | None:
         return np.stack([table[f"{prefix}_1"], table[f"{prefix}_2"]], axis=1)
 
     torque, command = pair("tau"), pair("tau_cmd")
-    gain_columns = ("Kp1", "Kp2", "Ki1", "Ki2", "Kd1", "Kd2")
+    gain_columns = ACTION_LABELS
     n = len(table["t"])
     if all(c in table for c in gain_columns):
         gains = np.stack([table[c] for c in gain_columns], axis=1)

@@ -35,18 +35,20 @@ from pathlib import Path
 from typing import Any, Literal
 
 from cmpo.engine.config import to_dict
-from cmpo.experiments.spec import EvalSpec, Layout, Plan, RunSpec, override_args
+from cmpo.experiments.spec import Layout, Plan, override_args
 
 __all__ = [
     "BACKENDS",
     "Job",
     "Outcome",
     "RunnerError",
+    "blocked_by_failure",
     "build_jobs",
     "check_existing",
     "default_command",
     "execute_job",
     "job_state",
+    "plan_states",
     "run_jobs",
     "run_local",
 ]
@@ -255,7 +257,9 @@ def _child_env() -> dict[str, str]:
     return env
 
 
-def execute_job(job: Job, command: Sequence[str] | None = None, echo: Echo | None = None) -> Outcome:
+def execute_job(
+    job: Job, command: Sequence[str] | None = None, echo: Echo | None = None
+) -> Outcome:
     """Run one attempt of ``job`` (started, resumed, or skipped if already done).
 
     The subprocess's output is appended to ``job.log``. Returns a failed :class:`Outcome`
@@ -306,24 +310,23 @@ def execute_job(job: Job, command: Sequence[str] | None = None, echo: Echo | Non
             shutil.rmtree(folder, ignore_errors=True)
             os.replace(target, folder)
         if job_state(job) != "done":
-            return Outcome(
-                job.key, "failed", seconds, 1, f"exited 0 but {folder} is incomplete"
-            )
+            return Outcome(job.key, "failed", seconds, 1, f"exited 0 but {folder} is incomplete")
         return Outcome(job.key, status, seconds, 1)
 
 
 def _merge(first: Outcome, later: Outcome) -> Outcome:
     """The outcome of several attempts: the last status, summed time and attempts."""
-    status = later.status
-    if later.ok and first.status in ("started", "resumed"):
-        status = first.status if later.status == "skipped" else later.status
     return Outcome(
-        later.key, status, first.seconds + later.seconds, first.attempts + later.attempts,
+        later.key,
+        later.status,
+        first.seconds + later.seconds,
+        first.attempts + later.attempts,
         later.message,
     )
 
 
 def blocked_by_failure(job: Job, outcomes: dict[str, Outcome]) -> Outcome | None:
+    """A ``blocked`` outcome if a job that ``job`` depends on has failed (or was blocked)."""
     for dep in job.depends:
         if dep in outcomes and not outcomes[dep].ok:
             return Outcome(job.key, "blocked", message=f"needs {dep}, which {outcomes[dep].status}")
@@ -420,8 +423,3 @@ def run_jobs(
 def plan_states(jobs: Sequence[Job]) -> dict[str, JobState]:
     """The state of every job (for ``--dry-run`` and the progress line)."""
     return {job.key: job_state(job) for job in jobs}
-
-
-def spec_key(spec: RunSpec | EvalSpec) -> str:
-    """The job key of a spec."""
-    return f"train:{spec.name}" if isinstance(spec, RunSpec) else f"evaluate:{spec.name}"

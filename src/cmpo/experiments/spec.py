@@ -259,7 +259,7 @@ class Budget:
     >>> Budget().tag
     'quick'
     >>> Budget("quick", (("total_steps", 200),)).tag
-    'quick-6d7ad2ab'
+    'quick-2a3cf18e'
     """
 
     preset: str = "quick"
@@ -269,7 +269,9 @@ class Budget:
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
-            raise ValueError(f"unknown preset {self.preset!r}: expected one of {', '.join(PRESETS)}")
+            raise ValueError(
+                f"unknown preset {self.preset!r}: expected one of {', '.join(PRESETS)}"
+            )
         object.__setattr__(self, "overrides", normalize_overrides(self.overrides))
 
     def config(self) -> RunConfig:
@@ -355,9 +357,8 @@ class RunSpec:
             if source_folder is None:
                 raise ValueError(f"run {self.name}: its source run's folder is needed")
             init = str(source_folder)
-        return dataclasses.replace(
-            config, algo=self.algo, env=self.env, seed=self.seed, init_from=init  # type: ignore[arg-type]
-        )
+        algo: Any = self.algo  # validated in __post_init__ against ALGORITHMS
+        return dataclasses.replace(config, algo=algo, env=self.env, seed=self.seed, init_from=init)
 
     def describe(self) -> str:
         """Human-readable: algorithm, variant, overrides, source and seed."""

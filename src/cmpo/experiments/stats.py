@@ -67,9 +67,7 @@ def interquartile_mean(x: ArrayLike) -> float:
     return float(np.mean(arr[k : arr.size - k]))
 
 
-def _percentile_interval(
-    stats: NDArray[np.float64], confidence: float
-) -> tuple[float, float]:
+def _percentile_interval(stats: NDArray[np.float64], confidence: float) -> tuple[float, float]:
     alpha = (1.0 - confidence) / 2.0
     low, high = np.quantile(stats, [alpha, 1.0 - alpha])
     return float(low), float(high)
@@ -196,8 +194,10 @@ class Summary:
     def format(self, scale: float = 1.0, digits: int = 3) -> str:
         """``mean [low, high]`` with ``digits`` significant digits, values × ``scale``.
 
-        >>> summarize([1.0, 2.0, 3.0]).format(digits=2)
-        '2 [1.3, 2.7]'
+        >>> summarize([0.0, 1.0]).format()   # resampled means lie in {0, 0.5, 1}
+        '0.5 [0, 1]'
+        >>> summarize([0.0015, 0.0025]).format(scale=1e3)
+        '2 [1.5, 2.5]'
         """
 
         def g(v: float) -> str:

@@ -1,0 +1,479 @@
+"""Verdicts and reports: ``OUT/<experiment>/report.md`` and the top-level ``OUT/REPORT.md``.
+
+Each claim of SPEC §8 is split into **conditions**, each a comparison of numbers measured over
+seeds, and every condition gets a status by one rule:
+
+- **holds**: the 95 % bootstrap confidence interval of the compared quantity (a difference, a
+  ratio, a slope) lies entirely on the claimed side;
+- **weak**: the mean is on the claimed side but the interval reaches across;
+- **fails**: the mean is on the other side;
+- **missing**: a group has no finished run or evaluation.
+
+A claim is **reproduced** when all its conditions hold, **not reproduced** when all fail,
+**partly** otherwise, and **not measured** while any condition is missing. The conditions,
+their numbers and the budget are written next to every verdict.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from cmpo.experiments.stats import (
+    bootstrap_ci,
+    bootstrap_diff_ci,
+    bootstrap_ratio_ci,
+    bootstrap_statistic_ci,
+    summarize,
+)
+from cmpo.io import atomic_write_json, atomic_write_text
+
+__all__ = [
+    "ClaimResult",
+    "Condition",
+    "at_least",
+    "at_most",
+    "compare",
+    "compare_statistic",
+    "fmt",
+    "markdown_table",
+    "sign",
+    "verdict",
+    "within",
+    "write_experiment_report",
+    "write_top_report",
+]
+
+ConditionStatus = Literal["holds", "weak", "fails", "missing"]
+Verdict = Literal["reproduced", "partly", "not reproduced", "not measured"]
+
+RULE = (
+    "A condition **holds** when the 95 % bootstrap confidence interval (10 000 resamples of "
+    "the seeds, seeded) of the compared quantity lies entirely on the claimed side, is "
+    "**weak** when only the mean does, and **fails** otherwise; it is **missing** while a "
+    "group has no finished run. A claim is **reproduced** when all its conditions hold, "
+    "**not reproduced** when all fail, **partly** otherwise, and **not measured** while a "
+    "condition is missing."
+)
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One tested part of a claim, its status and the numbers that decide it."""
+
+    text: str
+    """What is tested, e.g. "CMPO's rmse on basic is below the tuned PID's"."""
+    status: ConditionStatus
+    """holds, weak, fails or missing (see the module's rule)."""
+    numbers: str
+    """The deciding numbers, with their intervals."""
+
+
+def verdict(conditions: Sequence[Condition]) -> Verdict:
+    """The claim's verdict from its conditions (the module's rule).
+
+    >>> c = lambda s: Condition("x", s, "")
+    >>> verdict([c("holds"), c("holds")]), verdict([c("holds"), c("weak")])
+    ('reproduced', 'partly')
+    >>> verdict([c("fails"), c("fails")]), verdict([c("holds"), c("missing")])
+    ('not reproduced', 'not measured')
+    """
+    statuses = [c.status for c in conditions]
+    if not statuses or "missing" in statuses:
+        return "not measured"
+    if all(s == "holds" for s in statuses):
+        return "reproduced"
+    if all(s == "fails" for s in statuses):
+        return "not reproduced"
+    return "partly"
+
+
+def fmt(value: float, scale: float = 1.0, digits: int = 3) -> str:
+    """A number × ``scale`` with ``digits`` significant digits (``inf`` and NaN spelled out).
+
+    >>> fmt(0.0012345, 1e3), fmt(math.inf), fmt(1234567.0)
+    ('1.23', 'inf', '1.23e+06')
+    """
+    if math.isnan(value):
+        return "n/a"
+    if math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    return f"{value * scale:.{digits}g}"
+
+
+def _arr(x: ArrayLike) -> np.ndarray:
+    arr = np.asarray(x, dtype=np.float64).reshape(-1)
+    return arr[np.isfinite(arr)]
+
+
+def _side(low: float, high: float, mean: float, want_positive: bool) -> ConditionStatus:
+    if want_positive:
+        return "holds" if low > 0 else ("weak" if mean > 0 else "fails")
+    return "holds" if high < 0 else ("weak" if mean < 0 else "fails")
+
+
+def _summary_text(name: str, x: np.ndarray, scale: float, unit: str) -> str:
+    s = summarize(x)
+    return f"{name} {s.format(scale)}{unit} (n={s.n})"
+
+
+def compare(
+    text: str,
+    a: ArrayLike,
+    b: ArrayLike,
+    better: Literal["lower", "higher"],
+    names: tuple[str, str],
+    scale: float = 1.0,
+    unit: str = "",
+) -> Condition:
+    """Whether ``a`` is ``better`` (lower or higher) than ``b``: the difference of means.
+
+    >>> compare("a below b", [1.0, 1.1], [2.0, 2.1], "lower", ("A", "B")).status
+    'holds'
+    >>> compare("a below b", [1.0, 3.0], [2.0, 2.1], "lower", ("A", "B")).status
+    'weak'
+    >>> compare("a below b", [], [2.0], "lower", ("A", "B")).status
+    'missing'
+    """
+    xa, xb = _arr(a), _arr(b)
+    if xa.size == 0 or xb.size == 0:
+        return Condition(
+            text, "missing", f"no finished runs for {names[0] if xa.size == 0 else names[1]}"
+        )
+    diff = float(xa.mean() - xb.mean())
+    low, high = bootstrap_diff_ci(xa, xb)
+    status = _side(low, high, diff, better == "higher")
+    numbers = (
+        f"{_summary_text(names[0], xa, scale, unit)} vs "
+        f"{_summary_text(names[1], xb, scale, unit)}; "
+        f"difference {fmt(diff, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit}"
+    )
+    return Condition(text, status, numbers)
+
+
+def within(
+    text: str, a: ArrayLike, b: ArrayLike, tolerance: float, names: tuple[str, str]
+) -> Condition:
+    """Whether ``mean(a) / mean(b)`` lies within ``1 ± tolerance`` ("similar").
+
+    >>> within("similar", [1.0, 1.0], [1.1, 1.1], 0.25, ("A", "B")).status
+    'holds'
+    >>> within("similar", [2.0, 2.0], [1.0, 1.0], 0.25, ("A", "B")).status
+    'fails'
+    """
+    xa, xb = _arr(a), _arr(b)
+    if xa.size == 0 or xb.size == 0:
+        return Condition(text, "missing", "no finished runs for one of the groups")
+    if np.any(xb <= 0):
+        return Condition(text, "fails", f"{names[1]} has non-positive values {xb.tolist()}")
+    ratio = float(xa.mean() / xb.mean())
+    low, high = bootstrap_ratio_ci(xa, xb)
+    lo_ok, hi_ok = 1.0 - tolerance, 1.0 + tolerance
+    if lo_ok <= low and high <= hi_ok:
+        status: ConditionStatus = "holds"
+    elif lo_ok <= ratio <= hi_ok:
+        status = "weak"
+    else:
+        status = "fails"
+    numbers = (
+        f"{names[0]}/{names[1]} = {fmt(ratio)} [{fmt(low)}, {fmt(high)}], "
+        f"accepted {fmt(lo_ok)}–{fmt(hi_ok)}"
+    )
+    return Condition(text, status, numbers)
+
+
+def at_least(
+    text: str, samples: ArrayLike, bound: float, name: str, scale: float = 1.0, unit: str = ""
+) -> Condition:
+    """Whether the mean of ``samples`` is at least ``bound`` (``at_most`` by negating).
+
+    >>> at_least("ratio >= 0.1", [0.5, 0.6], 0.1, "ratio").status
+    'holds'
+    >>> at_least("ratio >= 0.1", [0.05, 0.06], 0.1, "ratio").status
+    'fails'
+    """
+    x = _arr(samples)
+    if x.size == 0:
+        return Condition(text, "missing", f"no finished runs for {name}")
+    low, high = bootstrap_ci(x)
+    mean = float(x.mean())
+    status = _side(low - bound, high - bound, mean - bound, True)
+    if mean == bound:
+        status = "weak"
+    numbers = (
+        f"{name} {fmt(mean, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit} "
+        f"(n={x.size}), bound {fmt(bound, scale)}{unit}"
+    )
+    return Condition(text, status, numbers)
+
+
+def at_most(
+    text: str, samples: ArrayLike, bound: float, name: str, scale: float = 1.0, unit: str = ""
+) -> Condition:
+    """Whether the mean of ``samples`` is at most ``bound``.
+
+    >>> at_most("ratio <= 1.25", [1.0, 1.1], 1.25, "ratio").status
+    'holds'
+    >>> at_most("ratio <= 1.25", [1.0, 1.4], 1.25, "ratio").status   # mean 1.2, CI to 1.4
+    'weak'
+    >>> at_most("ratio <= 1.25", [1.2, 1.4], 1.25, "ratio").status
+    'fails'
+    """
+    x = _arr(samples)
+    if x.size == 0:
+        return Condition(text, "missing", f"no finished runs for {name}")
+    low, high = bootstrap_ci(x)
+    mean = float(x.mean())
+    status = _side(low - bound, high - bound, mean - bound, False)
+    numbers = (
+        f"{name} {fmt(mean, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit} "
+        f"(n={x.size}), bound {fmt(bound, scale)}{unit}"
+    )
+    return Condition(text, status, numbers)
+
+
+def sign(
+    text: str,
+    samples: ArrayLike,
+    positive: bool,
+    name: str,
+    scale: float = 1.0,
+    unit: str = "",
+) -> Condition:
+    """Whether ``samples`` (e.g. per-seed slopes) are positive (or negative) on average.
+
+    >>> sign("rises", [0.2, 0.3, 0.1], True, "slope").status
+    'holds'
+    >>> sign("rises", [0.2, -0.3, 0.2], True, "slope").status
+    'weak'
+    """
+    x = _arr(samples)
+    if x.size == 0:
+        return Condition(text, "missing", f"no finished runs for {name}")
+    low, high = bootstrap_ci(x)
+    mean = float(x.mean())
+    status = _side(low, high, mean, positive)
+    numbers = (
+        f"{name} {fmt(mean, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit} (n={x.size})"
+    )
+    return Condition(text, status, numbers)
+
+
+def compare_statistic(
+    text: str,
+    statistic: Any,
+    groups: Sequence[ArrayLike],
+    positive: bool,
+    description: str,
+) -> Condition:
+    """Whether ``statistic(groups)`` is positive (or negative), bootstrapping each group.
+
+    ``statistic`` maps a list of sample arrays to a float; used for differences of spreads.
+
+    >>> diff = lambda g: float(g[0].mean() - g[1].mean())
+    >>> compare_statistic("a above b", diff, [[3.0, 3.1], [1.0, 1.1]], True, "a − b").status
+    'holds'
+    """
+    arrays = [_arr(g) for g in groups]
+    if any(a.size == 0 for a in arrays):
+        return Condition(text, "missing", "no finished runs for one of the groups")
+    value = float(statistic(arrays))
+    low, high = bootstrap_statistic_ci(statistic, arrays)
+    status = _side(low, high, value, positive)
+    return Condition(text, status, f"{description} = {fmt(value)} [{fmt(low)}, {fmt(high)}]")
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    r"""A GitHub markdown table (a ``|`` inside a cell is escaped).
+
+    >>> print(markdown_table(["a", "max|e|"], [[1, "x"]]))
+    | a | max\|e\| |
+    |---|---|
+    | 1 | x |
+    """
+
+    def cell(value: Any) -> str:  # a bare | would end the cell (max|e|, |e| ≤ band)
+        return re.sub(r"(?<!\\)\|", r"\\|", str(value)).replace("\n", " ")
+
+    lines = ["| " + " | ".join(cell(h) for h in header) + " |"]
+    lines.append("|" + "---|" * len(header))
+    lines += ["| " + " | ".join(cell(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+@dataclass
+class ClaimResult:
+    """A claim of SPEC §8 as measured: conditions, table, figures and verdict."""
+
+    claim: str
+    """Claim id, C1 … C11."""
+    statement: str
+    """The claim, as SPEC §8 words it."""
+    paper_figure: str
+    """The paper's figure it reproduces, e.g. "Fig. 4"."""
+    conditions: list[Condition]
+    """The tested parts of the claim."""
+    table: str = ""
+    """Markdown table of the numbers per group."""
+    figures: list[str] = field(default_factory=list)
+    """PNG file names, relative to the experiment folder."""
+    notes: str = ""
+    """How the claim was measured (metrics, thresholds)."""
+
+    @property
+    def verdict(self) -> Verdict:
+        """The verdict by the module's rule."""
+        return verdict(self.conditions)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for ``claims.json``."""
+        data = asdict(self)
+        data["verdict"] = self.verdict
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ClaimResult:
+        """Inverse of :meth:`to_dict` (the verdict is recomputed)."""
+        return cls(
+            claim=data["claim"],
+            statement=data["statement"],
+            paper_figure=data["paper_figure"],
+            conditions=[Condition(**c) for c in data["conditions"]],
+            table=data.get("table", ""),
+            figures=list(data.get("figures", [])),
+            notes=data.get("notes", ""),
+        )
+
+    def markdown(self, figure_prefix: str = "", level: int = 2) -> str:
+        """The claim's section: verdict, conditions, table and figures."""
+        hashes = "#" * level
+        held = sum(c.status == "holds" for c in self.conditions)
+        lines = [
+            f"{hashes} {self.claim} ({self.paper_figure}): {self.statement}",
+            "",
+            f"**Verdict: {self.verdict}** ({held} of {len(self.conditions)} conditions hold).",
+            "",
+            markdown_table(
+                ["condition", "status", "numbers (mean [95 % CI])"],
+                [[c.text, c.status, c.numbers] for c in self.conditions],
+            ),
+            "",
+        ]
+        if self.notes:
+            lines += [self.notes, ""]
+        if self.table:
+            lines += [self.table, ""]
+        for fig in self.figures:
+            lines += [f"![{self.claim}: {fig}]({figure_prefix}{fig})", ""]
+        return "\n".join(lines)
+
+
+def _budget_lines(budget: dict[str, Any]) -> list[str]:
+    wall = budget.get("wall_time_s", 0.0)
+    lines = [
+        f"- budget: {budget.get('budget', '')}; seeds {budget.get('seeds', '')}",
+        f"- runs: {budget.get('runs_done', 0)} of {budget.get('runs', 0)} finished, "
+        f"{budget.get('env_steps', 0):,} env steps in all; evaluations: "
+        f"{budget.get('evals_done', 0)} of {budget.get('evals', 0)}",
+        f"- wall-clock: {wall / 3600:.2f} h ({wall:.0f} s) of training, summed over the runs' "
+        "summary.json; "
+        f"this invocation {budget.get('invocation_s', 0.0):.0f} s",
+        f"- machine: {budget.get('machine', '')}",
+    ]
+    failed = budget.get("failed", [])
+    if failed:
+        lines.append(f"- **failed or blocked ({len(failed)})**: " + "; ".join(failed))
+    return lines
+
+
+def write_experiment_report(
+    folder: Path,
+    name: str,
+    claims: Sequence[ClaimResult],
+    budget: dict[str, Any],
+    command: str,
+) -> Path:
+    """Write ``folder/report.md`` and ``folder/claims.json``; returns the report's path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    ids = ", ".join(c.claim for c in claims)
+    lines = [f"# Experiment `{name}` ({ids})", "", f"`{command}`", ""]
+    lines += [*_budget_lines(budget), ""]
+    lines += [
+        markdown_table(
+            ["claim", "verdict", "figure"],
+            [[c.claim, f"**{c.verdict}**", c.paper_figure] for c in claims],
+        ),
+        "",
+    ]
+    for claim in claims:
+        lines.append(claim.markdown())
+    lines += ["## Verdict rule", "", RULE, ""]
+    path = atomic_write_text(folder / "report.md", "\n".join(lines))
+    atomic_write_json(
+        folder / "claims.json",
+        {
+            "experiment": name,
+            "command": command,
+            "budget": budget,
+            "claims": [c.to_dict() for c in claims],
+        },
+    )
+    return path
+
+
+def _claim_order(claim: str) -> int:
+    digits = "".join(ch for ch in claim if ch.isdigit())
+    return int(digits) if digits else 0
+
+
+def write_top_report(out: Path) -> Path:
+    """Write ``out/REPORT.md`` from every ``out/*/claims.json``, in claim order."""
+    entries: list[tuple[str, dict[str, Any], ClaimResult]] = []
+    for path in sorted(out.glob("*/claims.json")):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        for claim in data.get("claims", []):
+            entries.append((path.parent.name, data, ClaimResult.from_dict(claim)))
+    entries.sort(key=lambda e: _claim_order(e[2].claim))
+    lines = [
+        "# Reproduction report: the claims of SPEC §8",
+        "",
+        "Every number below is produced by `cmpo experiment …` from the run folders under "
+        "`runs/` and `evals/`; re-running a command only re-plots what is done.",
+        "",
+        markdown_table(
+            ["claim", "statement", "verdict", "deciding numbers", "experiment"],
+            [
+                [
+                    c.claim,
+                    c.statement,
+                    f"**{c.verdict}**",
+                    "; ".join(f"{cond.status}: {cond.numbers}" for cond in c.conditions)[:400],
+                    f"[{exp}]({exp}/report.md)",
+                ]
+                for exp, _, c in entries
+            ],
+        ),
+        "",
+    ]
+    seen: set[str] = set()
+    for exp, data, _ in entries:
+        if exp in seen:
+            continue
+        seen.add(exp)
+        lines += [f"**`{exp}`**: `{data.get('command', '')}`", ""]
+        lines += [*_budget_lines(data.get("budget", {})), ""]
+    for exp, _, claim in entries:
+        lines.append(claim.markdown(figure_prefix=f"{exp}/"))
+    lines += ["## Verdict rule", "", RULE, ""]
+    return atomic_write_text(out / "REPORT.md", "\n".join(lines))

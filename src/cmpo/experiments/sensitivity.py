@@ -1,0 +1,219 @@
+"""Hyper-parameter sensitivity (paper Section 7.2.4, Fig. 12): claim C11.
+
+Runs: CMPO on ``basic`` with each learning rate scaled by 0.1, 1 and 10 around its default,
+one at a time, per seed: the agent's (actor, critic and temperature together, the paper's
+"agent_lr"), the world model's (``model.lr``) and the curiosity network's (``curiosity.lr``);
+plus the world model at 0.01 × its default, the "too small" rate.
+
+The sensitivity of a learning rate is the spread of the mean area under the eval-return curve
+over its three values, divided by the magnitude of the default's: ``(max − min) / |default|``.
+C11 holds when the agent's sensitivity is below the model's and below the curiosity's
+(bootstrap over the seeds of every configuration), and the too-small model rate ends with a
+lower evaluation return than the default.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cmpo.experiments.base import Context, Experiment, summary_cell
+from cmpo.experiments.figures import BarPanel, Panel, band_series, bars_figure, curves_figure
+from cmpo.experiments.report import ClaimResult, compare, compare_statistic, fmt, markdown_table
+from cmpo.experiments.spec import Budget, Plan, RunSpec, config_value
+from cmpo.experiments.stats import area_under_curve
+
+#: Learning rate → the config fields it sets.
+PARAMETERS = {
+    "agent_lr": ("sac.lr_actor", "sac.lr_critic", "sac.lr_alpha"),
+    "model_lr": ("model.lr",),
+    "curiosity_lr": ("curiosity.lr",),
+}
+#: Factors around each default; the middle one is the default itself.
+FACTORS = (0.1, 1.0, 10.0)
+#: The "too small" world-model rate, as a factor of its default.
+TOO_SMALL = 0.01
+
+
+def _rounded(value: float) -> float:
+    return float(f"{value:.3g}")
+
+
+def default_rate(budget: Budget, parameter: str) -> float:
+    """The budget's default value of ``parameter`` (its first config field)."""
+    return _rounded(float(config_value(budget.config(), PARAMETERS[parameter][0])))
+
+
+def sweep_values(budget: Budget, parameter: str) -> list[float]:
+    """The rates whose spread measures the sensitivity: the default × :data:`FACTORS`."""
+    return [_rounded(default_rate(budget, parameter) * f) for f in FACTORS]
+
+
+def too_small_rate(budget: Budget) -> float:
+    """The world model's "too small" rate: its default × :data:`TOO_SMALL`."""
+    return _rounded(default_rate(budget, "model_lr") * TOO_SMALL)
+
+
+def parameter_values(budget: Budget, parameter: str) -> list[float]:
+    """Every rate tried for ``parameter``: the sweep, and the too-small one for the model."""
+    extra = [too_small_rate(budget)] if parameter == "model_lr" else []
+    return extra + sweep_values(budget, parameter)
+
+
+def sensitivity_runs(budget: Budget, seeds: int) -> dict[str, dict[float, list[RunSpec]]]:
+    """Parameter → rate → runs. The default rate's runs are plain CMPO (shared)."""
+    return {
+        p: {
+            v: [budget.run("cmpo", "basic", s, dict.fromkeys(keys, v)) for s in range(seeds)]
+            for v in parameter_values(budget, p)
+        }
+        for p, keys in PARAMETERS.items()
+    }
+
+
+def spread(groups: Sequence[NDArray[np.float64]], default_index: int) -> float:
+    """``(max − min)`` of the groups' means over ``|mean of the default group|``.
+
+    >>> spread([np.array([1.0, 3.0]), np.array([4.0]), np.array([5.0])], 1)
+    0.75
+    """
+    means = [float(g.mean()) for g in groups]
+    scale = abs(means[default_index]) or 1.0
+    return (max(means) - min(means)) / scale
+
+
+class Sensitivity(Experiment):
+    """C11 (Fig. 12): CMPO's sensitivity to the agent's, model's and curiosity's rates."""
+
+    name = "sensitivity"
+    claims = ("C11",)
+    default_seeds = 3
+    summary = "C11: CMPO with agent, model and curiosity learning rates x0.1, x1, x10 (Fig. 12)"
+
+    def declare(self, seeds: int, budget: Budget) -> Plan:
+        """CMPO per rate and seed (the default's runs shared)."""
+        runs = sensitivity_runs(budget, seeds)
+        return Plan(tuple(r for by_value in runs.values() for rs in by_value.values() for r in rs))
+
+    def analyse(self, ctx: Context) -> list[ClaimResult]:
+        """C11 with Fig. 12 (curves per rate, and a box summary)."""
+        runs = sensitivity_runs(ctx.budget, ctx.seeds)
+        curves = {p: {v: ctx.curves(rs) for v, rs in by_v.items()} for p, by_v in runs.items()}
+        auc = {
+            p: {v: np.array([area_under_curve(x, y) for x, y in c]) for v, c in by_v.items()}
+            for p, by_v in curves.items()
+        }
+        final = {
+            p: {v: np.array([y[-1] for _, y in c]) for v, c in by_v.items()}
+            for p, by_v in curves.items()
+        }
+        path = ctx.folder / "fig12_sensitivity_curves.png"
+        curves_figure(
+            [
+                Panel(
+                    f"{p}: evaluation return per rate",
+                    "eval return",
+                    [s for v, c in by_v.items() if (s := band_series(f"{p}={v:g}", c)) is not None],
+                )
+                for p, by_v in curves.items()
+            ],
+            path,
+            f"Fig. 12: sensitivity of CMPO to its learning rates ({ctx.seeds} seeds)",
+            ncols=3,
+        )
+        box = ctx.folder / "fig12_sensitivity_summary.png"
+        bars_figure(
+            [
+                BarPanel(
+                    f"{p}: area under the eval-return curve",
+                    "AUC (mean eval return)",
+                    {f"{v:g}": a for v, a in by_v.items()},
+                    "box",
+                )
+                for p, by_v in auc.items()
+            ],
+            box,
+            "Fig. 12: sensitivity summary (every dot a seed)",
+        )
+        defaults = {p: default_rate(ctx.budget, p) for p in PARAMETERS}
+        sweeps = {p: sweep_values(ctx.budget, p) for p in PARAMETERS}
+        n_agent = len(sweeps["agent_lr"])
+
+        def groups(p: str) -> list[NDArray[np.float64]]:
+            return [auc[p][v] for v in sweeps[p]]
+
+        def spread_difference(other: str) -> Callable[[Sequence[NDArray[np.float64]]], float]:
+            def statistic(g: Sequence[NDArray[np.float64]]) -> float:
+                agent = spread(g[:n_agent], sweeps["agent_lr"].index(defaults["agent_lr"]))
+                return agent - spread(g[n_agent:], sweeps[other].index(defaults[other]))
+
+            return statistic
+
+        conditions = [
+            compare_statistic(
+                f"learning is less sensitive to the agent's rate than to the {name}'s",
+                spread_difference(other),
+                [*groups("agent_lr"), *groups(other)],
+                False,
+                f"sensitivity(agent_lr) − sensitivity({other})",
+            )
+            for other, name in (("model_lr", "world model"), ("curiosity_lr", "curiosity"))
+        ]
+        small = too_small_rate(ctx.budget)
+        conditions.append(
+            compare(
+                f"a too-small model rate ({small:g}) fails: lower last evaluation return than "
+                f"the default ({defaults['model_lr']:g})",
+                final["model_lr"][small],
+                final["model_lr"][defaults["model_lr"]],
+                "lower",
+                (f"model_lr={small:g}", "default"),
+            )
+        )
+        rows = []
+        for p, by_v in runs.items():
+            for v in by_v:
+                rows.append(
+                    [
+                        p,
+                        f"{v:g}" + (" (default)" if v == defaults[p] else ""),
+                        f"{len(curves[p][v])}/{len(by_v[v])}",
+                        summary_cell(auc[p][v], 1.0, 4),
+                        summary_cell(final[p][v], 1.0, 4),
+                    ]
+                )
+        sens_rows = [
+            [
+                p,
+                fmt(spread(groups(p), sweeps[p].index(defaults[p])))
+                if all(g.size for g in groups(p))
+                else "n/a",
+            ]
+            for p in PARAMETERS
+        ]
+        table = (
+            markdown_table(
+                ["rate", "value", "runs", "AUC (mean eval return)", "last eval return"], rows
+            )
+            + "\n\n"
+            + markdown_table(["rate", "sensitivity (max − min)/|default| of AUC"], sens_rows)
+        )
+        return [
+            ClaimResult(
+                "C11",
+                "learning is insensitive to the agent's learning rate, sensitive to the model's "
+                "and curiosity's; a too-small model rate fails",
+                "Fig. 12",
+                conditions,
+                table,
+                [path.name, box.name],
+                f"Rates: default × {', '.join(f'{f:g}' for f in FACTORS)} each, and the world "
+                f"model's also × {TOO_SMALL:g}; agent_lr sets the actor's, critics' and "
+                "temperature's rates together.",
+            )
+        ]
+
+
+EXPERIMENT = Sensitivity()

@@ -1,0 +1,584 @@
+"""cmpo.experiments: run declaration, resume logic, statistics, backends, figures, reports."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import typing
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tyro
+
+from cmpo.cli import ExperimentName, Train
+from cmpo.engine.config import preset_config, to_dict
+from cmpo.experiments import EXPERIMENTS, get_experiment, run_experiment, stats
+from cmpo.experiments.base import eval_seed
+from cmpo.experiments.report import Condition, compare, verdict, within
+from cmpo.experiments.runner import (
+    Outcome,
+    RunnerError,
+    build_jobs,
+    check_existing,
+    job_state,
+    run_jobs,
+)
+from cmpo.experiments.spec import Budget, EvalSpec, Layout, Plan, RunSpec, parse_override
+
+#: The tiny budget of the real runs here: a few seconds per run on a busy core.
+TINY = (
+    ("total_steps", 200),
+    ("task.train_duration", 1.0),
+    ("task.eval_duration", 5.5),
+    ("sac.hidden_sizes", (8,)),
+    ("sac.batch_size", 16),
+    ("train.learning_starts", 50),
+    ("train.eval_every", 100),
+)
+TINY_BUDGET = Budget("quick", TINY)
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ============================================================================ declarations
+def test_run_names_are_derived_from_the_fields_alone():
+    a = RunSpec("cmpo", "basic", 0, (("model.lr", 1e-4), ("cmpo.expansion", False)))
+    b = RunSpec("cmpo", "basic", 0, (("cmpo.expansion", False), ("model.lr", 0.0001)))
+    assert a == b and hash(a) == hash(b) and a.name == b.name
+    assert a.name == "cmpo-basic-no_expansion-model.lr=0.0001-s0"
+    assert RunSpec("cmpo", "basic", 1).name != RunSpec("cmpo", "basic", 2).name
+    long = RunSpec(
+        "cmpo",
+        "basic",
+        0,
+        tuple((f"cmpo.{k}", 0.01) for k in ("eta_lr", "kappa", "eta_target", "xi_min", "xi_init")),
+    )
+    assert long.name.startswith("cmpo-basic-cfg") and len(long.name) < 40
+
+
+def test_budget_drops_overrides_equal_to_the_preset():
+    budget = Budget("quick")
+    assert budget.run("cmpo", "basic", 0, {"sac.lr-actor": 3e-4}) == RunSpec("cmpo", "basic", 0)
+    assert budget.run("cmpo", "basic", 0, {"--model.lr": 1e-4}).overrides == (("model.lr", 1e-4),)
+    assert Budget("quick", TINY).tag != Budget("quick").tag != Budget("paper").tag
+
+
+def test_bad_declarations_name_the_value_and_what_is_accepted():
+    with pytest.raises(ValueError, match=r"unknown override 'sac\.lr_acter'.*lr_actor"):
+        RunSpec("sac", "basic", 0, (("sac.lr_acter", 1e-3),))
+    with pytest.raises(ValueError, match=r"lr_actor=-1.0; accepted: a finite float > 0"):
+        Budget().run("sac", "basic", 0, {"sac.lr_actor": -1.0})
+    with pytest.raises(ValueError, match="unknown algorithm 'td3'"):
+        RunSpec("td3", "basic", 0)
+    with pytest.raises(ValueError, match="set by the run declaration"):
+        RunSpec("sac", "basic", 0, (("seed", 3),))
+    with pytest.raises(ValueError, match=r"unknown preset 'slow'.*quick, paper"):
+        Budget("slow")
+    with pytest.raises(ValueError, match="unknown controller 'lqr'"):
+        EvalSpec("lqr", "basic", 0)
+    with pytest.raises(ValueError, match="needs run="):
+        EvalSpec("agent", "basic", 0)
+    assert parse_override("cmpo.no-expansion=False") == ("cmpo.no_expansion", False)
+
+
+def test_generated_train_options_parse_to_the_declared_config(tmp_path):
+    """What the runner passes to `cmpo train` is exactly the config it checks folders against."""
+    layout = Layout(tmp_path, TINY_BUDGET)
+    plan = get_experiment("all").declare(1, TINY_BUDGET)
+    specs = {s.name: s for s in plan.runs}
+    picked = [n for n in specs if "from_" in n or "no_posneg" in n or "sac.lr" in n][:3]
+    picked.append("cmpo-basic-s0")
+    for job in build_jobs(plan, layout):
+        if job.kind != "train" or job.name not in picked:
+            continue
+        spec = specs[job.name]
+        parsed = tyro.cli(
+            Train,
+            args=[*job.args, "--out", job.folder],
+            default=Train(config=preset_config("quick")),
+        )
+        source = layout.run_folder(spec.init_from) if spec.init_from else None
+        assert to_dict(parsed.config) == to_dict(spec.config(TINY_BUDGET, source)), job.name
+
+
+def test_plans_share_runs_and_keep_sources_first():
+    budget = Budget()
+    plan = get_experiment("all").declare(0, budget)  # each member's default seeds
+    names = [r.name for r in plan.runs]
+    assert len(names) == len(set(names))
+    assert names.count("cmpo-basic-s0") == 1
+    assert sum(re.fullmatch(r"cmpo-basic-s\d+", n) is not None for n in names) == 5
+    for i, spec in enumerate(plan.runs):
+        if spec.init_from is not None:
+            assert names.index(spec.init_from.name) < i
+    ft = [r for r in plan.runs if r.init_from is not None]
+    assert len(ft) == 3 and all(dict(r.overrides)["total_steps"] == 4000 for r in ft)
+    training = get_experiment("training").declare(5, budget)
+    assert {r.algo for r in training.runs} == {"sac", "mbpo", "ampo", "cmpo"}
+    assert len(training.runs) == 20
+    evals = {e.name for e in get_experiment("generalization").declare(3, budget).evals}
+    assert f"pid-small-change-p0.75-d30-s{eval_seed(2)}" in evals
+    assert set(typing.get_args(ExperimentName)) == set(EXPERIMENTS)
+
+
+def test_bad_experiment_input_is_a_clear_error(tmp_path, capsys):
+    with pytest.raises(
+        ValueError, match=r"unknown experiment 'trainnig': expected one of .*training"
+    ):
+        run_experiment("trainnig", tmp_path)
+    with pytest.raises(ValueError, match=r"--seeds 0: expected an integer >= 1"):
+        run_experiment("training", tmp_path, seeds=0)
+    with pytest.raises(ValueError, match="unknown backend 'slurm': expected one of local, ray"):
+        run_experiment("training", tmp_path, backend="slurm")
+    from cmpo.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["experiment", "training", "--seeds", "0", "--out", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "--seeds 0: expected an integer >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["experiment", "training", "--backend", "slurm", "--out", str(tmp_path)])
+    assert "slurm" in capsys.readouterr().err
+
+
+def test_dry_run_lists_states_and_runs_nothing(tmp_path):
+    lines: list[str] = []
+    result = run_experiment("ablation", tmp_path, seeds=2, dry_run=True, echo=lines.append)
+    assert len(result.plan.runs) == 8 and not result.outcomes
+    assert "8 runs and 0 evaluations" in lines[0] and "8 to start" in lines[0]
+    assert not (tmp_path / "runs").exists()
+
+
+# ============================================================================ resume logic
+STUB = textwrap.dedent(
+    """
+    import json, os, sys, time
+    from pathlib import Path
+
+    args = sys.argv[1:]
+    calls = Path(os.environ["STUB_CALLS"])
+    def opt(name):
+        return args[args.index(name) + 1]
+    def record(what, folder):
+        with open(calls, "a") as f:
+            f.write(f"{what} {Path(folder).name}\\n")
+    def maybe_fail(name):
+        fail = os.environ.get("STUB_FAIL", "")
+        if fail and fail == name:
+            marker = calls.with_name(f"failed-{name}")
+            if os.environ.get("STUB_FAIL_ALWAYS") or not marker.exists():
+                marker.touch()
+                print(f"stub failure of {name}", file=sys.stderr)
+                sys.exit(3)
+    if args[0] == "train":
+        if "--resume" in args:
+            folder = Path(opt("--resume"))
+            record("resume", folder)
+        else:
+            folder = Path(opt("--out"))
+            record("start", folder)
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / "config.json").write_text("{}")
+        maybe_fail(folder.name)
+        if os.environ.get("STUB_HANG") == folder.name:
+            time.sleep(120)
+        (folder / "eval.csv").write_text("env_steps,return\\n100,1.0\\n200,2.0\\n")
+        (folder / "summary.json").write_text(json.dumps({"env_steps": 200, "wall_time_s": 1.0}))
+    else:
+        folder = Path(opt("--out"))
+        record("evaluate", folder)
+        maybe_fail(folder.name)
+        folder.mkdir(parents=True)
+        (folder / "metrics.json").write_text(json.dumps({"rmse": [0.01, 0.02]}))
+        (folder / "trajectory.csv").write_text("t\\n0.01\\n")
+    """
+)
+
+
+@pytest.fixture
+def stub(tmp_path, monkeypatch):
+    """A fake `cmpo` command that records its calls; returns (command, calls file)."""
+    script = tmp_path / "stub_cmpo.py"
+    script.write_text(STUB)
+    calls = tmp_path / "calls.txt"
+    monkeypatch.setenv("STUB_CALLS", str(calls))
+    for name in ("STUB_FAIL", "STUB_FAIL_ALWAYS", "STUB_HANG"):
+        monkeypatch.delenv(name, raising=False)
+    return (sys.executable, str(script)), calls
+
+
+def _calls(path: Path) -> list[str]:
+    lines = path.read_text().splitlines() if path.exists() else []
+    path.unlink(missing_ok=True)
+    return sorted(lines)
+
+
+def _stub_plan() -> Plan:
+    runs = [RunSpec("sac", "basic", s) for s in range(3)]
+    ft = RunSpec("sac", "large-change", 0, (("total_steps", 50),), runs[0])
+    evals = [EvalSpec("agent", "basic", 1000, run=runs[1]), EvalSpec("pid", "basic", 1000)]
+    return Plan((*runs, ft), tuple(evals))
+
+
+def test_a_killed_experiment_finishes_only_what_is_missing(tmp_path, stub):
+    """Kill the runner mid-run; re-running resumes the partial run, skips the done ones."""
+    command, calls = stub
+    layout = Layout(tmp_path / "out")
+    plan = _stub_plan()
+    jobs = build_jobs(plan, layout)
+    script = textwrap.dedent(
+        f"""
+        import json
+        from cmpo.experiments.runner import Job, run_jobs
+        jobs = [Job.from_dict(d) for d in json.loads({json.dumps([j.to_dict() for j in jobs])!r})]
+        run_jobs(jobs, workers=1, command={list(command)!r})
+        """
+    )
+    env = {**os.environ, "STUB_HANG": "sac-basic-s1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script], env=env, start_new_session=True, cwd=REPO
+    )
+    hung = layout.run_folder(plan.runs[1]) / "config.json"
+    done = layout.run_folder(plan.runs[0]) / "summary.json"
+    deadline = time.monotonic() + 60
+    while not (hung.exists() and done.exists()) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)  # the runner and its child, like a crash or Ctrl-C
+    proc.wait()
+    assert hung.exists() and done.exists()
+    states = {j.name: job_state(j) for j in jobs}
+    assert states["sac-basic-s0"] == "done" and states["sac-basic-s1"] == "partial"
+    before = done.stat().st_mtime_ns
+    _calls(calls)
+
+    outcomes = run_jobs(jobs, workers=2, command=command)
+    by_name = {Path(j.folder).name: outcomes[j.key].status for j in jobs}
+    assert by_name["sac-basic-s0"] == "skipped"
+    assert by_name["sac-basic-s1"] == "resumed"
+    assert all(o.ok for o in outcomes.values())
+    ran = _calls(calls)
+    assert "resume sac-basic-s1" in ran and not any("sac-basic-s0" == c.split()[1] for c in ran)
+    assert done.stat().st_mtime_ns == before
+    assert all(job_state(j) == "done" for j in jobs)
+    # evaluations were renamed from NAME.partial into place
+    assert not list((layout.out / "evals").rglob("*.partial"))
+
+    again = run_jobs(jobs, workers=2, command=command)
+    assert {o.status for o in again.values()} == {"skipped"}
+    assert _calls(calls) == []
+
+
+def test_failed_jobs_are_retried_then_reported_and_block_their_dependents(
+    tmp_path, stub, monkeypatch
+):
+    command, calls = stub
+    layout = Layout(tmp_path / "out")
+    jobs = build_jobs(_stub_plan(), layout)
+    monkeypatch.setenv("STUB_FAIL", "sac-basic-s0")  # fails once, then succeeds on the retry
+    outcomes = run_jobs(jobs, workers=2, retries=1, command=command)
+    first = outcomes[f"train:{RunSpec('sac', 'basic', 0).name}"]
+    assert first.ok and first.attempts == 2
+    assert "resume sac-basic-s0" in _calls(calls)  # the retry continued the partial folder
+
+    other = Layout(tmp_path / "out2")
+    jobs = build_jobs(_stub_plan(), other)
+    monkeypatch.setenv("STUB_FAIL", "sac-basic-s1")
+    monkeypatch.setenv("STUB_FAIL_ALWAYS", "1")
+    outcomes = run_jobs(jobs, workers=2, retries=1, command=command)
+    failed = outcomes["train:sac-basic-s1"]
+    assert failed.status == "failed" and failed.attempts == 2
+    assert "stub failure of sac-basic-s1" in failed.message
+    blocked = outcomes["evaluate:agent_sac-basic-s1-basic-p0.75-d30-s1000"]
+    assert blocked.status == "blocked" and "train:sac-basic-s1" in blocked.message
+    assert outcomes["train:sac-large-change-total_steps=50-from_sac-basic-s0-s0"].ok
+    assert len(outcomes) == len(jobs)  # nothing dropped
+
+
+def test_a_folder_with_another_config_is_refused(tmp_path):
+    layout = Layout(tmp_path, TINY_BUDGET)
+    spec = TINY_BUDGET.run("sac", "basic", 0)
+    plan = Plan((spec,))
+    folder = layout.run_folder(spec)
+    folder.mkdir(parents=True)
+    other = to_dict(TINY_BUDGET.run("sac", "basic", 1).config(TINY_BUDGET))
+    (folder / "config.json").write_text(json.dumps(other))
+    with pytest.raises(RunnerError, match=r"different config.*seed: 1 \(folder\) vs 0"):
+        check_existing(plan, layout)
+    (folder / "config.json").write_text(json.dumps(to_dict(spec.config(TINY_BUDGET))))
+    check_existing(plan, layout)
+
+
+def test_real_tiny_experiment_killed_resumed_and_replotted(tmp_path):
+    """`cmpo experiment` for real: killed in its second run, re-run, then re-run to re-plot."""
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "cmpo.cli", "experiment", "ablation", "--seeds", "1"]
+    argv += ["--jobs", "1", "--out", str(out), "--override"]
+    argv += [f"{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in TINY]
+    proc = subprocess.Popen(
+        argv, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    layout = Layout(out, TINY_BUDGET)
+    runs = get_experiment("ablation").declare(1, TINY_BUDGET).runs
+    first, second = (layout.run_folder(spec) for spec in runs[:2])
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (first / "summary.json").exists() and (second / "config.json").exists():
+            break
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)  # the experiment and its training, mid-run
+    proc.wait()
+    assert (first / "summary.json").exists(), proc.stderr.read().decode() if proc.stderr else ""
+    assert not (layout.run_folder(runs[-1])).exists()
+    stamp = (first / "summary.json").stat().st_mtime_ns
+
+    lines: list[str] = []
+    result = run_experiment("ablation", out, seeds=1, overrides=TINY, jobs=2, echo=lines.append)
+    status = {k.split(":", 1)[1]: o.status for k, o in result.outcomes.items()}
+    assert status[first.name] == "skipped"
+    assert status[second.name] in ("resumed", "skipped")  # skipped if it finished before the kill
+    assert {status[layout.run_folder(r).name] for r in runs[2:]} == {"started"}
+    assert not result.failed, [o.message for o in result.failed]
+    assert (first / "summary.json").stat().st_mtime_ns == stamp
+    report = (out / "ablation" / "report.md").read_text()
+    assert "## C10" in report and "**Verdict:" in report and "4 of 4 finished" in report
+    assert (out / "ablation" / "fig11_ablation_curves.png").stat().st_size > 10_000
+    assert "| C10 |" in (out / "REPORT.md").read_text()
+
+    lines.clear()
+    again = run_experiment("ablation", out, seeds=1, overrides=TINY, echo=lines.append)
+    assert {o.status for o in again.outcomes.values()} == {"skipped"}
+    assert not any(line.startswith("running") for line in lines)
+    assert (first / "summary.json").stat().st_mtime_ns == stamp
+
+
+# ============================================================================ ray backend
+def test_ray_backend_runs_a_two_run_experiment_and_reports_a_failing_trial(tmp_path):
+    pytest.importorskip("ray", reason="the ray extra is not installed: pip install -e '.[ray]'")
+    layout = Layout(tmp_path / "out", TINY_BUDGET)
+    good = [TINY_BUDGET.run("sac", "basic", s) for s in (0, 1)]
+    bad = TINY_BUDGET.run("sac", "no-such-env", 0)  # `cmpo train` rejects it every time
+    jobs = build_jobs(Plan((*good, bad)), layout)
+    lines: list[str] = []
+    outcomes = run_jobs(
+        jobs, "ray", workers=2, retries=1, echo=lines.append, storage=layout.out / "ray"
+    )
+    for spec in good:
+        key = f"train:{spec.name}"
+        assert outcomes[key].status == "started", outcomes[key].message
+        assert (layout.run_folder(spec) / "summary.json").exists()
+    failed = outcomes[f"train:{bad.name}"]
+    assert failed.status == "failed" and "no-such-env" in failed.message
+    log = Path(layout.log_file("train", bad.name)).read_text()
+    assert log.count("=== ") == 2  # tried, then retried once
+    assert any("ray: starting a local instance with 2 CPUs" in line for line in lines)
+    again = run_jobs(jobs[:2], "ray", workers=2)  # done: no Ray at all
+    assert {o.status for o in again.values()} == {"skipped"}
+
+
+# ============================================================================ statistics
+def test_statistics_on_known_samples():
+    assert stats.interquartile_mean([10, 1, 2, 3, 4, 5, 6, 7]) == pytest.approx(4.5)
+    assert stats.interquartile_mean([5.0]) == 5.0
+    rng = np.random.default_rng(1)
+    x = rng.normal(3.0, 1.0, size=40)
+    low, high = stats.bootstrap_ci(x, seed=7)
+    assert (low, high) == stats.bootstrap_ci(x, seed=7)  # seeded
+    se = x.std(ddof=1) / math.sqrt(x.size)  # normal approximation: mean ± 1.96 se
+    assert low == pytest.approx(x.mean() - 1.96 * se, abs=0.08)
+    assert high == pytest.approx(x.mean() + 1.96 * se, abs=0.08)
+    lo, hi = stats.bootstrap_diff_ci([5.0, 5.0, 5.0], [1.0, 2.0, 3.0])
+    assert 2.0 <= lo <= 3.0 <= hi <= 4.0
+    s = stats.summarize([1, 2, 3, 4, 100])
+    assert (s.n, s.mean, s.iqm) == (5, 22.0, 3.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        stats.summarize([1.0, math.nan])
+    with pytest.raises(ValueError, match="at least one value"):
+        stats.bootstrap_ci([])
+
+
+def test_learning_curves_on_a_common_grid():
+    curves = [([100, 200, 300], [0.0, 1.0, 2.0]), ([150, 250, 350, 450], [1.0, 1.0, 1.0, 1.0])]
+    grid = stats.common_grid([c[0] for c in curves])
+    assert grid[0] == 150 and grid[-1] == 300 and len(grid) == 4
+    ys = stats.interpolate_curves(curves, grid)
+    assert ys[0].tolist() == pytest.approx([0.5, 1.0, 1.5, 2.0])
+    mean, low, high = stats.curve_band(ys)
+    assert mean.tolist() == pytest.approx([0.75, 1.0, 1.25, 1.5])
+    assert np.all(low <= mean) and np.all(mean <= high)
+    assert stats.area_under_curve([0, 10, 20], [4.0, 4.0, 4.0]) == 4.0
+    assert stats.area_under_curve([0, 1, 3], [0.0, 2.0, 2.0]) == pytest.approx((1 + 4) / 3)
+    assert stats.steps_to_threshold([300, 100, 200], [3.0, 1.0, 2.0], 2.0) == 200.0
+    assert stats.steps_to_threshold([1, 2], [0.0, 0.0], 1.0) == math.inf
+    assert stats.instability([0.0, 2.0, 1.0, 3.0]) == pytest.approx(1 / 3)
+    assert stats.slope([1, 2, 3], [3, 2, 1]) == pytest.approx(-1.0)
+    assert (
+        stats.settling_time([1.0, 2.0, 3.0], [[0.5, 0.0], [0.01, 0.0], [0.2, 0.0]], 0.1) == math.inf
+    )
+
+
+def test_verdict_rules():
+    assert compare("", [1.0, 1.0], [2.0, 2.0], "lower", ("a", "b")).status == "holds"
+    assert compare("", [3.0, 3.0], [2.0, 2.0], "lower", ("a", "b")).status == "fails"
+    assert compare("", [1.0, 3.0], [2.1, 2.1], "lower", ("a", "b")).status == "weak"
+    assert within("", [1.1, 1.1], [1.0, 1.0], 0.25, ("a", "b")).status == "holds"
+    assert within("", [1.0, 1.6], [1.0, 1.0], 0.35, ("a", "b")).status == "weak"
+    c = lambda s: Condition("", s, "")  # noqa: E731
+    assert verdict([c("holds")]) == "reproduced"
+    assert verdict([c("weak"), c("fails")]) == "partly"
+    assert verdict([c("fails")]) == "not reproduced"
+    assert verdict([c("missing"), c("holds")]) == "not measured"
+
+
+# ============================================================================ figures, reports
+def _write_fixture(out: Path, seeds: int) -> Layout:
+    """Synthetic CSV/JSON files for every run and evaluation of `all`, CMPO made the best."""
+    layout = Layout(out, TINY_BUDGET)
+    plan = get_experiment("all").declare(seeds, TINY_BUDGET)
+    speed = {"cmpo": 3.0, "sac": 1.0, "mbpo": 1.5, "ampo": 1.2}
+    steps = np.arange(100, 1100, 100)
+    for spec in plan.runs:
+        folder = layout.run_folder(spec)
+        folder.mkdir(parents=True)
+        rng = np.random.default_rng(spec.seed + 17 * len(spec.name))
+        k = speed[spec.algo] * (0.6 if spec.overrides and spec.init_from is None else 1.0)
+        ret = 900 * (1 - np.exp(-k * steps / 1000)) + rng.normal(0, 5, steps.size)
+        rmse = 0.5 * np.exp(-k * steps / 1000) + 0.002
+        lines = ["env_steps,rmse_1,rmse_2,input_cost_1,input_cost_2,return"]
+        lines += [
+            f"{s},{r:.6g},{r * 0.8:.6g},{800 - 20 * k:.6g},{90:.6g},{v:.6g}"
+            for s, r, v in zip(steps, rmse, ret, strict=True)
+        ]
+        (folder / "eval.csv").write_text("\n".join(lines) + "\n")
+        if spec.algo == "cmpo":
+            xi = np.clip(0.05 + 0.0004 * steps + rng.normal(0, 0.01, steps.size), 0.05, 0.5)
+            ro = 0.5 * np.exp(-steps / 800) + 0.1
+            eta = 0.02 + 0.00004 * steps
+            rows = ["env_steps,eta,xi,intrinsic,intrinsic_fixed"]
+            rows += [
+                f"{s},{e:.6g},{x:.6g},{e * r:.6g},{0.1 * r:.6g}"
+                for s, e, x, r in zip(steps, eta, xi, ro, strict=True)
+            ]
+            (folder / "curiosity.csv").write_text("\n".join(rows) + "\n")
+        summary = {"env_steps": int(steps[-1]), "wall_time_s": 60.0, "machine": "fixture"}
+        (folder / "summary.json").write_text(json.dumps(summary))
+    t = np.arange(1, 601) * 0.01
+    for ev in plan.evals:
+        folder = layout.eval_folder(ev)
+        folder.mkdir(parents=True)
+        if ev.controller == "agent":
+            assert ev.run is not None
+            base = {"cmpo": 0.002, "sac": 0.05, "mbpo": 0.03, "ampo": 0.04}[ev.run.algo]
+            if ev.env == "large-change":
+                base *= 1.3 if ev.run.init_from is not None else 3.0
+            cost = 700.0 + 100 * ev.disturbance_prob
+        elif ev.controller == "pid":
+            base, cost = 0.004, 1100.0
+        else:
+            base, cost = 0.0005 + 0.02 * ev.model_error, 1500.0
+        base *= 1 + 0.05 * (ev.seed % 10)
+        decay = 2.0 if ev.env == "large-change" and ev.run and not ev.run.init_from else 0.5
+        e = (0.5 * np.exp(-t / decay) + base)[:, None] * np.array([1.0, 0.8])
+        tau = 20 * np.sin(t)[:, None] * np.array([1.0, 0.5])
+        header = "t,q_1,q_2,q_d_1,q_d_2,e_1,e_2,tau_1,tau_2,tau_cmd_1,tau_cmd_2,d_1,d_2"
+        rows = [header] + [
+            ",".join(
+                f"{v:.6g}"
+                for v in (
+                    ti,
+                    np.sin(ti) - a,
+                    np.cos(ti) - b,
+                    np.sin(ti),
+                    np.cos(ti),
+                    a,
+                    b,
+                    u,
+                    w,
+                    u,
+                    w,
+                    0.0,
+                    0.0,
+                )
+            )
+            for ti, (a, b), (u, w) in zip(t, e, tau, strict=True)
+        ]
+        (folder / "trajectory.csv").write_text("\n".join(rows) + "\n")
+        metrics = {
+            "rmse": [base, 0.8 * base],
+            "max_abs_error": [2 * base, 1.6 * base],
+            "input_cost": [cost * 0.9, cost * 0.1],
+            "input_fluctuation": [cost / 200, cost / 2000],
+            "saturation_fraction": 0.01,
+            "return": 950.0 - 1000 * base,
+        }
+        (folder / "metrics.json").write_text(json.dumps(metrics))
+    return layout
+
+
+def test_figures_and_reports_from_a_fixture_of_csvs(tmp_path):
+    out = tmp_path / "results"
+    _write_fixture(out, seeds=2)
+    lines: list[str] = []
+    result = run_experiment("all", out, seeds=2, overrides=TINY, echo=lines.append)
+    assert {o.status for o in result.outcomes.values()} == {"skipped"}  # nothing to train
+    pngs = sorted(p.relative_to(out).as_posix() for p in out.glob("*/*.png"))
+    expected = [
+        "ablation/fig11_ablation_curves.png",
+        "advanced/fig9_tracking.png",
+        "disturbance/fig10_summary.png",
+        "finetune/fig6_large_change_tracking.png",
+        "finetune/fig7b_finetune_curves.png",
+        "generalization/fig4_basic_tracking.png",
+        "generalization/fig5_small-change_tracking.png",
+        "sensitivity/fig12_sensitivity_curves.png",
+        "training/fig7a_learning_curves.png",
+        "training/fig7cd_curiosity.png",
+        "training/fig8_tracking.png",
+    ]
+    for name in expected:
+        assert name in pngs
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    verdicts = {c.claim: c.verdict for claims in result.claims.values() for c in claims}
+    assert sorted(verdicts, key=lambda c: int(c[1:])) == [f"C{i}" for i in range(1, 12)]
+    assert verdicts["C1"] == "reproduced"  # CMPO 2 mrad vs PID 4 mrad by construction
+    assert verdicts["C4"] in ("reproduced", "partly")
+    assert verdicts["C7"] == "reproduced"
+    assert verdicts["C5"] == "reproduced"
+    assert "not measured" not in verdicts.values()
+    top = (out / "REPORT.md").read_text()
+    for claim in verdicts:
+        assert f"| {claim} |" in top
+    assert "](training/fig7a_learning_curves.png)" in top
+    assert "fixture" in top and "Verdict rule" in top
+    claims = json.loads((out / "training" / "claims.json").read_text())
+    assert claims["budget"]["seeds"] == 2 and claims["budget"]["runs_done"] == 8
+    # re-running re-plots from the files alone, with the same verdicts
+    again = run_experiment("all", out, seeds=2, overrides=TINY, echo=lines.append)
+    assert {c.claim: c.verdict for cs in again.claims.values() for c in cs} == verdicts
+
+
+def test_missing_runs_give_not_measured_not_a_verdict(tmp_path):
+    out = tmp_path / "results"
+    layout = _write_fixture(out, seeds=1)
+    for spec in get_experiment("training").declare(1, TINY_BUDGET).runs:
+        if spec.algo == "ampo":
+            (layout.run_folder(spec) / "summary.json").unlink()
+    result = run_experiment("training", out, seeds=1, overrides=TINY, dry_run=True)
+    assert sum(s == "partial" for s in result.states.values()) == 0  # no config.json: missing
+    from cmpo.experiments.base import Context
+    from cmpo.experiments.training import EXPERIMENT
+
+    ctx = Context(layout, 1, out / "training")
+    claims = {c.claim: c for c in EXPERIMENT.analyse(ctx)}
+    assert claims["C4"].verdict == "not measured"
+    assert any(c.status == "missing" for c in claims["C4"].conditions)
+
+
+def test_outcome_ok():
+    assert Outcome("k", "resumed").ok and not Outcome("k", "blocked").ok
