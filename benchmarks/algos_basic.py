@@ -128,26 +128,33 @@ def main() -> None:
     args.results.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.results / "algos_basic.png", dpi=110)
 
-    fig, (ax_eta, ax_xi, ax_ro) = plt.subplots(1, 3, figsize=(13, 3.8))
+    fig, (ax_eta, ax_xi, ax_fwd, ax_ri) = plt.subplots(1, 4, figsize=(16, 3.8))
     for seed, folder in folders["cmpo"].items():
         rows = read(folder / "curiosity.csv")
         if not rows:
             continue
         steps = np.array([int(r["env_steps"]) for r in rows])
-        ax_eta.plot(steps, [float(r["eta"]) for r in rows], label=f"seed {seed}")
-        ax_xi.plot(steps, [float(r["xi"]) for r in rows], label=f"seed {seed}")
-        ax_ro.plot(steps, [float(r["forward_loss"]) for r in rows], label=f"fwd loss s{seed}")
-        ax_ro.plot(steps, [float(r["intrinsic"]) for r in rows], ls="--", label=f"η·r^o s{seed}")
-        ax_ro.plot(
-            steps, [float(r["intrinsic_fixed"]) for r in rows], ls=":", label=f"fixed η s{seed}"
+        color = f"C{seed}"
+        ax_eta.plot(steps, [float(r["eta"]) for r in rows], color=color, label=f"seed {seed}")
+        ax_xi.plot(steps, [float(r["xi"]) for r in rows], color=color, label=f"seed {seed}")
+        ax_fwd.plot(steps, [float(r["forward_loss"]) for r in rows], color=color, label="forward")
+        ax_fwd.plot(
+            steps, [float(r["inverse_loss"]) for r in rows], color=color, ls=":", label="inverse"
         )
+        ax_ri.plot(steps, [float(r["intrinsic"]) for r in rows], color=color, label="adaptive η")
+        ax_ri.plot(
+            steps, [float(r["intrinsic_fixed"]) for r in rows], color=color, ls="--",
+            label="fixed η = η₀",
+        )  # fmt: skip
     ax_eta.set_title("η (Eq. 24)")
-    ax_xi.set_title("ξ, real share (Eq. 26)")
-    ax_ro.set_title("forward loss; intrinsic reward, adaptive vs fixed η")
-    for ax in (ax_eta, ax_xi, ax_ro):
+    ax_xi.set_title("ξ, real share of agent batches (Eq. 26)")
+    ax_fwd.set_title("curiosity losses (Eqs. 16, 17)")
+    ax_ri.set_title("mean intrinsic reward η·r^o (Fig. 7D)")
+    for ax in (ax_eta, ax_xi, ax_fwd, ax_ri):
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
+    ax_fwd.set_yscale("log")
     fig.tight_layout()
     fig.savefig(args.results / "cmpo_eta_xi.png", dpi=110)
 

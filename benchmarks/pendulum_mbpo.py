@@ -1,0 +1,88 @@
+"""MBPO against SAC on Pendulum-v1 (same seeds): eval return per 1 000 steps, steps to SAC's level.
+
+Reads the run folders written by ``runs/q-pendulum/run.sh`` and ``run_ref.sh`` (it trains
+nothing): ``{root}/{variant}-s{seed}`` for the variants ``sac``, ``mbpo`` (quick preset's world
+model) and ``mbpo-ref`` (MBPO's reference world model). Writes
+``benchmarks/results/pendulum_mbpo.md``. Example:
+``.venv/bin/python benchmarks/pendulum_mbpo.py --root runs/q-pendulum``
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def curve(folder: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Env steps and mean eval return of a run's ``eval.csv``."""
+    with open(folder / "eval.csv") as f:
+        rows = list(csv.DictReader(f))
+    return np.array([int(r["env_steps"]) for r in rows]), np.array(
+        [float(r["return"]) for r in rows]
+    )
+
+
+def main() -> None:
+    """Write the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--root", type=Path, default=Path("runs/q-pendulum"))
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/pendulum_mbpo.md"))
+    parser.add_argument(
+        "--solved", type=float, default=-200.0, help="a second bar: issue 3's 'solved' return"
+    )
+    args = parser.parse_args()
+    variants = ["sac", "mbpo", "mbpo-ref"]
+    curves: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
+    walls: dict[str, dict[int, float | None]] = {}
+    for variant in variants:
+        curves[variant], walls[variant] = {}, {}
+        for seed in args.seeds:
+            folder = args.root / f"{variant}-s{seed}"
+            if (folder / "eval.csv").exists():
+                curves[variant][seed] = curve(folder)
+                summary = folder / "summary.json"
+                walls[variant][seed] = (
+                    json.loads(summary.read_text())["wall_time_s"] if summary.exists() else None
+                )
+    sac_final = [c[1][-1] for c in curves["sac"].values()]
+    level = float(np.mean(sac_final)) if sac_final else float("nan")
+    grid = sorted({int(s) for c in curves["sac"].values() for s in c[0]})
+    lines = [
+        f"SAC's final level (mean over seeds of the last evaluation): {level:.0f}; "
+        f"the second bar is a return of {args.solved:.0f}.",
+        "",
+        "| variant | seed | " + " | ".join(f"{s}" for s in grid) + " | steps to SAC's level "
+        f"| steps to {args.solved:.0f} | SAC's steps / these (to {args.solved:.0f}) "
+        "| wall-clock [s] |",
+        "|---|---|" + "---|" * len(grid) + "---|---|---|---|",
+    ]
+    sac_steps = {}
+    for variant in variants:
+        for seed, (steps, ret) in curves[variant].items():
+            hits = np.nonzero(ret >= level)[0]
+            reach = int(steps[hits[0]]) if len(hits) else None
+            hits = np.nonzero(ret >= args.solved)[0]
+            solved = int(steps[hits[0]]) if len(hits) else None
+            if variant == "sac":
+                sac_steps[seed] = solved
+            cells = [f"{ret[list(steps).index(s)]:.0f}" if s in list(steps) else "" for s in grid]
+            ratio = ""
+            if solved and sac_steps.get(seed):
+                ratio = f"{sac_steps[seed] / solved:.2f}"
+            wall = walls[variant][seed]
+            lines.append(
+                f"| {variant} | {seed} | " + " | ".join(cells) + f" | {reach or 'never'} | "
+                f"{solved or 'never'} | {ratio} | {f'{wall:.0f}' if wall else 'unfinished'} |"
+            )
+    text = "\n".join(lines)
+    args.out.write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
