@@ -26,6 +26,7 @@ from cmpo.engine.config import TaskSettings
 from cmpo.evaluation.evaluate import evaluation_config
 from cmpo.evaluation.metrics import tracking_metrics
 from cmpo.evaluation.rollout import rollout
+from cmpo.experiments.stats import area_under_curve, summarize
 
 COLORS = {"sac": "C0", "mbpo": "C1", "ampo": "C4", "cmpo": "C2"}
 
@@ -158,6 +159,30 @@ def main() -> None:
     fig.tight_layout()
     fig.savefig(args.results / "cmpo_eta_xi.png", dpi=110)
 
+    lines += [
+        "",
+        "Over seeds (finished runs only): mean [95 % bootstrap CI], IQM in brackets after.",
+        "",
+        "| algo | seeds | final eval RMSE [mrad] | final eval return | area under the return "
+        "curve (mean height) | wall-clock [min] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for algo, runs in folders.items():
+        done = [f for f in runs.values() if (f / "summary.json").exists()]
+        if not done:
+            continue
+        rmse, ret, auc, wall = [], [], [], []
+        for folder in done:
+            steps, r, g = eval_curve(folder)
+            rmse.append(1e3 * r[-1])
+            ret.append(g[-1])
+            auc.append(area_under_curve(steps, g))
+            wall.append(json.loads((folder / "summary.json").read_text())["wall_time_s"] / 60)
+        cells = []
+        for values in (rmse, ret, auc, wall):
+            x = summarize(values)
+            cells.append(f"{x.mean:.0f} [{x.ci_low:.0f}, {x.ci_high:.0f}] ({x.iqm:.0f})")
+        lines.append(f"| {algo} | {len(done)} | " + " | ".join(cells) + " |")
     text = "\n".join(lines)
     (args.results / "algos_basic.md").write_text(text + "\n")
     print(text)
