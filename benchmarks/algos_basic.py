@@ -183,6 +183,32 @@ def main() -> None:
             x = summarize(values)
             cells.append(f"{x.mean:.0f} [{x.ci_low:.0f}, {x.ci_high:.0f}] ({x.iqm:.0f})")
         lines.append(f"| {algo} | {len(done)} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "AMPO's adaptation phases (adapt.csv): critic estimates of W1 between real and model "
+        "features, hold-out MSE of the elites around each phase, time spent adapting.",
+        "",
+        "| seed | phases | mean distance before | mean distance after | phases with after < "
+        "before | mean hold-out MSE change | adaptation time [s] (share of the run) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for seed, folder in folders["ampo"].items():
+        rows = read(folder / "adapt.csv")
+        if not rows:
+            continue
+        before = np.array([float(r["distance_before"]) for r in rows])
+        after = np.array([float(r["distance_after"]) for r in rows])
+        mse_b = np.array([float(r["holdout_mse_before"]) for r in rows])
+        mse_a = np.array([float(r["holdout_mse_after"]) for r in rows])
+        spent = sum(float(r["adapt_time_s"]) for r in rows)
+        summary_path = folder / "summary.json"
+        wall = json.loads(summary_path.read_text())["wall_time_s"] if summary_path.exists() else 0
+        share = f" ({100 * spent / wall:.1f} %)" if wall else ""
+        lines.append(
+            f"| {seed} | {len(rows)} | {before.mean():.4f} | {after.mean():.4f} | "
+            f"{int((after < before).sum())}/{len(rows)} | "
+            f"{100 * np.mean((mse_a - mse_b) / mse_b):+.2f} % | {spent:.0f}{share} |"
+        )
     text = "\n".join(lines)
     (args.results / "algos_basic.md").write_text(text + "\n")
     print(text)
