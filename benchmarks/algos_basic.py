@@ -209,6 +209,32 @@ def main() -> None:
             f"{int((after < before).sum())}/{len(rows)} | "
             f"{100 * np.mean((mse_a - mse_b) / mse_b):+.2f} % | {spent:.0f}{share} |"
         )
+    fig, (ax_w, ax_m) = plt.subplots(1, 2, figsize=(11, 3.8))
+    for seed, folder in folders["ampo"].items():
+        rows = read(folder / "adapt.csv")
+        if not rows:
+            continue
+        steps = np.array([int(r["env_steps"]) for r in rows])
+        color = f"C{seed}"
+        for key, ls, label in (("before", "-", "before"), ("after", "--", "after")):
+            ax_w.plot(
+                steps, [float(r[f"distance_{key}"]) for r in rows], color=color, ls=ls,
+                label=f"seed {seed} {label}",
+            )  # fmt: skip
+            ax_m.plot(
+                steps, [float(r[f"holdout_mse_{key}"]) for r in rows], color=color, ls=ls,
+                label=f"seed {seed} {label}",
+            )  # fmt: skip
+    ax_w.set_title("AMPO: critic estimate of W1(real, model features) per phase")
+    ax_m.set_title("elites' hold-out MSE before / after each phase")
+    ax_m.set_yscale("log")
+    for ax in (ax_w, ax_m):
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(args.results / "ampo_adapt.png", dpi=110)
+
     text = "\n".join(lines)
     (args.results / "algos_basic.md").write_text(text + "\n")
     print(text)
