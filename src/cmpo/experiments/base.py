@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -271,7 +272,7 @@ def representative(ctx: Context, specs: Sequence[EvalSpec], key: str = "rmse") -
     return done[median_index([v for _, v in done])][0]
 
 
-class Experiment:
+class Experiment(ABC):
     """One paper claim group: its runs, how to analyse them, and its report."""
 
     name: ClassVar[str]
@@ -287,13 +288,13 @@ class Experiment:
         """The experiments it consists of (itself; ``all`` lists every one)."""
         return [self]
 
+    @abstractmethod
     def declare(self, seeds: int, budget: Budget) -> Plan:
         """The runs and evaluations for ``seeds`` seeds under ``budget``."""
-        raise NotImplementedError
 
+    @abstractmethod
     def analyse(self, ctx: Context) -> list[ClaimResult]:
         """Claims with verdicts, tables and figures (written to ``ctx.folder``)."""
-        raise NotImplementedError
 
 
 def values_text(values: NDArray[np.float64], scale: float = 1.0) -> str:

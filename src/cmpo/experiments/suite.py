@@ -51,8 +51,8 @@ class Suite(Experiment):
         return plan
 
     def analyse(self, ctx: Context) -> list[ClaimResult]:
-        """Not used: each member analyses its own folder."""
-        raise NotImplementedError("the suite is analysed member by member")
+        """The suite has no claims of its own: each member analyses its own folder."""
+        return []
 
 
 EXPERIMENT = Suite()
