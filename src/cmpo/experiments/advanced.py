@@ -20,6 +20,7 @@ from cmpo.experiments.base import (
     agent_eval,
     classical_eval,
     cmpo_runs,
+    plan_of,
     representative,
     tracking_table,
 )
@@ -54,8 +55,7 @@ class Advanced(Experiment):
 
     def declare(self, seeds: int, budget: Budget) -> Plan:
         """CMPO per seed; sliding mode at each ε, CMPO and PID evaluated on basic."""
-        evals = _evals(budget, seeds)
-        return Plan(tuple(cmpo_runs(budget, seeds)), tuple(e for v in evals.values() for e in v))
+        return plan_of(cmpo_runs(budget, seeds), _evals(budget, seeds))
 
     def analyse(self, ctx: Context) -> list[ClaimResult]:
         """C8 with Fig. 9 (tracking and a bar summary)."""

@@ -61,6 +61,11 @@ def cmpo_runs(budget: Budget, seeds: int, env: str = "basic") -> list[RunSpec]:
     return [budget.run("cmpo", env, s) for s in range(seeds)]
 
 
+def plan_of(runs: Sequence[RunSpec], evals: Mapping[Any, Sequence[EvalSpec]]) -> Plan:
+    """A plan of ``runs`` and every evaluation of a grouped ``{key: [EvalSpec, ...]}``."""
+    return Plan(tuple(runs), tuple(e for group in evals.values() for e in group))
+
+
 def agent_eval(
     budget: Budget, run: RunSpec, env: str = "basic", disturbance_prob: float | None = None
 ) -> EvalSpec:

@@ -18,6 +18,7 @@ from cmpo.experiments.base import (
     Experiment,
     agent_eval,
     cmpo_runs,
+    plan_of,
     representative,
     tracking_table,
 )
@@ -47,8 +48,7 @@ class Disturbance(Experiment):
 
     def declare(self, seeds: int, budget: Budget) -> Plan:
         """CMPO per seed, each agent evaluated at every p_d."""
-        evals = _evals(budget, seeds)
-        return Plan(tuple(cmpo_runs(budget, seeds)), tuple(e for v in evals.values() for e in v))
+        return plan_of(cmpo_runs(budget, seeds), _evals(budget, seeds))
 
     def analyse(self, ctx: Context) -> list[ClaimResult]:
         """C9 with Fig. 10 (tracking per p_d and a bar summary)."""

@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import matplotlib
 
@@ -146,15 +146,7 @@ def curves_figure(panels: Sequence[Panel], path: str | Path, title: str, ncols: 
             ax.text(0.5, 0.5, "no finished runs", ha="center", va="center", transform=ax.transAxes)
         if handles:
             ax.legend(handles, labels, fontsize=8)
-    for j in range(len(panels), nrows * ncols):
-        axes[j // ncols, j % ncols].axis("off")
-    fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, axes, len(panels), title, path)
 
 
 @dataclass(frozen=True)
@@ -210,15 +202,7 @@ def bars_figure(panels: Sequence[BarPanel], path: str | Path, title: str, ncols:
         ax.set_ylabel(panel.ylabel)
         ax.set_title(f"({LETTERS[i]}) {panel.title}", fontsize=10, loc="left")
         ax.grid(alpha=0.3, axis="y")
-    for j in range(len(panels), nrows * ncols):
-        axes[j // ncols, j % ncols].axis("off")
-    fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, axes, len(panels), title, path)
 
 
 def tracking_from_files(files: Mapping[str, Path], path: str | Path, title: str) -> Path | None:
@@ -236,3 +220,17 @@ def tracking_from_files(files: Mapping[str, Path], path: str | Path, title: str)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return plot_tracking(records, path, title=title)
+
+
+def _finish(fig: Any, axes: Any, used: int, title: str, path: str | Path) -> Path:
+    """Blank the unused cells of the ``axes`` grid, title the figure and write it to ``path``."""
+    nrows, ncols = axes.shape
+    for j in range(used, nrows * ncols):
+        axes[j // ncols, j % ncols].axis("off")
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -22,6 +22,7 @@ from cmpo.experiments.base import (
     classical_eval,
     cmpo_runs,
     paired_values,
+    plan_of,
     representative,
     settling_times,
     summary_cell,
@@ -69,7 +70,7 @@ class Finetune(Experiment):
     def declare(self, seeds: int, budget: Budget) -> Plan:
         """Source and fine-tuned runs per seed, and their evaluations."""
         runs = [r for pair in finetune_runs(budget, seeds) for r in pair]
-        return Plan(tuple(runs), tuple(e for v in _evals(budget, seeds).values() for e in v))
+        return plan_of(runs, _evals(budget, seeds))
 
     def analyse(self, ctx: Context) -> list[ClaimResult]:
         """C3 with the tracking figure (Fig. 6) and the learning curves (Fig. 7B)."""

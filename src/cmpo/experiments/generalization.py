@@ -19,6 +19,7 @@ from cmpo.experiments.base import (
     agent_eval,
     classical_eval,
     cmpo_runs,
+    plan_of,
     representative,
     tracking_table,
 )
@@ -50,8 +51,7 @@ class Generalization(Experiment):
 
     def declare(self, seeds: int, budget: Budget) -> Plan:
         """CMPO on basic per seed; agent and PID evaluations on basic and small-change."""
-        evals = _evals(budget, seeds)
-        return Plan(tuple(cmpo_runs(budget, seeds)), tuple(e for v in evals.values() for e in v))
+        return plan_of(cmpo_runs(budget, seeds), _evals(budget, seeds))
 
     def analyse(self, ctx: Context) -> list[ClaimResult]:
         """C1 and C2 with their tracking figures."""

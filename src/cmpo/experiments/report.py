@@ -200,19 +200,7 @@ def at_least(
     >>> at_least("ratio >= 0.1", [0.05, 0.06], 0.1, "ratio").status
     'fails'
     """
-    x = _arr(samples)
-    if x.size == 0:
-        return Condition(text, "missing", f"no finished runs for {name}")
-    low, high = bootstrap_ci(x)
-    mean = float(x.mean())
-    status = _side(low - bound, high - bound, mean - bound, True)
-    if mean == bound:
-        status = "weak"
-    numbers = (
-        f"{name} {fmt(mean, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit} "
-        f"(n={x.size}), bound {fmt(bound, scale)}{unit}"
-    )
-    return Condition(text, status, numbers)
+    return _against_bound(text, samples, bound, name, scale, unit, above=True)
 
 
 def at_most(
@@ -227,12 +215,27 @@ def at_most(
     >>> at_most("ratio <= 1.25", [1.2, 1.4], 1.25, "ratio").status
     'fails'
     """
+    return _against_bound(text, samples, bound, name, scale, unit, above=False)
+
+
+def _against_bound(
+    text: str,
+    samples: ArrayLike,
+    bound: float,
+    name: str,
+    scale: float,
+    unit: str,
+    above: bool,
+) -> Condition:
+    """:func:`at_least` (``above``) or :func:`at_most`: the mean's CI against ``bound``."""
     x = _arr(samples)
     if x.size == 0:
         return Condition(text, "missing", f"no finished runs for {name}")
     low, high = bootstrap_ci(x)
     mean = float(x.mean())
-    status = _side(low - bound, high - bound, mean - bound, False)
+    status = _side(low - bound, high - bound, mean - bound, above)
+    if above and mean == bound:
+        status = "weak"
     numbers = (
         f"{name} {fmt(mean, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit} "
         f"(n={x.size}), bound {fmt(bound, scale)}{unit}"
