@@ -6,18 +6,15 @@ from __future__ import annotations
 import copy
 import io
 import os
-import signal
-import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import kill_after_first_checkpoint
 
 from cmpo.cli import main
-from cmpo.engine.checkpoint import latest_checkpoint
 from cmpo.models.adaptation import (
     AdaptationConfig,
     ModelAdapter,
@@ -297,20 +294,8 @@ def test_sigkill_mid_episode_then_resume_matches_uninterrupted(
     killed = tmp_path / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, "-m", "cmpo.cli", "train", *TINY_AMPO, "--out", str(killed)]
-    proc = subprocess.Popen(cmd, env=env)
-    try:
-        deadline = time.time() + 120
-        while latest_checkpoint(killed / "checkpoint") is None:
-            assert proc.poll() is None, "the run ended before it could be killed"
-            assert time.time() < deadline
-            time.sleep(0.02)
-        time.sleep(0.25)  # into the second episode: the phases at 300 and 400 are still to come
-        assert proc.poll() is None
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    finally:
-        proc.kill()
-    assert not (killed / "summary.json").exists()
+    # into the second episode: the phases at 300 and 400 are still to come
+    kill_after_first_checkpoint(cmd, killed, env)
     main(["train", "--resume", str(killed)])
     for name in ("metrics.csv", "eval.csv", "adapt.csv", "model.csv"):
         assert _rows(killed / name) == _rows(full_run / name), name

@@ -3,15 +3,13 @@
 import csv
 import json
 import os
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import kill_after_first_checkpoint
 
 from cmpo.cli import main
 from cmpo.engine.checkpoint import latest_checkpoint
@@ -121,22 +119,8 @@ def test_sigkill_mid_episode_then_resume_matches_uninterrupted(tmp_path, algo):
     train(tmp_path / "full", *args[len(TINY) :])
     killed = tmp_path / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "cmpo.cli", "train", *args, "--out", str(killed)], env=env
-    )
-    try:
-        deadline = time.time() + 120
-        while latest_checkpoint(killed / "checkpoint") is None:
-            assert proc.poll() is None, "the run ended before it could be killed"
-            assert time.time() < deadline
-            time.sleep(0.02)
-        time.sleep(0.25)  # ~a third of an episode past the first checkpoint
-        assert proc.poll() is None
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    finally:
-        proc.kill()
-    assert not (killed / "summary.json").exists()
+    cmd = [sys.executable, "-m", "cmpo.cli", "train", *args, "--out", str(killed)]
+    kill_after_first_checkpoint(cmd, killed, env)  # ~a third of an episode past it
     main(["train", "--resume", str(killed)])
     for name in ("eval.csv", "metrics.csv"):
         assert (killed / name).read_text() == (tmp_path / "full" / name).read_text(), name
