@@ -39,12 +39,24 @@ class TaskSettings:
     """Disturbance seed of every evaluation, the same each time so that the curve compares."""
     eval_episodes: int = 5
     """Evaluation episodes on a generic Gymnasium env (the arm uses one deterministic run)."""
+    reward_sigma: float = 0.35
+    """σ of the arm's reward (Eq. 27, SPEC §3): the error at which a joint's reward is 0."""
+    reward_varsigma: float = 2.0
+    """ς of the arm's reward (Eq. 27, SPEC §3): its steepness; slope at zero error ≈
+    (ς/2)·sech²(ςσ/2) per rad."""
+    action_hold: int = 1
+    """Plant steps (10 ms each) that one chosen gain set is held for on the arm: 1 is the
+    paper's gains at every control step; k > 1 makes one agent step k plant steps (mean
+    reward), in training and evaluation alike. Env steps count agent steps."""
 
     def __post_init__(self) -> None:
         _check(self, "disturbance_prob", 0.0 <= self.disturbance_prob <= 1.0, "in [0, 1]")
         _check(self, "train_duration", self.train_duration > 0, "> 0 seconds")
         _check(self, "eval_duration", self.eval_duration > 5.0, "> 5 s (metrics skip 5 s)")
         _check(self, "eval_episodes", self.eval_episodes >= 1, ">= 1")
+        _check(self, "reward_sigma", self.reward_sigma > 0, "> 0 rad")
+        _check(self, "reward_varsigma", self.reward_varsigma > 0, "> 0 per rad")
+        _check(self, "action_hold", self.action_hold >= 1, "an integer >= 1")
 
 
 @dataclass(frozen=True)

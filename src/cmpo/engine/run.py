@@ -34,6 +34,7 @@ from cmpo.engine.checkpoint import (
 from cmpo.engine.config import RunConfig, from_dict, to_dict
 from cmpo.engine.logger import Logger
 from cmpo.envs.config import TrackingConfig
+from cmpo.envs.hold import ActionHold, HeldController
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.evaluation.metrics import flat_metrics, tracking_metrics
 from cmpo.evaluation.rollout import rollout
@@ -50,14 +51,19 @@ class RunError(ValueError):
 def make_env(config: RunConfig, evaluation: bool = False) -> gym.Env[Any, Any]:
     """The training (or evaluation) env of ``config``: an arm variant or a Gymnasium id."""
     if config.is_arm:
-        duration = config.task.eval_duration if evaluation else config.task.train_duration
-        return ManipulatorTrackingEnv(
+        task = config.task
+        duration = task.eval_duration if evaluation else task.train_duration
+        arm = ManipulatorTrackingEnv(
             TrackingConfig(
                 variant=config.env,
                 duration=duration,
-                disturbance_prob=config.task.disturbance_prob,
+                disturbance_prob=task.disturbance_prob,
+                sigma=task.reward_sigma,
+                varsigma=task.reward_varsigma,
             )
         )
+        # The evaluation env stays a plain arm: evaluation holds the policy's gains instead.
+        return arm if evaluation or task.action_hold == 1 else ActionHold(arm, task.action_hold)
     try:
         env = gym.make(config.env)
     except gym.error.Error as err:
@@ -265,7 +271,8 @@ class Run:
         """
         task = self.config.task
         if isinstance(eval_env, ManipulatorTrackingEnv):
-            record = rollout(_PolicyController(policy), eval_env.config, task.eval_seed)
+            controller = HeldController(_PolicyController(policy), task.action_hold)
+            record = rollout(controller, eval_env.config, task.eval_seed)
             metrics = flat_metrics(
                 tracking_metrics(
                     record.t,

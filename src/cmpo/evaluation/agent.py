@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cmpo.agents.sac import SAC
+from cmpo.envs.hold import HeldController
 
 
 class AgentController:
@@ -28,7 +29,7 @@ class AgentController:
         return self.agent.act(np.asarray(obs, dtype=np.float32), deterministic=True)
 
 
-def load_agent_controller(run: Path) -> AgentController:
+def load_agent_controller(run: Path) -> AgentController | HeldController:
     """The trained agent of run folder ``run`` (its ``agent.pt`` or latest checkpoint)."""
     from cmpo.engine.run import RunError, load_agent
 
@@ -37,4 +38,6 @@ def load_agent_controller(run: Path) -> AgentController:
         raise RunError(
             f"run {str(run)!r} was trained on {config.env!r}, not on the arm: it sets no gains"
         )
-    return AgentController(agent, run)
+    controller = AgentController(agent, run)
+    hold = config.task.action_hold
+    return controller if hold == 1 else HeldController(controller, hold)
