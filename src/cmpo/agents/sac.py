@@ -35,6 +35,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from cmpo.validation import is_real
+
 __all__ = [
     "SAC",
     "SACConfig",
@@ -100,11 +102,11 @@ class SACConfig:
             raise bad("hidden_sizes", "a non-empty tuple of positive ints")
         for name in ("lr_actor", "lr_critic", "lr_alpha", "init_alpha"):
             value = getattr(self, name)
-            if not _is_real(value) or not (math.isfinite(value) and value > 0):
+            if not is_real(value) or not (math.isfinite(value) and value > 0):
                 raise bad(name, "a finite float > 0")
-        if not _is_real(self.gamma) or not 0.0 <= self.gamma <= 1.0:
+        if not is_real(self.gamma) or not 0.0 <= self.gamma <= 1.0:
             raise bad("gamma", "a float in [0, 1]")
-        if not _is_real(self.tau) or not 0.0 < self.tau <= 1.0:
+        if not is_real(self.tau) or not 0.0 < self.tau <= 1.0:
             raise bad("tau", "a float in (0, 1]")
         if (
             isinstance(self.batch_size, bool)
@@ -113,26 +115,22 @@ class SACConfig:
         ):
             raise bad("batch_size", "an int >= 1")
         if self.target_entropy is not None and (
-            not _is_real(self.target_entropy) or not math.isfinite(self.target_entropy)
+            not is_real(self.target_entropy) or not math.isfinite(self.target_entropy)
         ):
             raise bad("target_entropy", "None (meaning -dim(A)) or a finite float")
         if not isinstance(self.learn_alpha, bool):
             raise bad("learn_alpha", "a bool")
         for name in ("log_std_min", "log_std_max"):
-            if not _is_real(getattr(self, name)) or not math.isfinite(getattr(self, name)):
+            if not is_real(getattr(self, name)) or not math.isfinite(getattr(self, name)):
                 raise bad(name, "a finite float")
         if self.log_std_min >= self.log_std_max:
             raise bad("log_std_min", f"a float < log_std_max={self.log_std_max!r}")
         if (
-            not _is_real(self.policy_reg)
+            not is_real(self.policy_reg)
             or not math.isfinite(self.policy_reg)
             or self.policy_reg < 0
         ):
             raise bad("policy_reg", "a finite float >= 0")
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -10,15 +10,9 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from cmpo.validation import is_int, is_real
+
 __all__ = ["CMPOSettings", "CuriosityConfig"]
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -51,16 +45,16 @@ class CuriosityConfig:
             )
 
         for name in ("feature_dim", "hidden_size", "feature_layers", "forward_blocks"):
-            if not _is_int(getattr(self, name)) or getattr(self, name) < 1:
+            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
                 raise bad(name, "an int >= 1")
         for name in ("batch_size",):
-            if not _is_int(getattr(self, name)) or getattr(self, name) < 1:
+            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
                 raise bad(name, "an int >= 1")
-        if not _is_int(self.updates_per_retrain) or self.updates_per_retrain < 0:
+        if not is_int(self.updates_per_retrain) or self.updates_per_retrain < 0:
             raise bad("updates_per_retrain", "an int >= 0")
-        if not _is_real(self.beta) or not 0.0 <= self.beta <= 1.0:
+        if not is_real(self.beta) or not 0.0 <= self.beta <= 1.0:
             raise bad("beta", "a float in [0, 1]")
-        if not _is_real(self.lr) or not math.isfinite(self.lr) or self.lr <= 0:
+        if not is_real(self.lr) or not math.isfinite(self.lr) or self.lr <= 0:
             raise bad("lr", "a finite float > 0")
 
 
@@ -104,17 +98,17 @@ class CMPOSettings:
 
         for name in ("eta_init", "eta_lr", "eta_target", "eta_max", "kappa"):
             value = getattr(self, name)
-            if not _is_real(value) or not math.isfinite(value) or value < 0:
+            if not is_real(value) or not math.isfinite(value) or value < 0:
                 raise bad(name, "a finite float >= 0")
         if self.eta_init > self.eta_max:
             raise bad("eta_init", f"a float <= eta_max={self.eta_max!r}")
         for name in ("xi_min", "xi_max", "xi_init"):
             value = getattr(self, name)
-            if not _is_real(value) or not 0.0 <= value <= 1.0:
+            if not is_real(value) or not 0.0 <= value <= 1.0:
                 raise bad(name, "a float in [0, 1]")
         if self.xi_min > self.xi_max:
             raise bad("xi_min", f"a float <= xi_max={self.xi_max!r}")
-        if not _is_int(self.novelty_samples) or self.novelty_samples < 1:
+        if not is_int(self.novelty_samples) or self.novelty_samples < 1:
             raise bad("novelty_samples", "an int >= 1")
         if self.model_input not in ("state_features", "features"):
             raise bad("model_input", "'state_features' or 'features'")

@@ -36,6 +36,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from cmpo.models.ensemble import EnsembleLinear, GaussianEnsemble
+from cmpo.validation import is_int, is_real
 
 _BETAS = (0.0, 0.9)
 """Adam's betas in WGAN-GP's Algorithm 1 (Gulrajani et al. 2017), whose other defaults (lambda
@@ -88,29 +89,17 @@ class AdaptationConfig:
             )
 
         sizes = self.critic_hidden_sizes
-        if (
-            not isinstance(sizes, tuple)
-            or not sizes
-            or not all(_is_int(h) and h > 0 for h in sizes)
-        ):
+        if not isinstance(sizes, tuple) or not sizes or not all(is_int(h) and h > 0 for h in sizes):
             raise bad("critic_hidden_sizes", "a non-empty tuple of positive ints")
         for name in ("lr", "feature_lr", "gradient_penalty"):
             value = getattr(self, name)
-            if not _is_real(value) or not math.isfinite(value) or value <= 0:
+            if not is_real(value) or not math.isfinite(value) or value <= 0:
                 raise bad(name, "a finite float > 0")
         for name in ("critic_steps", "feature_steps", "batch_size", "holdout_size"):
-            if not _is_int(getattr(self, name)) or getattr(self, name) < 1:
+            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
                 raise bad(name, "an int >= 1")
-        if not _is_int(self.stop_after) or self.stop_after < 0:
+        if not is_int(self.stop_after) or self.stop_after < 0:
             raise bad("stop_after", "an int >= 0")
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from cmpo.models.normalizer import Normalizer
+from cmpo.validation import is_finite_real, is_int
 
 __all__ = [
     "EnsembleConfig",
@@ -86,15 +87,15 @@ class EnsembleConfig:
                 f"EnsembleConfig.{name}={getattr(self, name)!r}; accepted: {accepted}"
             )
 
-        if not _is_int(self.ensemble_size) or self.ensemble_size < 1:
+        if not is_int(self.ensemble_size) or self.ensemble_size < 1:
             raise bad("ensemble_size", "an int >= 1")
-        if not _is_int(self.num_elites) or not 1 <= self.num_elites <= self.ensemble_size:
+        if not is_int(self.num_elites) or not 1 <= self.num_elites <= self.ensemble_size:
             raise bad("num_elites", f"an int in [1, ensemble_size={self.ensemble_size}]")
         sizes = self.hidden_sizes
         if (
             not isinstance(sizes, tuple)
             or len(sizes) == 0
-            or not all(_is_int(h) and h > 0 for h in sizes)
+            or not all(is_int(h) and h > 0 for h in sizes)
         ):
             raise bad("hidden_sizes", "a non-empty tuple of positive ints")
         if self.activation not in _ACTIVATIONS:
@@ -102,23 +103,15 @@ class EnsembleConfig:
         if not isinstance(self.learn_logvar_bounds, bool):
             raise bad("learn_logvar_bounds", "a bool")
         for name in ("max_logvar", "min_logvar"):
-            if not _is_finite_real(getattr(self, name)):
+            if not is_finite_real(getattr(self, name)):
                 raise bad(name, "a finite float")
         if self.min_logvar >= self.max_logvar:
             raise bad("min_logvar", f"a float < max_logvar={self.max_logvar!r}")
-        if not _is_finite_real(self.lr) or self.lr <= 0:
+        if not is_finite_real(self.lr) or self.lr <= 0:
             raise bad("lr", "a finite float > 0")
         for name in ("weight_decay", "logvar_bound_weight"):
-            if not _is_finite_real(getattr(self, name)) or getattr(self, name) < 0:
+            if not is_finite_real(getattr(self, name)) or getattr(self, name) < 0:
                 raise bad(name, "a finite float >= 0")
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_finite_real(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -286,7 +279,7 @@ class GaussianEnsemble(nn.Module):
         super().__init__()
         cfg = config if config is not None else EnsembleConfig()
         for name, value in (("in_dim", in_dim), ("out_dim", out_dim)):
-            if not _is_int(value) or value < 1:
+            if not is_int(value) or value < 1:
                 raise ValueError(f"GaussianEnsemble.{name}={value!r}; accepted: an int >= 1")
         self.config = cfg
         self.in_dim = in_dim
@@ -467,7 +460,7 @@ class GaussianEnsemble(nn.Module):
         if x_raw.dim() != 2:
             raise ValueError(f"predict expects inputs [N, in], got {tuple(x_raw.shape)}")
         if mode == "member":
-            if member is None or not _is_int(member) or not 0 <= member < self.ensemble_size:
+            if member is None or not is_int(member) or not 0 <= member < self.ensemble_size:
                 raise ValueError(
                     f"member={member!r}; accepted with mode='member': an int in "
                     f"[0, {self.ensemble_size})"
