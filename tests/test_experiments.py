@@ -313,6 +313,11 @@ def test_a_folder_with_another_config_is_refused(tmp_path):
         check_existing(plan, layout)
     (folder / "config.json").write_text(json.dumps(to_dict(spec.config(TINY_BUDGET))))
     check_existing(plan, layout)
+    # A progress bar does not change what a run computes: a --train.no-progress run counts.
+    quiet = to_dict(spec.config(TINY_BUDGET))
+    quiet["train"]["progress"] = not quiet["train"]["progress"]
+    (folder / "config.json").write_text(json.dumps(quiet))
+    check_existing(plan, layout)
 
 
 def test_real_tiny_experiment_killed_resumed_and_replotted(tmp_path):

@@ -181,11 +181,17 @@ def job_state(job: Job) -> JobState:
     return "done" if done else "missing"
 
 
+#: Config fields that change what a run shows, not what it computes: ignored when a folder's
+#: config is compared with the declared one (a run trained with ``--train.no-progress`` counts).
+DISPLAY_ONLY = frozenset({"train.progress"})
+
+
 def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
     if isinstance(a, dict) and isinstance(b, dict):
         out: list[str] = []
         for key in sorted(set(a) | set(b)):
-            out += _differences(a.get(key), b.get(key), f"{prefix}{key}.")
+            if f"{prefix}{key}" not in DISPLAY_ONLY:
+                out += _differences(a.get(key), b.get(key), f"{prefix}{key}.")
         return out
     if isinstance(a, list | tuple) and isinstance(b, list | tuple):
         a, b = list(a), list(b)
