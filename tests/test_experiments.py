@@ -318,6 +318,15 @@ def test_a_folder_with_another_config_is_refused(tmp_path):
     quiet["train"]["progress"] = not quiet["train"]["progress"]
     (folder / "config.json").write_text(json.dumps(quiet))
     check_existing(plan, layout)
+    # SAC never reads the world model's or curiosity's settings; its own section counts.
+    unread = to_dict(spec.config(TINY_BUDGET))
+    unread["model"]["hidden_sizes"], unread["cmpo"]["eta_lr"] = [7, 7], 0.5
+    (folder / "config.json").write_text(json.dumps(unread))
+    check_existing(plan, layout)
+    unread["sac"]["gamma"] = 0.5
+    (folder / "config.json").write_text(json.dumps(unread))
+    with pytest.raises(RunnerError, match=r"sac.gamma: 0.5 \(folder\)"):
+        check_existing(plan, layout)
 
 
 def test_real_tiny_experiment_killed_resumed_and_replotted(tmp_path):

@@ -23,6 +23,14 @@ from cmpo.models.trainer import TrainerConfig
 ALGORITHMS = ("sac", "mbpo", "ampo", "cmpo")
 Algo = Literal["sac", "mbpo", "ampo", "cmpo"]
 Preset = Literal["quick", "paper"]
+#: Config sections an algorithm's loop never reads: two runs that differ only there compute
+#: the same thing (the experiment runner compares folders without them).
+UNREAD_SECTIONS: dict[str, frozenset[str]] = {
+    "sac": frozenset({"mbpo", "model", "model_trainer", "curiosity", "cmpo", "ampo"}),
+    "mbpo": frozenset({"curiosity", "cmpo", "ampo"}),
+    "ampo": frozenset({"curiosity", "cmpo"}),
+    "cmpo": frozenset({"ampo"}),
+}
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from cmpo.engine.config import to_dict
+from cmpo.engine.config import UNREAD_SECTIONS, to_dict
 from cmpo.experiments.spec import Layout, Plan, override_args
 
 __all__ = [
@@ -201,6 +201,9 @@ def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
 def check_existing(plan: Plan, layout: Layout) -> None:
     """Fail if a training folder that exists holds a different config than declared.
 
+    Sections its algorithm never reads (``UNREAD_SECTIONS``) and display-only fields are not
+    compared.
+
     Guards against mixing runs of another code version or budget into a report; the fix is to
     delete that folder (or to use another ``--out``).
     """
@@ -216,7 +219,11 @@ def check_existing(plan: Plan, layout: Layout) -> None:
             found = to_dict(read_config(folder))
         except RunError as err:
             raise RunnerError(f"{err}; delete {folder} to start it again") from None
-        diff = _differences(found, expected)
+        unread = UNREAD_SECTIONS.get(str(expected.get("algo")), frozenset())
+        diff = _differences(
+            {k: v for k, v in found.items() if k not in unread},
+            {k: v for k, v in expected.items() if k not in unread},
+        )
         if diff:
             raise RunnerError(
                 f"run folder {folder} holds a different config than declared "
