@@ -1,15 +1,20 @@
-"""``make demo``: the classical baselines on ``basic``, as a table and a tracking figure.
+"""``make demo``: the main job end to end on ``basic``, in a few minutes on a laptop CPU.
 
-Evaluates the shipped tuned PID and the sliding-mode controller with an exact model (ε = 0)
-and with a 20 % model error on the 30 s evaluation task, writes each run's files under
-``out/demo/`` and a combined figure ``out/demo/tracking.png``. Later issues extend it to the
-trained agent.
+1. A short CMPO training (``--train-steps``, default 2 000 env steps; 0 skips it) with its
+   progress bar, into ``out/demo/cmpo-train/``: a look at the loop, not a trained agent.
+2. The shipped CMPO agent (``cmpo/data/agents/cmpo-basic``, trained by this code: its
+   ``SOURCE.md`` and ``config.json`` say how) against the tuned PID and sliding mode with an
+   exact model (ε = 0) and a 20 % model error, on the 30 s evaluation task: a table, each
+   controller's files under ``out/demo/`` and one figure ``out/demo/tracking.png``.
+
+``python -m cmpo.demo --ship RUN_DIR`` replaces the shipped agent by a finished run's policy.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from importlib import resources
 from pathlib import Path
 
 from cmpo.control.fixed_pid import FixedGainPID
@@ -17,6 +22,25 @@ from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController
 from cmpo.evaluation.evaluate import evaluate, evaluation_config
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, rollout
+
+SHIPPED_AGENT = "cmpo-basic"
+
+
+def shipped_agent_path() -> Path:
+    """The run folder of the shipped CMPO agent (an exported policy, evaluation only)."""
+    return Path(str(resources.files("cmpo.data").joinpath("agents", SHIPPED_AGENT)))
+
+
+def ship(run: Path) -> Path:
+    """Export finished run ``run``'s policy as the shipped agent (in the source tree)."""
+    from cmpo.engine.run import export_policy
+
+    note = (
+        f"Shipped as the demo's agent by `python -m cmpo.demo --ship {run}`. The run is "
+        "`cmpo experiment training --out results`'s seed-0 CMPO run (the same as `cmpo train "
+        "--algo cmpo --env basic --seed 0 --preset quick`); seed 0 was taken, not the best seed."
+    )
+    return export_policy(run, shipped_agent_path(), note)
 
 
 def markdown_table(rows: list[tuple[str, dict]]) -> str:
@@ -40,24 +64,48 @@ def main(argv: list[str] | None = None) -> None:
     """Run the demo."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
-    parser.add_argument("--seed", type=int, default=0, help="disturbance seed")
+    parser.add_argument("--seed", type=int, default=0, help="disturbance seed of the table")
+    parser.add_argument(
+        "--train-steps",
+        type=int,
+        default=2000,
+        help="env steps of the short CMPO training (0: skip)",
+    )
+    parser.add_argument("--ship", type=Path, help="export this finished run as the shipped agent")
     args = parser.parse_args(argv)
+    if args.ship is not None:
+        print(f"shipped agent written to {ship(args.ship)}")
+        return
+    if args.train_steps < 0:
+        parser.error(f"--train-steps {args.train_steps}: expected an integer >= 0")
     start = time.perf_counter()
+    if args.train_steps:
+        from cmpo.cli import main as cli
+
+        print(f"1. A short CMPO training on basic ({args.train_steps} env steps, quick preset):\n")
+        train_dir = args.out / "cmpo-train"
+        cli(["train", "--algo", "cmpo", "--env", "basic", "--total-steps", str(args.train_steps),
+             "--train.eval-every", str(max(args.train_steps // 2, 1)), "--out", str(train_dir),
+             "--overwrite"])  # fmt: skip
+    from cmpo.evaluation.agent import load_agent_controller
+
     config = evaluation_config("basic")
+    agent_dir = shipped_agent_path()
     controllers: dict[str, Controller] = {
+        "CMPO (shipped)": load_agent_controller(agent_dir),
         "PID (tuned)": FixedGainPID(),
         "SMC ε=0": SlidingModeController(SlidingModeConfig(model_error=0.0)),
         "SMC ε=0.2": SlidingModeController(SlidingModeConfig(model_error=0.2)),
     }
     rows, records = [], {}
     for name, controller in controllers.items():
-        folder = args.out / name.split()[0].lower().replace("(", "") / name.split()[-1]
+        folder = args.out / name.split()[0].lower().replace("(", "") / name.split()[-1].strip("()")
         rows.append((name, evaluate(controller, config, args.seed, folder, label=name)))
         records[name] = rollout(controller, config, args.seed)
     plot_tracking(records, args.out / "tracking.png", title=f"basic, 30 s, seed {args.seed}")
     print(
-        f"\nClassical controllers on basic (30 s, disturbance seed {args.seed}; "
-        "rmse and max|e| after 5 s):\n"
+        f"\n2. The shipped CMPO agent ({agent_dir / 'SOURCE.md'}) and the classical controllers "
+        f"on basic (30 s, disturbance seed {args.seed}; rmse and max|e| after 5 s):\n"
     )
     print(markdown_table(rows))
     print(f"\nFigure: {args.out / 'tracking.png'}   ({time.perf_counter() - start:.1f} s)")

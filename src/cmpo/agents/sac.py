@@ -44,6 +44,7 @@ __all__ = [
     "TwinCritic",
     "actor_loss",
     "critic_loss",
+    "policy_state",
     "polyak_update",
     "squashed_gaussian_log_prob",
     "temperature_loss",
@@ -684,8 +685,12 @@ class SAC:
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore a state written by ``state_dict`` (networks must have the same shapes).
 
+        An exported policy (:func:`policy_state`) has no optimiser states: the optimisers
+        then stay as built (fresh), which is what evaluation and ``--init-from`` use anyway.
+
         Args:
-            state: A dict from ``state_dict``, possibly round-tripped through ``torch.save``.
+            state: A dict from ``state_dict`` or :func:`policy_state`, possibly round-tripped
+                through ``torch.save``.
 
         Raises:
             ValueError: If the state's version is unknown.
@@ -699,11 +704,24 @@ class SAC:
         self.critic_target.load_state_dict(state["critic_target"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        if "actor_optimizer" in state:  # absent only from an exported policy
+            self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+            self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+            self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
         self.generator.set_state(state["generator"])
         self.num_updates = int(state["num_updates"])
+
+
+OPTIMIZER_KEYS = ("actor_optimizer", "critic_optimizer", "alpha_optimizer")
+
+
+def policy_state(state: Mapping[str, Any]) -> dict[str, Any]:
+    """A trained agent's state without its optimiser moments: networks, temperature, counters.
+
+    Half the size of a full ``state_dict``; enough to evaluate the policy and to fine-tune
+    from it (``--init-from`` copies networks only), not to resume its training.
+    """
+    return {k: v for k, v in state.items() if k not in OPTIMIZER_KEYS}
 
 
 #: Names of the scalars ``SAC.update`` returns, in its order.

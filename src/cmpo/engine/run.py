@@ -9,6 +9,7 @@ once finished, ``agent.pt`` and ``summary.json``.
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 import secrets
@@ -24,7 +25,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from cmpo.agents.sac import SAC
+from cmpo.agents.sac import SAC, policy_state
 from cmpo.engine.checkpoint import (
     Checkpoint,
     latest_checkpoint,
@@ -38,7 +39,7 @@ from cmpo.envs.hold import ActionHold, HeldController
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.evaluation.metrics import flat_metrics, tracking_metrics
 from cmpo.evaluation.rollout import rollout
-from cmpo.io import atomic_write, atomic_write_json
+from cmpo.io import atomic_write, atomic_write_json, atomic_write_text
 from cmpo.replay import ReplayBuffer
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -114,6 +115,39 @@ def trained_agent_state(folder: Path) -> dict[str, Any]:
     if path is None:
         raise RunError(f"run {str(folder)!r} has no trained agent yet (no checkpoint)")
     return load_checkpoint(path).tensors["agent"]
+
+
+def export_policy(folder: str | Path, dest: str | Path, note: str = "") -> Path:
+    """Copy a finished run's trained policy into ``dest``, a run folder that only evaluates.
+
+    ``dest`` gets the run's ``config.json``, ``summary.json``, ``eval.csv`` (and
+    ``curiosity.csv`` when there is one), an ``agent.pt`` without optimiser states
+    (:func:`~cmpo.agents.sac.policy_state`) and ``SOURCE.md`` saying where it came from.
+    ``load_agent(dest)``, ``cmpo evaluate --controller agent --run DEST`` and ``--init-from
+    DEST`` work on it; ``--resume`` does not (it has no checkpoint).
+    """
+    folder, dest = Path(folder), Path(dest)
+    read_config(folder)  # a clear error for a folder that is not a run
+    if not (folder / "summary.json").is_file():
+        raise RunError(f"run {str(folder)!r} has not finished (no summary.json): nothing to export")
+    state = policy_state(trained_agent_state(folder))
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("config.json", "summary.json", "eval.csv", "curiosity.csv"):
+        if (folder / name).is_file():
+            atomic_write(dest / name, functools.partial(shutil.copyfile, folder / name))
+    atomic_write(dest / "agent.pt", functools.partial(_save_torch, state))
+    summary = json.loads((folder / "summary.json").read_text())
+    text = (
+        f"# Exported policy\n\nFrom run folder `{folder}` ({summary.get('algo')} on "
+        f"{summary.get('env')}, seed {summary.get('seed')}, {summary.get('env_steps')} env steps, "
+        f"finished {summary.get('finished_at')}); `config.json` is its full configuration.\n"
+    )
+    atomic_write_text(dest / "SOURCE.md", text + ("\n" + note.strip() + "\n" if note else ""))
+    return dest
+
+
+def _save_torch(obj: Any, path: Path) -> None:
+    torch.save(obj, path)
 
 
 def load_agent(folder: str | Path) -> tuple[RunConfig, SAC]:
