@@ -250,6 +250,14 @@ def test_resume_errors(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["train", "--resume", str(run), "--seed", "3"])
     assert "drop the other options" in capsys.readouterr().err
+    # A folder name with "=" (the experiment runner makes such names) is the folder, not an option.
+    named = tmp_path / "total_steps=400"
+    train(named, "--total-steps", "400")
+    for argv in (["--resume", str(named)], [f"--resume={named}"]):
+        with pytest.raises(SystemExit):
+            main(["train", *argv])
+        err = capsys.readouterr().err
+        assert "has finished" in err and "drop the other options" not in err
 
 
 def test_config_round_trip_and_presets():

@@ -128,7 +128,12 @@ def run_train(args: Train, argv: list[str]) -> None:
     from cmpo.engine.run import Run
 
     if args.resume is not None:
-        extra = [a for a in argv if a.split("=")[0] not in ("--resume", str(args.resume))]
+        # Only an option's name is split at "=": a run folder's own name may hold one.
+        extra = [
+            a
+            for a in argv
+            if (a.split("=")[0] if a.startswith("--") else a) not in ("--resume", str(args.resume))
+        ]
         if extra:
             raise ValueError(
                 f"--resume takes the run's own config.json; drop the other options {extra}"
