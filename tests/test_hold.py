@@ -88,3 +88,36 @@ def test_held_run_trains_counts_agent_steps_and_evaluates_with_held_gains(tmp_pa
     blocks = gains[: len(gains) // 3 * 3].reshape(-1, 3, 2)
     assert np.all(blocks == blocks[:, :1])  # constant within every block of 3
     assert len(np.unique(blocks[:, 0, 0])) > 1  # and rescheduled between blocks
+
+
+def test_error_inputs_hand_computed_and_bad_shape():
+    from cmpo.envs.errors import with_errors
+
+    obs = np.array([0.1, 0.2, 0.1005, 0.19, 1.0, 2.0, 1.01, 1.9], dtype=np.float32)
+    out = with_errors(obs)
+    assert out.shape == (12,) and np.array_equal(out[:8], obs)
+    np.testing.assert_allclose(out[8:], [0.05, -1.0, 0.1, -1.0], rtol=1e-3, atol=1e-4)
+    assert with_errors(np.stack([obs, obs])).shape == (2, 12)
+    with pytest.raises(ValueError, match=r"shape \(6,\)"):
+        with_errors(np.zeros(6))
+
+
+def test_error_inputs_wrap_training_only_and_reach_the_agent(tmp_path):
+    from cmpo.envs.errors import TrackingErrors
+
+    config = RunConfig(task=TaskSettings(agent_inputs="errors"))
+    env = make_env(config)
+    assert isinstance(env, TrackingErrors) and env.observation_space.shape == (12,)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    obs = env.step(env.action_space.sample())[0]
+    assert env.observation_space.contains(obs) and obs.dtype == np.float32
+    assert make_env(config, evaluation=True).observation_space.shape == (8,)
+    with pytest.raises(ValueError, match="agent_inputs="):
+        TaskSettings(agent_inputs="pixels")
+    run = tmp_path / "run"
+    train(run, "--total-steps", "150", "--task.agent-inputs", "errors", "--task.action-hold", "2",
+          "--train.no-progress")  # fmt: skip
+    main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",
+          "--out", str(tmp_path / "ev")])  # fmt: skip
+    assert (tmp_path / "ev" / "metrics.json").is_file()

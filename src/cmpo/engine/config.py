@@ -57,6 +57,11 @@ class TaskSettings:
     paper's gains at every control step; k > 1 makes one agent step k plant steps (mean
     reward), in training and evaluation alike. Env steps count agent steps."""
 
+    agent_inputs: Literal["observation", "errors"] = "observation"
+    """What the agent's networks (and a world model) see on the arm: SPEC's observation
+    ``(q, q_d, q̇, q̇_d)``, or that with the scaled tracking errors ``e/0.01, ė/0.1`` appended
+    (a function of the observation; the task is unchanged)."""
+
     def __post_init__(self) -> None:
         _check(self, "disturbance_prob", 0.0 <= self.disturbance_prob <= 1.0, "in [0, 1]")
         _check(self, "train_duration", self.train_duration > 0, "> 0 seconds")
@@ -65,6 +70,10 @@ class TaskSettings:
         _check(self, "reward_sigma", self.reward_sigma > 0, "> 0 rad")
         _check(self, "reward_varsigma", self.reward_varsigma > 0, "> 0 per rad")
         _check(self, "action_hold", self.action_hold >= 1, "an integer >= 1")
+        _check(
+            self, "agent_inputs", self.agent_inputs in ("observation", "errors"),
+            "'observation' or 'errors'",
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)

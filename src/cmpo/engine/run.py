@@ -35,6 +35,7 @@ from cmpo.engine.checkpoint import (
 from cmpo.engine.config import RunConfig, from_dict, to_dict
 from cmpo.engine.logger import Logger
 from cmpo.envs.config import TrackingConfig
+from cmpo.envs.errors import ErrorsController, TrackingErrors
 from cmpo.envs.hold import ActionHold, HeldController
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.evaluation.metrics import flat_metrics, tracking_metrics
@@ -63,8 +64,14 @@ def make_env(config: RunConfig, evaluation: bool = False) -> gym.Env[Any, Any]:
                 varsigma=task.reward_varsigma,
             )
         )
-        # The evaluation env stays a plain arm: evaluation holds the policy's gains instead.
-        return arm if evaluation or task.action_hold == 1 else ActionHold(arm, task.action_hold)
+        # The evaluation env stays a plain arm: evaluation wraps the policy instead
+        # (`arm_controller`), so that `rollout` records every plant step.
+        if evaluation:
+            return arm
+        env: gym.Env[Any, Any] = arm
+        if task.agent_inputs == "errors":
+            env = TrackingErrors(env)
+        return env if task.action_hold == 1 else ActionHold(env, task.action_hold)
     try:
         env = gym.make(config.env)
     except gym.error.Error as err:
@@ -75,6 +82,18 @@ def make_env(config: RunConfig, evaluation: bool = False) -> gym.Env[Any, Any]:
     if not isinstance(env.action_space, gym.spaces.Box):
         raise RunError(f"env {config.env!r} has action space {env.action_space}: expected a Box")
     return env
+
+
+def arm_controller(controller: Any, config: RunConfig) -> Any:
+    """An agent's evaluation controller on the plain arm, as the run trained it.
+
+    Adds the tracking-error inputs (``task.agent_inputs``) and the gain hold
+    (``task.action_hold``) that the training env had as wrappers.
+    """
+    task = config.task
+    if task.agent_inputs == "errors":
+        controller = ErrorsController(controller)
+    return controller if task.action_hold == 1 else HeldController(controller, task.action_hold)
 
 
 def build_agent(config: RunConfig, env: gym.Env[Any, Any]) -> SAC:
@@ -154,7 +173,7 @@ def load_agent(folder: str | Path) -> tuple[RunConfig, SAC]:
     """The config and trained agent of a run folder (for evaluation and fine-tuning)."""
     folder = Path(folder)
     config = read_config(folder)
-    agent = build_agent(config, make_env(config, evaluation=True))
+    agent = build_agent(config, make_env(config))
     try:
         agent.load_state_dict(trained_agent_state(folder))
     except (KeyError, RuntimeError, ValueError) as err:
@@ -305,7 +324,7 @@ class Run:
         """
         task = self.config.task
         if isinstance(eval_env, ManipulatorTrackingEnv):
-            controller = HeldController(_PolicyController(policy), task.action_hold)
+            controller = arm_controller(_PolicyController(policy), self.config)
             record = rollout(controller, eval_env.config, task.eval_seed)
             metrics = flat_metrics(
                 tracking_metrics(

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cmpo.agents.sac import SAC
-from cmpo.envs.hold import HeldController
+from cmpo.evaluation.rollout import Controller
 
 
 class AgentController:
@@ -29,15 +29,13 @@ class AgentController:
         return self.agent.act(np.asarray(obs, dtype=np.float32), deterministic=True)
 
 
-def load_agent_controller(run: Path) -> AgentController | HeldController:
+def load_agent_controller(run: Path) -> Controller:
     """The trained agent of run folder ``run`` (its ``agent.pt`` or latest checkpoint)."""
-    from cmpo.engine.run import RunError, load_agent
+    from cmpo.engine.run import RunError, arm_controller, load_agent
 
     config, agent = load_agent(run)
     if not config.is_arm:
         raise RunError(
             f"run {str(run)!r} was trained on {config.env!r}, not on the arm: it sets no gains"
         )
-    controller = AgentController(agent, run)
-    hold = config.task.action_hold
-    return controller if hold == 1 else HeldController(controller, hold)
+    return arm_controller(AgentController(agent, run), config)
