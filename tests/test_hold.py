@@ -96,7 +96,9 @@ def test_error_inputs_hand_computed_and_bad_shape():
     obs = np.array([0.1, 0.2, 0.1005, 0.19, 1.0, 2.0, 1.01, 1.9], dtype=np.float32)
     out = with_errors(obs)
     assert out.shape == (12,) and np.array_equal(out[:8], obs)
-    np.testing.assert_allclose(out[8:], [0.05, -1.0, 0.1, -1.0], rtol=1e-3, atol=1e-4)
+    # e = (0.5, -10) mrad, ė = (10, -100) mrad/s on symlog scales of 1 mrad and 10 mrad/s.
+    expected = [np.log(1.5), -np.log(11.0), np.log(2.0), -np.log(11.0)]
+    np.testing.assert_allclose(out[8:], expected, rtol=2e-3)
     assert with_errors(np.stack([obs, obs])).shape == (2, 12)
     with pytest.raises(ValueError, match=r"shape \(6,\)"):
         with_errors(np.zeros(6))

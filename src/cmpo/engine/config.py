@@ -59,8 +59,8 @@ class TaskSettings:
 
     agent_inputs: Literal["observation", "errors"] = "observation"
     """What the agent's networks (and a world model) see on the arm: SPEC's observation
-    ``(q, q_d, q̇, q̇_d)``, or that with the scaled tracking errors ``e/0.01, ė/0.1`` appended
-    (a function of the observation; the task is unchanged)."""
+    ``(q, q_d, q̇, q̇_d)``, or that with the tracking errors ``e, ė`` appended on a symmetric
+    log scale (a function of the observation; the task is unchanged)."""
 
     def __post_init__(self) -> None:
         _check(self, "disturbance_prob", 0.0 <= self.disturbance_prob <= 1.0, "in [0, 1]")

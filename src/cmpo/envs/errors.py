@@ -1,9 +1,11 @@
-"""Tracking errors as extra agent inputs: ``(q, q_d, q̇, q̇_d, e/e₀, ė/ė₀)``.
+"""Tracking errors as extra agent inputs: ``(q, q_d, q̇, q̇_d, symlog(e/e₀), symlog(ė/ė₀))``.
 
 SPEC §2's observation holds ``q`` and ``q_d`` but not their difference: the reward and the
 gains' effect live at the mrad scale of ``e = q_d − q``, which an MLP fed ``q`` and ``q_d`` of
-order 1 must resolve as a 10⁻³ difference of two inputs. ``TrackingErrors`` appends the errors,
-scaled to order 1 (docs/spec-notes.md §58). They are a function of the observation, so the task
+order 1 must resolve as a 10⁻³ difference of two inputs. ``TrackingErrors`` appends the errors
+on a symmetric log scale, ``sign(x)·log(1 + |x|/x₀)``: 1 mrad → 0.69, 10 mrad → 2.4, 1 rad →
+6.9, so that both the mrad regime and a start-up error of a radian stay of order 1
+(docs/spec-notes.md §58). They are a function of the observation, so the task
 (and its Markov state) is unchanged; the env, its reward and its evaluation are SPEC's.
 """
 
@@ -16,19 +18,28 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-#: Error scales e₀ [rad] and ė₀ [rad/s]: 1 mrad of error is 0.1 of an input unit.
-ERROR_SCALE = 0.01
-RATE_SCALE = 0.1
+#: Scales x₀ of the symmetric log: e₀ [rad] and ė₀ [rad/s].
+ERROR_SCALE = 1e-3
+RATE_SCALE = 1e-2
+
+
+def symlog(x: NDArray[np.floating], scale: float) -> NDArray[np.floating]:
+    """``sign(x)·log(1 + |x|/scale)``: linear below ``scale``, logarithmic above.
+
+    >>> symlog(np.array([-1e-3, 0.0, 1e-2]), 1e-3).round(3).tolist()
+    [-0.693, 0.0, 2.398]
+    """
+    return np.sign(x) * np.log1p(np.abs(x) / scale)
 
 
 def with_errors(obs: NDArray[np.floating]) -> NDArray[np.float32]:
-    """Append ``(e/e₀, ė/ė₀)`` to ``(q, q_d, q̇, q̇_d)`` observations (rows of a batch too)."""
+    """Append ``symlog(e/e₀), symlog(ė/ė₀)`` to ``(q, q_d, q̇, q̇_d)`` (rows of a batch too)."""
     o = np.asarray(obs, dtype=np.float32)
     if o.shape[-1:] != (8,):
         raise ValueError(f"observation of shape {o.shape}: expected (..., 8) = (q, q_d, q̇, q̇_d)")
-    e = (o[..., 2:4] - o[..., 0:2]) * np.float32(1.0 / ERROR_SCALE)
-    ed = (o[..., 6:8] - o[..., 4:6]) * np.float32(1.0 / RATE_SCALE)
-    return np.concatenate([o, e, ed], axis=-1)
+    e = symlog(o[..., 2:4].astype(np.float64) - o[..., 0:2], ERROR_SCALE)
+    ed = symlog(o[..., 6:8].astype(np.float64) - o[..., 4:6], RATE_SCALE)
+    return np.concatenate([o, e.astype(np.float32), ed.astype(np.float32)], axis=-1)
 
 
 class TrackingErrors(gym.ObservationWrapper[Any, Any, Any]):
@@ -39,8 +50,8 @@ class TrackingErrors(gym.ObservationWrapper[Any, Any, Any]):
         space = env.observation_space
         assert isinstance(space, spaces.Box) and space.shape == (8,)
         low, high = space.low.astype(np.float64), space.high.astype(np.float64)
-        e_high = (high[0:2] - low[0:2]) / ERROR_SCALE
-        ed_high = (high[4:6] - low[4:6]) / RATE_SCALE
+        e_high = symlog(high[2:4] - low[0:2], ERROR_SCALE)
+        ed_high = symlog(high[6:8] - low[4:6], RATE_SCALE)
         bound = np.concatenate([high, e_high, ed_high]).astype(np.float32)
         self.observation_space = spaces.Box(-bound, bound, dtype=np.float32)
 
