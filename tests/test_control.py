@@ -10,7 +10,8 @@ from cmpo.control.tuning import TuneConfig, objective, score_actions, tune_pid
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.dynamics import TwoLinkArm
 from cmpo.envs.presets import arm_params
-from cmpo.evaluation.metrics import METRIC_KEYS, tracking_metrics
+from cmpo.evaluation.evaluate import evaluate
+from cmpo.evaluation.metrics import METRIC_KEYS, record_metrics, steady_start, tracking_metrics
 from cmpo.evaluation.rollout import rollout
 
 
@@ -77,6 +78,34 @@ def test_metrics_hand_computed():
     assert set(m) == set(METRIC_KEYS)
     with pytest.raises(ValueError, match="transient"):
         tracking_metrics(t[:1], e[:1], tau[:1], sat[:1], reward[:1], dt=0.5)
+
+
+def test_a_run_diverging_inside_the_transient_is_scored_from_its_start(tmp_path):
+    # Derivative gains far past the sampled loop's stability limit, no saturation to save it.
+    ranges = GainRanges(kd=((2000.0, 4000.0), (2000.0, 4000.0)))
+    config = TrackingConfig(gains=ranges, tau_min=-1e9, tau_max=1e9, duration=30.0)
+
+    class MaxGains:
+        name, mode = "max", "gains"
+
+        def reset(self):
+            pass
+
+        def act(self, obs, t):
+            return np.ones(6, dtype=np.float32)
+
+    record = rollout(MaxGains(), config, seed=0)
+    assert record.diverged and record.t[-1] < 5.0
+    assert steady_start(record.t, record.diverged) == 0.0
+    m = record_metrics(record, config.dt)
+    np.testing.assert_allclose(m["rmse"], np.sqrt(np.mean(record.error**2, axis=0)))
+    assert all(np.all(np.isfinite(v)) for v in m.values())
+    metrics = evaluate(MaxGains(), config, 0, tmp_path / "ev")
+    assert metrics["diverged"] and np.all(np.isfinite(metrics["rmse"]))
+    # A run that did not diverge but is too short is still the caller's error.
+    with pytest.raises(ValueError, match="transient"):
+        tracking_metrics(record.t, record.error, record.torque, record.saturated, record.reward,
+                         config.dt, transient=steady_start(record.t, diverged=False))  # fmt: skip
 
 
 def test_batched_scoring_matches_single_rollouts():

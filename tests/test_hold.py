@@ -1,6 +1,7 @@
 """Holding one gain set for several plant steps (``task.action_hold``) and the reward options."""
 
 import csv
+import json
 
 import numpy as np
 import pytest
@@ -122,4 +123,5 @@ def test_error_inputs_wrap_training_only_and_reach_the_agent(tmp_path):
           "--train.no-progress")  # fmt: skip
     main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",
           "--out", str(tmp_path / "ev")])  # fmt: skip
-    assert (tmp_path / "ev" / "metrics.json").is_file()
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert metrics["controller"] == "agent" and metrics["run"] == str(run)

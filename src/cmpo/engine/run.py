@@ -38,7 +38,7 @@ from cmpo.envs.config import TrackingConfig
 from cmpo.envs.errors import ErrorsController, TrackingErrors
 from cmpo.envs.hold import ActionHold, HeldController
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
-from cmpo.evaluation.metrics import flat_metrics, tracking_metrics
+from cmpo.evaluation.metrics import flat_metrics, record_metrics
 from cmpo.evaluation.rollout import rollout
 from cmpo.io import atomic_write, atomic_write_json, atomic_write_text
 from cmpo.replay import ReplayBuffer
@@ -326,16 +326,7 @@ class Run:
         if isinstance(eval_env, ManipulatorTrackingEnv):
             controller = arm_controller(_PolicyController(policy), self.config)
             record = rollout(controller, eval_env.config, task.eval_seed)
-            metrics = flat_metrics(
-                tracking_metrics(
-                    record.t,
-                    record.error,
-                    record.torque,
-                    record.saturated,
-                    record.reward,
-                    eval_env.config.dt,
-                )
-            )
+            metrics = flat_metrics(record_metrics(record, eval_env.config.dt))
             metrics["diverged"] = float(record.diverged)
         else:
             returns = []

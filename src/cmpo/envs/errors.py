@@ -67,6 +67,7 @@ class ErrorsController:
         self.controller = controller
         self.name = controller.name
         self.mode = controller.mode
+        self.run = getattr(controller, "run", None)  # a trained agent's run folder, if any
 
     def reset(self) -> None:
         """Reset the inner controller."""

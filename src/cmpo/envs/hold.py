@@ -57,6 +57,7 @@ class HeldController:
         self.hold = check_hold(hold)
         self.name = controller.name
         self.mode = controller.mode
+        self.run = getattr(controller, "run", None)  # a trained agent's run folder, if any
         self._action: NDArray[Any] | None = None
         self._age = 0
 

@@ -13,7 +13,7 @@ from cmpo.control.fixed_pid import FixedGainPID
 from cmpo.control.gains import ACTION_LABELS, gains_dict, load_gains
 from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
-from cmpo.evaluation.metrics import to_jsonable, tracking_metrics
+from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, EpisodeRecord, rollout
 from cmpo.io import atomic_write_json, atomic_write_text
@@ -86,11 +86,7 @@ def evaluate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     record = rollout(controller, config, seed)
-    metrics = to_jsonable(
-        tracking_metrics(
-            record.t, record.error, record.torque, record.saturated, record.reward, config.dt
-        )
-    )
+    metrics = to_jsonable(record_metrics(record, config.dt))
     scheduled = controller.mode == "gains" and not isinstance(controller, FixedGainPID)
     run = getattr(controller, "run", None)
     metrics.update(

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from cmpo.evaluation.rollout import EpisodeRecord
 
 #: Keys of ``metrics.json`` (SPEC §4), in order.
 METRIC_KEYS = (
@@ -72,6 +75,37 @@ def tracking_metrics(
         "saturation_fraction": np.mean(np.any(saturated, axis=-1), axis=0),
         "return": np.sum(reward, axis=0),
     }
+
+
+def steady_start(t: NDArray[np.float64], diverged: bool, transient: float = TRANSIENT) -> float:
+    """Where rmse and max|e| start: the transient's end, or 0 if the run diverged inside it.
+
+    See docs/spec-notes.md §59.
+
+    A run that diverged inside the transient has no steady-state samples; its errors up to the
+    divergence are then the ones scored (``diverged`` says so beside them), so that a curve of
+    evaluations keeps a finite, large point instead of losing the run. A run that did not
+    diverge and is still shorter than the transient is an error of the caller.
+
+    >>> steady_start(np.array([1.0, 2.0]), diverged=True), steady_start(np.array([6.0]), False)
+    (0.0, 5.0)
+    """
+    if diverged and (len(t) == 0 or t[-1] < transient):
+        return 0.0
+    return transient
+
+
+def record_metrics(record: EpisodeRecord, dt: float) -> dict[str, NDArray[np.float64]]:
+    """SPEC §4's metrics of a recorded episode, scored from :func:`steady_start`."""
+    return tracking_metrics(
+        record.t,
+        record.error,
+        record.torque,
+        record.saturated,
+        record.reward,
+        dt,
+        transient=steady_start(record.t, record.diverged),
+    )
 
 
 def to_jsonable(metrics: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,81 @@
+"""Table of training variants on the arm: eval-rmse curves of run folders against their options.
+
+Each run folder's options are read from its ``config.json`` and shown as their differences from
+the quick preset, so the table cannot mislabel a run. The runs themselves are plain
+``cmpo train … --out runs/sweep/NAME`` folders (resumable), e.g.
+``cmpo train --algo sac --env basic --seed 0 --preset quick --task.action-hold 10 --out …``.
+
+``.venv/bin/python benchmarks/sac_variants.py runs/sweep/* [--out benchmarks/results/x.md]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+from cmpo.engine.config import UNREAD_SECTIONS, preset_config, to_dict
+
+
+def differences(config: dict, base: dict, prefix: str = "") -> list[str]:
+    """``key=value`` for every leaf of ``config`` that differs from ``base``."""
+    out: list[str] = []
+    for key, value in config.items():
+        other = base.get(key)
+        if isinstance(value, dict) and isinstance(other, dict):
+            out += differences(value, other, f"{prefix}{key}.")
+        elif value != other and key not in ("progress",):
+            out.append(f"{prefix}{key}={value}")
+    return out
+
+
+def row(folder: Path) -> tuple[str, str, str, str, str, str] | None:
+    """(options, seed, curve, final, wall, folder) of a run folder; None without eval.csv."""
+    if not (folder / "eval.csv").is_file():
+        return None
+    config = json.loads((folder / "config.json").read_text())
+    base = json.loads(json.dumps(to_dict(preset_config(config["preset"]))))
+    unread = UNREAD_SECTIONS.get(config["algo"], frozenset())
+    options = [
+        d
+        for d in differences(
+            {k: v for k, v in config.items() if k not in unread},
+            {k: v for k, v in base.items() if k not in unread},
+        )
+        if not d.startswith(("seed=", "algo="))
+    ]
+    with open(folder / "eval.csv") as f:
+        evals = list(csv.DictReader(f))
+    curve = [1e3 * (float(r["rmse_1"]) + float(r["rmse_2"])) / 2 for r in evals]
+    summary = folder / "summary.json"
+    done = summary.is_file()
+    wall = f"{json.loads(summary.read_text())['wall_time_s']:.0f} s" if done else "unfinished"
+    label = f"{config['algo']}: " + (", ".join(options) if options else "defaults")
+    final = f"{curve[-1]:.1f}" if done else f"({curve[-1]:.1f})"
+    curve_text = ", ".join(f"{c:.0f}" for c in curve)
+    return label, str(config["seed"]), curve_text, final, wall, f"`{folder.name}`"
+
+
+def main() -> None:
+    """Print (and optionally write) the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    lines = [
+        "| options (differences from the preset) | seed | eval rmse at each evaluation [mrad] "
+        "| final [mrad] | wall | folder |",
+        "|---|---:|---|---:|---:|---|",
+    ]
+    rows = [r for r in (row(f) for f in sorted(args.folders) if f.is_dir()) if r is not None]
+    for r in sorted(rows):
+        lines.append("| " + " | ".join(r) + " |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
