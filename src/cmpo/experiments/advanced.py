@@ -20,11 +20,11 @@ from cmpo.experiments.base import (
     agent_eval,
     classical_eval,
     cmpo_runs,
+    median_tracking,
     plan_of,
-    representative,
     tracking_table,
 )
-from cmpo.experiments.figures import BarPanel, bars_figure, tracking_from_files
+from cmpo.experiments.figures import BarPanel, bars_figure
 from cmpo.experiments.report import ClaimResult, compare, sign
 from cmpo.experiments.spec import Budget, EvalSpec, Plan
 from cmpo.experiments.stats import slope
@@ -63,16 +63,15 @@ class Advanced(Experiment):
         labels = {f"smc{e:g}": f"SMC ε={e:g}" for e in MODEL_ERRORS}
         labels.update(cmpo="CMPO", pid="PID (tuned)")
         figures = []
-        i = representative(ctx, ev["cmpo"])
-        if i is not None:
-            path = ctx.folder / "fig9_tracking.png"
-            made = tracking_from_files(
-                {labels[k]: ctx.trajectory_file(ev[k][i]) for k in labels if k != "pid"},
-                path,
-                f"Fig. 9: sliding mode with model error vs CMPO on basic (seed {i})",
-            )
-            if made is not None:
-                figures.append(path.name)
+        made = median_tracking(
+            ctx,
+            ev["cmpo"],
+            {labels[k]: ev[k] for k in labels if k != "pid"},
+            "fig9_tracking.png",
+            lambda i: f"Fig. 9: sliding mode with model error vs CMPO on basic (seed {i})",
+        )
+        if made is not None:
+            figures.append(made)
         path = ctx.folder / "fig9_summary.png"
         bars_figure(
             [

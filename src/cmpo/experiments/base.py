@@ -15,7 +15,7 @@ import math
 import os
 import platform
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -23,6 +23,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from cmpo.experiments.figures import tracking_from_files
 from cmpo.experiments.report import ClaimResult, fmt, markdown_table
 from cmpo.experiments.results import joint_column, joint_metric, read_csv, read_json
 from cmpo.experiments.spec import Budget, EvalSpec, Layout, Plan, RunSpec
@@ -275,6 +276,28 @@ def representative(ctx: Context, specs: Sequence[EvalSpec], key: str = "rmse") -
     if not done:
         return None
     return done[median_index([v for _, v in done])][0]
+
+
+def median_tracking(
+    ctx: Context,
+    anchor: Sequence[EvalSpec],
+    groups: Mapping[str, Sequence[EvalSpec]],
+    name: str,
+    title: Callable[[int], str],
+) -> str | None:
+    """The tracking figure (Fig. 4 layout) of ``groups`` at the median seed.
+
+    The seed is the one whose ``anchor`` evaluation has the median rmse
+    (:func:`representative`); each group contributes its evaluation at that index, under its
+    label. ``title(i)`` titles the figure. Returns the file name written in ``ctx.folder``, or
+    None when no evaluation has finished.
+    """
+    i = representative(ctx, anchor)
+    if i is None:
+        return None
+    path = ctx.folder / name
+    files = {label: ctx.trajectory_file(specs[i]) for label, specs in groups.items()}
+    return path.name if tracking_from_files(files, path, title(i)) is not None else None
 
 
 class Experiment(ABC):

@@ -18,11 +18,11 @@ from cmpo.experiments.base import (
     Experiment,
     agent_eval,
     cmpo_runs,
+    median_tracking,
     plan_of,
-    representative,
     tracking_table,
 )
-from cmpo.experiments.figures import BarPanel, bars_figure, tracking_from_files
+from cmpo.experiments.figures import BarPanel, bars_figure
 from cmpo.experiments.report import ClaimResult, sign, within
 from cmpo.experiments.spec import Budget, EvalSpec, Plan
 from cmpo.experiments.stats import slope
@@ -55,16 +55,15 @@ class Disturbance(Experiment):
         ev = _evals(ctx.budget, ctx.seeds)
         labels = {p: f"p_d={p:g}" for p in PROBABILITIES}
         figures = []
-        i = representative(ctx, ev[0.75] if 0.75 in ev else ev[PROBABILITIES[-1]])
-        if i is not None:
-            path = ctx.folder / "fig10_tracking.png"
-            made = tracking_from_files(
-                {labels[p]: ctx.trajectory_file(ev[p][i]) for p in PROBABILITIES},
-                path,
-                f"Fig. 10: CMPO under disturbance probabilities (seed {i})",
-            )
-            if made is not None:
-                figures.append(path.name)
+        made = median_tracking(
+            ctx,
+            ev[0.75] if 0.75 in ev else ev[PROBABILITIES[-1]],
+            {labels[p]: ev[p] for p in PROBABILITIES},
+            "fig10_tracking.png",
+            lambda i: f"Fig. 10: CMPO under disturbance probabilities (seed {i})",
+        )
+        if made is not None:
+            figures.append(made)
         path = ctx.folder / "fig10_summary.png"
         bars_figure(
             [

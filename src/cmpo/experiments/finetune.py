@@ -21,14 +21,14 @@ from cmpo.experiments.base import (
     agent_eval,
     classical_eval,
     cmpo_runs,
+    median_tracking,
     paired_values,
     plan_of,
-    representative,
     settling_times,
     summary_cell,
     tracking_table,
 )
-from cmpo.experiments.figures import Panel, band_series, curves_figure, tracking_from_files
+from cmpo.experiments.figures import Panel, band_series, curves_figure
 from cmpo.experiments.report import ClaimResult, at_most, compare, markdown_table
 from cmpo.experiments.spec import Budget, EvalSpec, Plan, RunSpec
 
@@ -77,21 +77,21 @@ class Finetune(Experiment):
         pairs = finetune_runs(ctx.budget, ctx.seeds)
         ev = _evals(ctx.budget, ctx.seeds)
         figures = []
-        i = representative(ctx, ev["source-large"])
-        if i is not None:
-            path = ctx.folder / "fig6_large_change_tracking.png"
-            made = tracking_from_files(
-                {
-                    "CMPO (basic agent)": ctx.trajectory_file(ev["source-large"][i]),
-                    "CMPO fine-tuned": ctx.trajectory_file(ev["ft-large"][i]),
-                    "PID (tuned)": ctx.trajectory_file(ev["pid-large"][i]),
-                },
-                path,
-                f"Fig. 6: on large-change, the basic CMPO agent, fine-tuned CMPO and PID "
-                f"(seed {i})",
-            )
-            if made is not None:
-                figures.append(path.name)
+        made = median_tracking(
+            ctx,
+            ev["source-large"],
+            {
+                "CMPO (basic agent)": ev["source-large"],
+                "CMPO fine-tuned": ev["ft-large"],
+                "PID (tuned)": ev["pid-large"],
+            },
+            "fig6_large_change_tracking.png",
+            lambda i: (
+                f"Fig. 6: on large-change, the basic CMPO agent, fine-tuned CMPO and PID (seed {i})"
+            ),
+        )
+        if made is not None:
+            figures.append(made)
         source_curves = ctx.curves([s for s, _ in pairs])
         ft_curves = ctx.curves([f for _, f in pairs])
         series = [

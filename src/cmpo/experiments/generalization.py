@@ -9,6 +9,8 @@ less input (mean τ², summed over joints) than the PID there.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -19,11 +21,10 @@ from cmpo.experiments.base import (
     agent_eval,
     classical_eval,
     cmpo_runs,
+    median_tracking,
     plan_of,
-    representative,
     tracking_table,
 )
-from cmpo.experiments.figures import tracking_from_files
 from cmpo.experiments.report import ClaimResult, compare, within
 from cmpo.experiments.spec import Budget, EvalSpec, Plan
 
@@ -39,6 +40,13 @@ def _evals(budget: Budget, seeds: int) -> dict[str, list[EvalSpec]]:
         "pid-basic": [classical_eval(budget, "pid", "basic", s) for s in range(seeds)],
         "pid-small": [classical_eval(budget, "pid", "small-change", s) for s in range(seeds)],
     }
+
+
+def _tracking_title(fig: str, variant: str, pid: list[EvalSpec], i: int) -> str:
+    return (
+        f"{fig.replace('fig', 'Fig. ')}: CMPO vs tuned PID on {variant} "
+        f"(seed {i}, the median-rmse agent; disturbance seed {pid[i].seed})"
+    )
 
 
 class Generalization(Experiment):
@@ -58,21 +66,16 @@ class Generalization(Experiment):
         ev = _evals(ctx.budget, ctx.seeds)
         figures = {}
         for variant, fig, key in (("basic", "fig4", "basic"), ("small-change", "fig5", "small")):
-            i = representative(ctx, ev[f"cmpo-{key}"])
-            if i is None:
-                continue
-            path = ctx.folder / f"{fig}_{variant}_tracking.png"
-            made = tracking_from_files(
-                {
-                    "CMPO": ctx.trajectory_file(ev[f"cmpo-{key}"][i]),
-                    "PID (tuned)": ctx.trajectory_file(ev[f"pid-{key}"][i]),
-                },
-                path,
-                f"{fig.replace('fig', 'Fig. ')}: CMPO vs tuned PID on {variant} "
-                f"(seed {i}, the median-rmse agent; disturbance seed {ev[f'pid-{key}'][i].seed})",
+            agent, pid = ev[f"cmpo-{key}"], ev[f"pid-{key}"]
+            made = median_tracking(
+                ctx,
+                agent,
+                {"CMPO": agent, "PID (tuned)": pid},
+                f"{fig}_{variant}_tracking.png",
+                functools.partial(_tracking_title, fig, variant, pid),
             )
             if made is not None:
-                figures[key] = path.name
+                figures[key] = made
 
         def rmse(k: str) -> NDArray[np.float64]:
             return ctx.eval_values(ev[k], "rmse")

@@ -28,11 +28,11 @@ from cmpo.experiments.base import (
     Context,
     Experiment,
     agent_eval,
-    representative,
+    median_tracking,
     summary_cell,
     tracking_table,
 )
-from cmpo.experiments.figures import Panel, band_series, curves_figure, tracking_from_files
+from cmpo.experiments.figures import Panel, band_series, curves_figure
 from cmpo.experiments.report import (
     ClaimResult,
     Condition,
@@ -308,17 +308,18 @@ class Training(Experiment):
     def _c7(self, ctx: Context) -> ClaimResult:
         ev = _agent_evals(ctx.budget, ctx.seeds)
         figures = []
-        i = representative(ctx, ev["cmpo"])
-        if i is not None:
-            path = ctx.folder / "fig8_tracking.png"
-            made = tracking_from_files(
-                {LABELS[a]: ctx.trajectory_file(ev[a][i]) for a in ALGOS},
-                path,
+        made = median_tracking(
+            ctx,
+            ev["cmpo"],
+            {LABELS[a]: ev[a] for a in ALGOS},
+            "fig8_tracking.png",
+            lambda i: (
                 f"Fig. 8: trained agents on basic (seed {i}, the median-rmse CMPO; "
-                f"disturbance seed {ev['cmpo'][i].seed})",
-            )
-            if made is not None:
-                figures.append(path.name)
+                f"disturbance seed {ev['cmpo'][i].seed})"
+            ),
+        )
+        if made is not None:
+            figures.append(made)
         rmse = {a: ctx.eval_values(ev[a], "rmse") for a in ALGOS}
         return ClaimResult(
             "C7",
