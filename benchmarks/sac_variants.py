@@ -15,35 +15,22 @@ import csv
 import json
 from pathlib import Path
 
-from cmpo.engine.config import UNREAD_SECTIONS, preset_config, to_dict
-
-
-def differences(config: dict, base: dict, prefix: str = "") -> list[str]:
-    """``key=value`` for every leaf of ``config`` that differs from ``base``."""
-    out: list[str] = []
-    for key, value in config.items():
-        other = base.get(key)
-        if isinstance(value, dict) and isinstance(other, dict):
-            out += differences(value, other, f"{prefix}{key}.")
-        elif value != other and key not in ("progress",):
-            out.append(f"{prefix}{key}={value}")
-    return out
+from cmpo.engine.config import preset_config, to_dict
+from cmpo.engine.run import read_config
+from cmpo.experiments.runner import config_differences
 
 
 def row(folder: Path) -> tuple[str, str, str, str, str, str] | None:
     """(options, seed, curve, final, wall, folder) of a run folder; None without eval.csv."""
     if not (folder / "eval.csv").is_file():
         return None
-    config = json.loads((folder / "config.json").read_text())
-    base = json.loads(json.dumps(to_dict(preset_config(config["preset"]))))
-    unread = UNREAD_SECTIONS.get(config["algo"], frozenset())
+    config = to_dict(read_config(folder))  # missing (newer) fields get their defaults
+    base = to_dict(preset_config(config["preset"]))
+    base["algo"] = config["algo"]  # compare the sections this algorithm reads
     options = [
-        d
-        for d in differences(
-            {k: v for k, v in config.items() if k not in unread},
-            {k: v for k, v in base.items() if k not in unread},
-        )
-        if not d.startswith(("seed=", "algo="))
+        f"{key}={value}"
+        for key, value, _ in config_differences(config, base)
+        if key not in ("seed", "algo")
     ]
     with open(folder / "eval.csv") as f:
         evals = list(csv.DictReader(f))

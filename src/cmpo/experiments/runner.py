@@ -186,16 +186,30 @@ def job_state(job: Job) -> JobState:
 DISPLAY_ONLY = frozenset({"train.progress"})
 
 
-def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        out: list[str] = []
-        for key in sorted(set(a) | set(b)):
-            if f"{prefix}{key}" not in DISPLAY_ONLY:
-                out += _differences(a.get(key), b.get(key), f"{prefix}{key}.")
-        return out
-    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
-        a, b = list(a), list(b)
-    return [] if a == b else [f"{prefix.rstrip('.')}: {a!r} (folder) vs {b!r} (declared)"]
+def config_differences(
+    found: dict[str, Any], expected: dict[str, Any]
+) -> list[tuple[str, Any, Any]]:
+    """``(dotted key, found value, expected value)`` for every field two run configs differ in.
+
+    Both are :func:`~cmpo.engine.config.to_dict` dicts. The sections that ``expected``'s
+    algorithm never reads (``UNREAD_SECTIONS``) and the :data:`DISPLAY_ONLY` fields are left
+    out; lists and tuples compare by their items.
+    """
+    unread = UNREAD_SECTIONS.get(str(expected.get("algo")), frozenset())
+
+    def walk(a: Any, b: Any, prefix: str) -> list[tuple[str, Any, Any]]:
+        if isinstance(a, dict) and isinstance(b, dict):
+            out: list[tuple[str, Any, Any]] = []
+            for key in sorted(set(a) | set(b)):
+                name = f"{prefix}{key}"
+                if name not in DISPLAY_ONLY and not (prefix == "" and key in unread):
+                    out += walk(a.get(key), b.get(key), f"{name}.")
+            return out
+        if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+            a, b = list(a), list(b)
+        return [] if a == b else [(prefix.rstrip("."), a, b)]
+
+    return walk(found, expected, "")
 
 
 def check_existing(plan: Plan, layout: Layout) -> None:
@@ -219,11 +233,10 @@ def check_existing(plan: Plan, layout: Layout) -> None:
             found = to_dict(read_config(folder))
         except RunError as err:
             raise RunnerError(f"{err}; delete {folder} to start it again") from None
-        unread = UNREAD_SECTIONS.get(str(expected.get("algo")), frozenset())
-        diff = _differences(
-            {k: v for k, v in found.items() if k not in unread},
-            {k: v for k, v in expected.items() if k not in unread},
-        )
+        diff = [
+            f"{key}: {a!r} (folder) vs {b!r} (declared)"
+            for key, a, b in config_differences(found, expected)
+        ]
         if diff:
             raise RunnerError(
                 f"run folder {folder} holds a different config than declared "
