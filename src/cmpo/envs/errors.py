@@ -18,6 +18,8 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from cmpo.evaluation.rollout import ControllerWrapper
+
 #: Scales x₀ of the symmetric log: e₀ [rad] and ė₀ [rad/s].
 ERROR_SCALE = 1e-3
 RATE_SCALE = 1e-2
@@ -60,18 +62,8 @@ class TrackingErrors(gym.ObservationWrapper[Any, Any, Any]):
         return with_errors(observation)
 
 
-class ErrorsController:
+class ErrorsController(ControllerWrapper):
     """An evaluation controller whose inner controller sees :func:`with_errors` observations."""
-
-    def __init__(self, controller: Any) -> None:
-        self.controller = controller
-        self.name = controller.name
-        self.mode = controller.mode
-        self.run = getattr(controller, "run", None)  # a trained agent's run folder, if any
-
-    def reset(self) -> None:
-        """Reset the inner controller."""
-        self.controller.reset()
 
     def act(self, obs: NDArray[np.floating], t: float) -> NDArray[Any]:
         """The inner controller's action for the augmented observation."""

@@ -15,6 +15,8 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+from cmpo.evaluation.rollout import ControllerWrapper
+
 
 def check_hold(hold: int) -> int:
     """``hold`` if it is an integer ≥ 1, else a clear error."""
@@ -49,21 +51,18 @@ class ActionHold(gym.Wrapper[Any, Any, Any, Any]):
         return obs, total / n, terminated, truncated, info
 
 
-class HeldController:
+class HeldController(ControllerWrapper):
     """An evaluation controller whose action is recomputed every ``hold`` calls only."""
 
     def __init__(self, controller: Any, hold: int) -> None:
-        self.controller = controller
+        super().__init__(controller)
         self.hold = check_hold(hold)
-        self.name = controller.name
-        self.mode = controller.mode
-        self.run = getattr(controller, "run", None)  # a trained agent's run folder, if any
         self._action: NDArray[Any] | None = None
         self._age = 0
 
     def reset(self) -> None:
         """Forget the held action (and the inner controller's state)."""
-        self.controller.reset()
+        super().reset()
         self._action, self._age = None, 0
 
     def act(self, obs: NDArray[np.floating], t: float) -> NDArray[Any]:

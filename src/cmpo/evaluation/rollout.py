@@ -30,6 +30,27 @@ class Controller(Protocol):
         ...
 
 
+class ControllerWrapper:
+    """A controller around another: its name, mode and run folder, and ``reset`` passed on.
+
+    Subclasses change ``act`` (and extend ``reset`` when they keep state of their own).
+    """
+
+    def __init__(self, controller: Controller) -> None:
+        self.controller = controller
+        self.name = controller.name
+        self.mode = controller.mode
+        self.run = getattr(controller, "run", None)  # a trained agent's run folder, if any
+
+    def reset(self) -> None:
+        """Reset the inner controller."""
+        self.controller.reset()
+
+    def act(self, obs: NDArray[np.floating], t: float) -> NDArray[np.floating]:
+        """The inner controller's action."""
+        return self.controller.act(obs, t)
+
+
 @dataclass(frozen=True)
 class EpisodeRecord:
     """One recorded episode.
