@@ -22,7 +22,7 @@ from cmpo.cli import ExperimentName, Train
 from cmpo.engine.config import preset_config, to_dict
 from cmpo.experiments import EXPERIMENTS, get_experiment, run_experiment, stats
 from cmpo.experiments.base import eval_seed
-from cmpo.experiments.report import Condition, compare, verdict, within
+from cmpo.experiments.report import Condition, compare, verdict, verdict_table, within
 from cmpo.experiments.runner import (
     Outcome,
     RunnerError,
@@ -570,6 +570,10 @@ def test_figures_and_reports_from_a_fixture_of_csvs(tmp_path):
         assert f"| {claim} |" in top
     assert "](training/fig7a_learning_curves.png)" in top
     assert "fixture" in top and "Verdict rule" in top
+    short = (out / "VERDICTS.md").read_text()
+    assert "| C1 | on basic, trained CMPO's converged tracking error beats the tuned PID |" in short
+    assert "**reproduced** (1 holds)" in short and "](generalization/report.md)" in short
+    assert verdict_table(out, "results/").count("](results/") == len(verdicts)
     claims = json.loads((out / "training" / "claims.json").read_text())
     assert claims["budget"]["seeds"] == 2 and claims["budget"]["runs_done"] == 8
     # re-running re-plots from the files alone, with the same verdicts

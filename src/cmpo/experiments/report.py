@@ -47,6 +47,7 @@ __all__ = [
     "markdown_table",
     "sign",
     "verdict",
+    "verdict_table",
     "within",
     "write_experiment_report",
     "write_top_report",
@@ -437,8 +438,8 @@ def _claim_order(claim: str) -> int:
     return int(digits) if digits else 0
 
 
-def write_top_report(out: Path) -> Path:
-    """Write ``out/REPORT.md`` from every ``out/*/claims.json``, in claim order."""
+def _claim_entries(out: Path) -> list[tuple[str, dict[str, Any], ClaimResult]]:
+    """``(experiment, claims.json data, claim)`` of every ``out/*/claims.json``, in claim order."""
     entries: list[tuple[str, dict[str, Any], ClaimResult]] = []
     for path in sorted(out.glob("*/claims.json")):
         try:
@@ -448,6 +449,43 @@ def write_top_report(out: Path) -> Path:
         for claim in data.get("claims", []):
             entries.append((path.parent.name, data, ClaimResult.from_dict(claim)))
     entries.sort(key=lambda e: _claim_order(e[2].claim))
+    return entries
+
+
+def verdict_table(out: Path, link_prefix: str = "") -> str:
+    """The short verdict table of every claim measured under ``out`` (the README's).
+
+    One row per claim: its statement, its verdict with how many conditions hold, are weak or
+    fail, the finished runs and seeds, and a link ``{link_prefix}{experiment}/report.md``.
+    """
+    rows = []
+    for exp, data, c in _claim_entries(out):
+        statuses = [cond.status for cond in c.conditions]
+        counts = ", ".join(
+            f"{statuses.count(k)} {k}"
+            for k in ("holds", "weak", "fails", "missing")
+            if statuses.count(k)
+        )
+        budget = data.get("budget", {})
+        rows.append(
+            [
+                c.claim,
+                c.statement,
+                f"**{c.verdict}** ({counts})",
+                f"{budget.get('runs_done')}/{budget.get('runs')} runs, {budget.get('seeds')} seeds",
+                f"[{exp}]({link_prefix}{exp}/report.md)",
+            ]
+        )
+    return markdown_table(["claim", "statement (SPEC §8)", "verdict", "runs", "experiment"], rows)
+
+
+def write_top_report(out: Path) -> Path:
+    """Write ``out/REPORT.md`` from every ``out/*/claims.json``, in claim order.
+
+    Also writes ``out/VERDICTS.md``, the short :func:`verdict_table`.
+    """
+    entries = _claim_entries(out)
+    atomic_write_text(out / "VERDICTS.md", verdict_table(out) + "\n")
     lines = [
         "# Reproduction report: the claims of SPEC §8",
         "",
