@@ -36,9 +36,8 @@ def ship(run: Path) -> Path:
     from cmpo.engine.run import export_policy
 
     note = (
-        f"Shipped as the demo's agent by `python -m cmpo.demo --ship {run}`. The run is "
-        "`cmpo experiment training --out results`'s seed-0 CMPO run (the same as `cmpo train "
-        "--algo cmpo --env basic --seed 0 --preset quick`); seed 0 was taken, not the best seed."
+        f"Shipped as the demo's agent by `python -m cmpo.demo --ship {run}`. `cmpo train` with "
+        "the options of `config.json` beside this file trains the same run again."
     )
     return export_policy(run, shipped_agent_path(), note)
 
