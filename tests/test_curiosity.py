@@ -332,3 +332,91 @@ def test_short_ablation_flags_reach_the_config(tmp_path):
     assert rows and all(float(r["xi"]) == cfg["xi_init"] for r in rows)
     assert all(float(r["eta"]) == cfg["eta_init"] for r in rows)
     assert all(float(r["negative_share"]) == 0.0 for r in rows)
+
+
+# ----------------------------------------------------------------------- the shaping memo
+def filled_buffer(n, seed, capacity=1000):
+    from cmpo.replay import ReplayBuffer
+
+    s, a, s_next = toy_linear_data(n, seed=seed)
+    buf = ReplayBuffer(capacity, obs_shape=(4,), action_shape=(2,))
+    reward = torch.linspace(-0.5, 0.5, n)
+    buf.add(s.numpy(), a.numpy(), reward.numpy(), s_next.numpy(), np.zeros(n), np.zeros(n))
+    return buf
+
+
+class SumRewardModel:
+    """A stand-in world model whose elite-mean reward is a known function of (s, a)."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def predict(self, x, mode):
+        assert mode == "mean"
+        self.calls += x.shape[0]
+        mean = torch.zeros(x.shape[0], 5)
+        mean[:, -1] = 0.1 * x.sum(dim=1)
+        return mean, torch.ones_like(mean)
+
+
+def fake_world_and_run(model_buffer, seed):
+    import types
+
+    from cmpo.models.world import WorldModel
+
+    world = types.SimpleNamespace(buffer=model_buffer, model=SumRewardModel())
+    world.mixed_indices = types.MethodType(WorldModel.mixed_indices, world)
+    world.mixed_batch = types.MethodType(WorldModel.mixed_batch, world)
+    config = types.SimpleNamespace(sac=types.SimpleNamespace(batch_size=64))
+    run = types.SimpleNamespace(config=config, rng=np.random.default_rng(seed))
+    return world, run
+
+
+def test_memoised_shaping_equals_recomputed_shaping_and_goes_stale_on_invalidate():
+    from cmpo.algos.cmpo import ShapingMemo, curious_batch, shaped
+
+    lrn = learner(CMPOSettings(eta_init=0.5, xi_init=0.25))
+    real, model = filled_buffer(300, seed=1), filled_buffer(500, seed=2)
+    world, run_memo = fake_world_and_run(model, seed=7)
+    plain, run_plain = fake_world_and_run(model, seed=7)  # the same draws, recomputed each time
+    memo = ShapingMemo(real, model)
+
+    def both():
+        n_real = lrn.real_count(64)
+        got, got_stats = curious_batch(run_memo, lrn, world, real, memo)
+        want, want_stats = shaped(lrn, plain, plain.mixed_batch(run_plain, real, n_real), n_real)
+        assert torch.equal(got.obs, want.obs)  # the same rows in the same order
+        return got.reward, want.reward, got_stats, want_stats
+
+    for _ in range(20):  # later batches hit rows memoised by earlier ones
+        got, want, got_stats, want_stats = both()
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+        assert got_stats.negative_share == want_stats.negative_share
+    # r̂ was computed once per distinct real row drawn, the plain way once per draw
+    assert world.model.calls < plain.model.calls == 20 * 16
+    calls = world.model.calls
+    # The curiosity network changes: without invalidate the memo serves the old values...
+    s, a, s_next = toy_linear_data(64)
+    for _ in range(5):
+        lrn.update(batch_of(s, a, s_next))
+    stale_got, stale_want, _, _ = both()
+    assert not torch.allclose(stale_got, stale_want, rtol=1e-5, atol=1e-6)
+    # ... and after it, every value is computed with the new network.
+    memo.invalidate()
+    for _ in range(5):
+        got, want, _, _ = both()
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    assert world.model.calls > calls
+    # New real transitions (the ring overwrites the oldest rows) get fresh values.
+    s, a, s_next = toy_linear_data(900, seed=4)
+    real.add(s.numpy(), a.numpy(), np.zeros(900), s_next.numpy(), np.zeros(900), np.zeros(900))
+    for _ in range(5):
+        got, want, _, _ = both()
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_shape_batch_rejects_an_error_of_the_wrong_shape():
+    lrn = learner()
+    s, a, s_next = toy_linear_data(8, seed=3)
+    with pytest.raises(ValueError, match=r"error has shape \(7,\); expected \(8,\)"):
+        lrn.shape_batch(batch_of(s, a, s_next), 3, torch.zeros(3), error=torch.zeros(7))

@@ -231,3 +231,42 @@ def test_data_returns_the_stored_transitions_and_concat_batches() -> None:
     both = concat_batches(a, b)
     assert both.obs.shape == (6, 2)
     assert torch.equal(both.reward, torch.cat([a.reward, b.reward]))
+
+
+def test_row_memo_recomputes_overwritten_rows_and_round_trips(tmp_path):
+    from cmpo.replay_memo import RowMemo
+
+    buf = ReplayBuffer(4, obs_shape=(1,), action_shape=(1,))
+
+    def add(value):
+        buf.add([value], [0.0], 0.0, [0.0], terminated=False, truncated=False)
+
+    for v in (1.0, 2.0, 3.0):
+        add(v)
+    computed = []
+
+    def obs_of(rows):
+        computed.append(rows.tolist())
+        return buf.gather(rows).obs
+
+    memo = RowMemo(buf, width=1)
+    assert memo.get(np.array([0, 1, 2]), obs_of).ravel().tolist() == [1.0, 2.0, 3.0]
+    add(4.0)
+    add(5.0)  # the ring overwrites row 0 (1.0 -> 5.0)
+    assert memo.get(np.array([0, 1, 3]), obs_of).ravel().tolist() == [5.0, 2.0, 4.0]
+    assert computed == [[0, 1, 2], [0, 3]]
+    path = tmp_path / "memo.pt"
+    torch.save(memo.state_dict(), path)
+    other = RowMemo(buf, width=1)
+    other.load_state_dict(torch.load(path, weights_only=True))
+    assert other.get(np.array([3, 2, 1, 0]), obs_of).ravel().tolist() == [4.0, 3.0, 2.0, 5.0]
+    assert len(computed) == 2  # everything came from the restored entries
+    other.invalidate()
+    other.get(np.array([1]), obs_of)
+    assert computed[-1] == [1]
+    with pytest.raises(ValueError, match="expected at most 4 rows"):
+        RowMemo(buf, width=1).load_state_dict(
+            {"values": torch.zeros(5, 1), "serials": torch.zeros(5, dtype=torch.int64)}
+        )
+    with pytest.raises(ValueError, match="width=0"):
+        RowMemo(buf, width=0)

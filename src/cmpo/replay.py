@@ -184,11 +184,24 @@ class ReplayBuffer:
         Raises:
             ValueError: If the buffer is empty or ``batch_size`` is not positive.
         """
+        return self.gather(self.sample_indices(batch_size, rng))
+
+    def sample_indices(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+        """The storage rows :meth:`sample` would draw (uniform, with replacement).
+
+        ``gather(sample_indices(n, rng))`` is ``sample(n, rng)``, draw for draw.
+
+        Raises:
+            ValueError: If the buffer is empty or ``batch_size`` is not positive.
+        """
         if self._size == 0:
             raise ValueError("cannot sample from an empty ReplayBuffer; add transitions first")
         if batch_size <= 0:
             raise ValueError(f"batch_size must be a positive int, got {batch_size}")
-        idx = rng.integers(0, self._size, size=batch_size)
+        return rng.integers(0, self._size, size=batch_size)
+
+    def gather(self, idx: np.ndarray) -> Batch:
+        """The transitions at storage rows ``idx`` (each in ``[0, len(self))``) as a ``Batch``."""
         # ``take`` copies (so the tensors never alias the ring) and is several times faster than
         # fancy indexing for a gather along the first axis.
         return Batch(
@@ -199,6 +212,22 @@ class ReplayBuffer:
             terminated=torch.from_numpy(self._terminated.take(idx)),
             truncated=torch.from_numpy(self._truncated.take(idx)),
         )
+
+    def serials(self, idx: np.ndarray) -> np.ndarray:
+        """Insertion numbers (int64) of the transitions now at storage rows ``idx``.
+
+        The first transition ever added is number 0; overwritten ones count. A row's serial
+        changes exactly when the ring overwrites it, so it identifies the stored transition
+        (:class:`cmpo.replay_memo.RowMemo` keys its values by it).
+
+        >>> buf = ReplayBuffer(2, obs_shape=(1,), action_shape=(1,))
+        >>> for r in range(3):
+        ...     buf.add([0.0], [0.0], r, [0.0], terminated=False, truncated=False)
+        >>> buf.serials(np.array([0, 1])).tolist()  # row 0 was overwritten by the third add
+        [2, 1]
+        """
+        rows = np.asarray(idx, dtype=np.int64)
+        return self._total_added - 1 - (self._pos - 1 - rows) % self.capacity
 
     def data(self) -> dict[str, np.ndarray]:
         """Copies of every stored transition (in storage order), e.g. to fit a world model.

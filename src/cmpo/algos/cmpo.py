@@ -3,9 +3,11 @@
 MBPO's loop (:mod:`cmpo.algos.mbpo`, the world model of :mod:`cmpo.models.world`) with
 curiosity: the world model reads the curiosity's features (Eq. 14); every agent batch draws
 ξ·N real and (1 − ξ)·N model samples and learns from the total reward
-``r^e + η·r^o`` (Eqs. 20, 25), recomputed with the current curiosity network; at the model
-frequency the curiosity network and η are trained on real batches (Eqs. 18, 24) and ξ is
-recomputed (Eq. 26). The banner comments name Algorithm 1's lines.
+``r^e + η·r^o`` (Eqs. 20, 25) with the current curiosity network; at the model frequency the
+curiosity network and η are trained on real batches (Eqs. 18, 24) and ξ is recomputed
+(Eq. 26). Since those networks change only at the model frequency, each transition's forward
+error and ``r̂`` are computed once per retrain (:class:`ShapingMemo`). The banner comments name
+Algorithm 1's lines.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from cmpo.engine.episodes import EpisodeLog, collect, end_episode, evaluate_if_d
 from cmpo.engine.run import Run
 from cmpo.models.world import WorldModel
 from cmpo.replay import Batch, ReplayBuffer, concat_batches
+from cmpo.replay_memo import RowMemo
 
 #: Per-episode means of the agent batches' curiosity, as ``metrics.csv`` columns.
 EPISODE_KEYS = (
@@ -56,8 +59,10 @@ def train(run: Run) -> None:
     world = WorldModel(
         run, env, in_dim, input_transform=lambda x: curiosity.model_input(x, features_only)
     )
+    memo = ShapingMemo(real, world.buffer)
     if run.checkpoint is not None:
         curiosity.load_state_dict(run.checkpoint.tensors["curiosity"])
+        memo.load_state_dict(run.checkpoint.tensors.get("shaping_memo"))
     policy = lambda o: agent.act(o, deterministic=True)  # noqa: E731
     episode, stats = EpisodeLog(), CuriosityMeans()
 
@@ -87,11 +92,12 @@ def train(run: Run) -> None:
                     curiosity, world, concat_batches(fresh_real, fresh_model), c.novelty_samples
                 )
                 log_retrain(run, curiosity, losses, fresh_stats)
+                memo.invalidate()  # φ, the forward model and the ensemble have all changed
 
             # -- agent training: ξ·N real and (1 − ξ)·N model samples, total reward by Eq. 25
             if run.env_steps >= cfg.train.learning_starts and len(world.buffer) > 0:
                 for _ in range(cfg.mbpo.updates_per_step):
-                    batch, batch_stats = curious_batch(run, curiosity, world, real)
+                    batch, batch_stats = curious_batch(run, curiosity, world, real, memo)
                     stats.add(batch_stats)
                     # actor (Eq. 8), critics (Eq. 9), temperature (Eq. 10), soft targets
                     episode.add_losses(agent.update(batch))
@@ -104,6 +110,7 @@ def train(run: Run) -> None:
                 tensors = lambda: {  # noqa: E731
                     "agent": agent.state_dict(),
                     "curiosity": curiosity.state_dict(),
+                    "shaping_memo": memo.state_dict(),
                     **world.tensors(),
                 }
                 extra = stats.means(curiosity)
@@ -118,27 +125,92 @@ def train(run: Run) -> None:
 
 
 def curious_batch(
-    run: Run, curiosity: CuriosityLearner, world: WorldModel, real: ReplayBuffer
+    run: Run, curiosity: CuriosityLearner, world: WorldModel, real: ReplayBuffer, memo: ShapingMemo
 ) -> tuple[Batch, BatchStats]:
-    """One agent batch: ``ξ·N`` real and ``(1 − ξ)·N`` model rows, rewards by Eq. 25."""
+    """One agent batch: ``ξ·N`` real and ``(1 − ξ)·N`` model rows, rewards by Eq. 25.
+
+    Eq. 17's forward error and Eq. 20's ``r̂_t`` depend only on the transition and on networks
+    that change at the model frequency, so ``memo`` keeps them per stored transition until the
+    next retrain; the total reward is formed here with the current η.
+    """
     n_real = curiosity.real_count(run.config.sac.batch_size)
-    return shaped(curiosity, world, world.mixed_batch(run, real, n_real), n_real)
+    idx_real, idx_model = world.mixed_indices(run, real, n_real)
+    batch = concat_batches(real.gather(idx_real), world.buffer.gather(idx_model))
+    real_rows = memo.real.get(idx_real, lambda rows: real_signals(curiosity, world, real, rows))
+    model_rows = memo.model.get(
+        idx_model, lambda rows: forward_errors(curiosity, world.buffer, rows)
+    )
+    error = torch.cat([real_rows[:, 0], model_rows[:, 0]])
+    return curiosity.shape_batch(batch, n_real, real_rows[:, 1], error=error)
 
 
 def shaped(
     curiosity: CuriosityLearner, world: WorldModel, batch: Batch, n_real: int
 ) -> tuple[Batch, BatchStats]:
-    """Total rewards (Eqs. 20, 25) of a batch whose first ``n_real`` rows are real.
+    """Total rewards (Eqs. 20, 25) of a batch whose first ``n_real`` rows are real."""
+    predicted = predicted_reward(curiosity, world, batch.obs[:n_real], batch.action[:n_real])
+    return curiosity.shape_batch(batch, n_real, predicted)
 
-    ``r̂_t`` of Eq. 20 is the world model's elite-mean reward for the real rows (SPEC.md §7);
-    it is not needed (and not computed) with ``--no-posneg``.
+
+def predicted_reward(
+    curiosity: CuriosityLearner, world: WorldModel, obs: torch.Tensor, action: torch.Tensor
+) -> torch.Tensor:
+    """Eq. 20's ``r̂_t`` of real rows: the world model's elite-mean reward (SPEC.md §7).
+
+    Not needed (and not computed: zeros) with ``--no-posneg``.
     """
-    if n_real > 0 and curiosity.schedule.posneg:
-        x = torch.cat([batch.obs[:n_real], batch.action[:n_real]], dim=-1)
-        predicted_reward = world.model.predict(x, "mean")[0][:, -1]
-    else:
-        predicted_reward = torch.zeros(n_real)
-    return curiosity.shape_batch(batch, n_real, predicted_reward)
+    if obs.shape[0] == 0 or not curiosity.schedule.posneg:
+        return torch.zeros(obs.shape[0])
+    return world.model.predict(torch.cat([obs, action], dim=-1), "mean")[0][:, -1]
+
+
+def forward_errors(
+    curiosity: CuriosityLearner, buffer: ReplayBuffer, rows: np.ndarray
+) -> torch.Tensor:
+    """Eq. 17's forward error of the transitions at ``rows`` of ``buffer``, ``[len(rows)]``."""
+    b = buffer.gather(rows)
+    return curiosity.error(b.obs, b.action, b.next_obs)
+
+
+def real_signals(
+    curiosity: CuriosityLearner, world: WorldModel, real: ReplayBuffer, rows: np.ndarray
+) -> torch.Tensor:
+    """``(forward error, r̂_t)`` of real transitions at ``rows``, ``[len(rows), 2]``."""
+    b = real.gather(rows)
+    error = curiosity.error(b.obs, b.action, b.next_obs)
+    return torch.stack([error, predicted_reward(curiosity, world, b.obs, b.action)], dim=1)
+
+
+class ShapingMemo:
+    """Per-transition curiosity signals of both buffers, valid until the next retrain.
+
+    ``real`` holds ``(forward error, r̂_t)`` per real transition, ``model`` the forward error per
+    model transition (:class:`cmpo.replay_memo.RowMemo`); both travel in the checkpoint, so a
+    resumed run continues with exactly the entries the killed one had.
+    """
+
+    def __init__(self, real: ReplayBuffer, model: ReplayBuffer) -> None:
+        self.real = RowMemo(real, width=2)
+        self.model = RowMemo(model, width=1)
+
+    def invalidate(self) -> None:
+        """Mark every entry stale (after a retrain of the world model and the curiosity)."""
+        self.real.invalidate()
+        self.model.invalidate()
+
+    def state_dict(self) -> dict[str, dict[str, torch.Tensor]]:
+        """Both memos' entries as tensors."""
+        return {"real": self.real.state_dict(), "model": self.model.state_dict()}
+
+    def load_state_dict(self, state: dict[str, dict[str, torch.Tensor]] | None) -> None:
+        """Restore :meth:`state_dict`.
+
+        None (a checkpoint written before the memo existed) leaves both empty: every entry is
+        then computed afresh.
+        """
+        if state is not None:
+            self.real.load_state_dict(state["real"])
+            self.model.load_state_dict(state["model"])
 
 
 class CuriosityMeans:

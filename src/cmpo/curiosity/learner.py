@@ -169,7 +169,7 @@ class CuriosityLearner:
 
     @torch.no_grad()
     def shape_batch(
-        self, batch: Batch, n_real: int, predicted_reward: Tensor
+        self, batch: Batch, n_real: int, predicted_reward: Tensor, error: Tensor | None = None
     ) -> tuple[Batch, BatchStats]:
         """Replace an agent batch's rewards by Eq. 25's total ``r^e + η·r^o``.
 
@@ -178,13 +178,18 @@ class CuriosityLearner:
             n_real: Number of real rows.
             predicted_reward: The world model's reward for the real rows, ``[n_real]``
                 (Eq. 20's ``r̂_t``).
+            error: Eq. 17's forward error of every row, ``[N]``, if already known (the CMPO
+                loop memoises it per transition); computed with :meth:`error` when None.
         """
         n = batch.reward.shape[0]
         if predicted_reward.shape != (n_real,):
             raise ValueError(
                 f"predicted_reward has shape {tuple(predicted_reward.shape)}; expected ({n_real},)"
             )
-        error = self.error(batch.obs, batch.action, batch.next_obs)
+        if error is None:
+            error = self.error(batch.obs, batch.action, batch.next_obs)
+        elif error.shape != (n,):
+            raise ValueError(f"error has shape {tuple(error.shape)}; expected ({n},)")
         is_real = torch.arange(n) < n_real
         if self.schedule.posneg:
             full = torch.zeros(n)

@@ -179,8 +179,16 @@ class WorldModel:
 
     def mixed_batch(self, run: Run, real: ReplayBuffer, n_real: int) -> Batch:
         """An agent batch: ``n_real`` real rows first, then model rows up to ``sac.batch_size``."""
+        idx_real, idx_model = self.mixed_indices(run, real, n_real)
+        return concat_batches(real.gather(idx_real), self.buffer.gather(idx_model))
+
+    def mixed_indices(
+        self, run: Run, real: ReplayBuffer, n_real: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The rows of :meth:`mixed_batch`: ``n_real`` of ``real``, the rest of the model buffer."""
         n = run.config.sac.batch_size
-        return concat_batches(real.sample(n_real, run.rng), self.buffer.sample(n - n_real, run.rng))
+        idx_real = real.sample_indices(n_real, run.rng)
+        return idx_real, self.buffer.sample_indices(n - n_real, run.rng)
 
     def buffers(self, real: ReplayBuffer) -> dict[str, ReplayBuffer]:
         """The buffers a checkpoint holds: the real one and the model buffer."""
