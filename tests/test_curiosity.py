@@ -420,3 +420,32 @@ def test_shape_batch_rejects_an_error_of_the_wrong_shape():
     s, a, s_next = toy_linear_data(8, seed=3)
     with pytest.raises(ValueError, match=r"error has shape \(7,\); expected \(8,\)"):
         lrn.shape_batch(batch_of(s, a, s_next), 3, torch.zeros(3), error=torch.zeros(7))
+
+
+def test_every_agent_batch_of_a_cmpo_run_equals_the_recomputed_one(tmp_path, monkeypatch):
+    """In the training loop itself (retrains, new real rows, rollouts): memo == recompute."""
+    import copy
+    import types
+
+    from test_engine import TINY, TINY_CMPO
+
+    import cmpo.algos.cmpo as algo
+
+    original = algo.curious_batch
+    checked = []
+
+    def checking(run, curiosity, world, real, memo):
+        twin = types.SimpleNamespace(config=run.config, rng=copy.deepcopy(run.rng))
+        batch, stats = original(run, curiosity, world, real, memo)
+        n_real = curiosity.real_count(run.config.sac.batch_size)
+        want, _ = algo.shaped(curiosity, world, world.mixed_batch(twin, real, n_real), n_real)
+        assert torch.equal(batch.obs, want.obs)
+        torch.testing.assert_close(batch.reward, want.reward, rtol=1e-5, atol=1e-6)
+        checked.append(run.env_steps)
+        return batch, stats
+
+    monkeypatch.setattr(algo, "curious_batch", checking)
+    out = tmp_path / "run"
+    main(["train", *TINY, *TINY_CMPO, "--total-steps", "700", "--out", str(out), "--seed", "2"])
+    # Batches before and after several retrains (every 100 steps in TINY_CMPO) were checked.
+    assert len(checked) > 100 and min(checked) < 300 and max(checked) >= 600

@@ -270,3 +270,7 @@ def test_row_memo_recomputes_overwritten_rows_and_round_trips(tmp_path):
         )
     with pytest.raises(ValueError, match="width=0"):
         RowMemo(buf, width=0)
+    half = ReplayBuffer(8, obs_shape=(1,), action_shape=(1,))
+    half.add([1.0], [0.0], 0.0, [0.0], terminated=False, truncated=False)
+    with pytest.raises(ValueError, match=r"rows 0…7 requested: expected rows in \[0, 1\)"):
+        RowMemo(half, width=1).get(np.array([0, 7]), obs_of)

@@ -66,8 +66,14 @@ class RowMemo:
         ``compute`` receives the sorted unique stale rows and returns their values as
         ``[len(rows), width]`` (or ``[len(rows)]`` when ``width`` is 1).
         """
-        self._grow(len(self.buffer))
+        size = len(self.buffer)
+        self._grow(size)
         idx = np.asarray(idx, dtype=np.int64)
+        if idx.size and not (0 <= idx.min() and idx.max() < size):
+            raise ValueError(
+                f"rows {idx.min()}…{idx.max()} requested: expected rows in [0, {size}), the "
+                "buffer's filled part"
+            )
         serials = self.buffer.serials(idx)
         stale = self._serials[idx] != serials
         if stale.any():
@@ -82,7 +88,7 @@ class RowMemo:
         old = self._serials.shape[0]
         if size <= old:
             return
-        new = max(size, 2 * old)
+        new = min(max(size, 2 * old), self.buffer.capacity)
         values = np.zeros((new, self.width), dtype=np.float32)
         values[:old] = self._values
         serials = np.full(new, _NONE, dtype=np.int64)
