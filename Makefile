@@ -1,20 +1,23 @@
 # The two commands of the quick start are `make demo` and `make test`; each installs what it needs.
 PYTHON ?= python3
+# Where pip finds torch; empty: pip's configured index. Elsewhere, for the CPU build:
+# make demo TORCH_INDEX=https://download.pytorch.org/whl/cpu
+TORCH_INDEX ?=
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test lint typecheck bench clean
+.PHONY: install demo test lint typecheck clean
 
 install: $(STAMP)
 
-# torch is pinned and installed first: pip takes the CPU build of 2.13.0 from local disk,
-# an unpinned torch would pull a multi-GB CUDA build. The ray extra is for the tests of
-# `cmpo experiment --backend ray`; nothing else imports it.
+# torch is pinned and installed first: on the project's machines pip takes the CPU build of
+# 2.13.0 from local disk; from PyPI, Linux gets a multi-GB CUDA build (see TORCH_INDEX). The
+# ray extra is for the tests of `cmpo experiment --backend ray`; nothing else imports it.
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
 	$(BIN)/pip install --quiet -e '.[dev,ray]'
 	touch $(STAMP)
 

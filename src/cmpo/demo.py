@@ -36,8 +36,11 @@ def ship(run: Path) -> Path:
     from cmpo.engine.run import export_policy
 
     note = (
-        f"Shipped as the demo's agent by `python -m cmpo.demo --ship {run}`. `cmpo train` with "
-        "the options of `config.json` beside this file trains the same run again."
+        f"Shipped as the demo's agent by `python -m cmpo.demo --ship {run}` (the run folder "
+        "itself is not in the repository). `cmpo train` with the options of `config.json` "
+        "beside this file trains the run again: bit for bit with the code of the commit that "
+        "trained it, to float rounding with later code that changed the order of operations "
+        "(BENCHMARKS.md says where)."
     )
     return export_policy(run, shipped_agent_path(), note)
 
