@@ -11,6 +11,7 @@ import pytest
 import torch
 from conftest import kill_after_first_checkpoint
 
+import cmpo
 from cmpo.cli import main
 from cmpo.engine.checkpoint import latest_checkpoint
 from cmpo.engine.config import RunConfig, TrainSettings, from_dict, preset_config, to_dict
@@ -109,6 +110,7 @@ def test_same_seed_same_csvs_and_smoke(tmp_path, algo):
     assert all(np.isfinite(float(r["rmse_1"])) for r in evals)
     summary = json.loads((a / "summary.json").read_text())
     assert summary["env_steps"] == 500 and summary["final_eval"]["rmse_1"] > 0
+    assert summary["code"]["cmpo"] == cmpo.__version__ and "commit" in summary["code"]
     assert read_scalars(next((a / "tb").iterdir()))  # TensorBoard events beside the CSVs
     torch.load(a / "agent.pt", weights_only=True)
 
@@ -307,3 +309,25 @@ def test_divergence_is_learned_as_an_absorbing_worst_state(tmp_path):
     assert terminal.learning_reward(env, -1.0, {"diverged": True}, 0.99) == -1.0
     with pytest.raises(ValueError, match="divergence='never'"):
         TrainSettings(divergence="never")
+
+
+def test_code_version_names_the_commit_only_for_a_tracked_checkout(monkeypatch):
+    from cmpo import provenance
+
+    answers = {
+        ("ls-files",): "src/cmpo/provenance.py",
+        ("rev-parse",): "a" * 40,
+        ("status",): " M src/cmpo/replay.py",
+    }
+    monkeypatch.setattr(provenance, "_git", lambda *args: answers.get(args[:1]))
+    provenance.code_version.cache_clear()
+    try:
+        version = provenance.code_version()
+        assert version == {"cmpo": cmpo.__version__, "commit": "a" * 40, "modified": True}
+        assert provenance.describe(version) == "a" * 12 + "+modified"
+        answers[("ls-files",)] = None  # an installed copy inside someone else's repository
+        provenance.code_version.cache_clear()
+        assert provenance.code_version()["commit"] is None
+        assert provenance.describe(provenance.code_version()) == f"cmpo {cmpo.__version__}"
+    finally:
+        provenance.code_version.cache_clear()

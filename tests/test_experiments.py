@@ -481,6 +481,8 @@ def _write_fixture(out: Path, seeds: int) -> Layout:
             ]
             (folder / "curiosity.csv").write_text("\n".join(rows) + "\n")
         summary = {"env_steps": int(steps[-1]), "wall_time_s": 60.0, "machine": "fixture"}
+        if spec.seed == 0:  # seed 0's runs record their code; the others predate the record
+            summary["code"] = {"cmpo": "0.1.0", "commit": "f" * 40, "modified": False}
         (folder / "summary.json").write_text(json.dumps(summary))
     t = np.arange(1, 601) * 0.01
     for ev in plan.evals:
@@ -576,6 +578,8 @@ def test_figures_and_reports_from_a_fixture_of_csvs(tmp_path):
     assert verdict_table(out, "results/").count("](results/") == len(verdicts)
     claims = json.loads((out / "training" / "claims.json").read_text())
     assert claims["budget"]["seeds"] == 2 and claims["budget"]["runs_done"] == 8
+    assert claims["budget"]["code"] == "ffffffffffff (4 runs), unrecorded (4 runs)"
+    assert "trained with (summary.json): ffffffffffff (4 runs)" in top
     # re-running re-plots from the files alone, with the same verdicts
     again = run_experiment("all", out, seeds=2, overrides=TINY, echo=lines.append)
     assert {c.claim: c.verdict for cs in again.claims.values() for c in cs} == verdicts

@@ -41,6 +41,7 @@ from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.evaluation.metrics import flat_metrics, record_metrics
 from cmpo.evaluation.rollout import rollout
 from cmpo.io import atomic_write, atomic_write_json, atomic_write_text
+from cmpo.provenance import code_version
 from cmpo.replay import ReplayBuffer
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -435,6 +436,7 @@ class Run:
             "machine": platform.platform(),
             "python": platform.python_version(),
             "torch": torch.__version__,
+            "code": code_version(),
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             **(extra or {}),
         }

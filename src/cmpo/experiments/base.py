@@ -15,6 +15,7 @@ import math
 import os
 import platform
 from abc import ABC, abstractmethod
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ from cmpo.experiments.report import ClaimResult, fmt, markdown_table
 from cmpo.experiments.results import joint_column, joint_metric, read_csv, read_json
 from cmpo.experiments.spec import Budget, EvalSpec, Layout, Plan, RunSpec
 from cmpo.experiments.stats import summarize
+from cmpo.provenance import describe
 
 __all__ = [
     "EVAL_SEED_BASE",
@@ -217,6 +219,7 @@ class Context:
         summaries = [s for s in (self.summary(r) for r in plan.runs) if s is not None]
         evals_done = sum(self.eval_metrics(e) is not None for e in plan.evals)
         machines = sorted({str(s.get("machine", "?")) for s in summaries})
+        codes = Counter(describe(s.get("code")) for s in summaries)
         here = f"{platform.platform()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
         return {
             "budget": self.budget.describe(),
@@ -230,6 +233,7 @@ class Context:
             "wall_time_s": float(sum(float(s.get("wall_time_s", 0.0)) for s in summaries)),
             "invocation_s": invocation_s,
             "machine": "; ".join(machines) if machines else here,
+            "code": ", ".join(f"{c} ({n} runs)" for c, n in sorted(codes.items())),
             "report_machine": here,
             "failed": list(failed),
         }

@@ -392,6 +392,8 @@ def _budget_lines(budget: dict[str, Any]) -> list[str]:
         f"this invocation {budget.get('invocation_s', 0.0):.0f} s",
         f"- machine: {budget.get('machine', '')}",
     ]
+    if budget.get("code"):
+        lines.append(f"- code the runs were trained with (summary.json): {budget['code']}")
     failed = budget.get("failed", [])
     if failed:
         lines.append(f"- **failed or blocked ({len(failed)})**: " + "; ".join(failed))
