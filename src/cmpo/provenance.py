@@ -32,7 +32,8 @@ def code_version() -> dict[str, Any]:
     ``commit`` is set only when this very file is tracked by the enclosing git repository (an
     editable install from a clone), never for an installed copy that merely sits inside some
     other repository; ``modified`` says whether tracked files differed from that commit.
-    Computed once per process.
+    Computed once per process: call it at start-up, while the working tree still holds the
+    code the process has loaded.
     """
     version: dict[str, Any] = {"cmpo": cmpo.__version__, "commit": None, "modified": None}
     if _git("ls-files", "--error-unmatch", Path(__file__).name) is None:

@@ -192,6 +192,8 @@ class Run:
         self.folder = folder
         self.config = config
         self.checkpoint = checkpoint
+        # Read now, while the working tree is the code this process has loaded.
+        self.code = code_version()
         state = checkpoint.state if checkpoint is not None else {}
         self.env_steps: int = state.get("env_steps", 0)
         self.episode: int = state.get("episode", 0)
@@ -436,7 +438,7 @@ class Run:
             "machine": platform.platform(),
             "python": platform.python_version(),
             "torch": torch.__version__,
-            "code": code_version(),
+            "code": self.code,
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             **(extra or {}),
         }
