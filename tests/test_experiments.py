@@ -604,3 +604,84 @@ def test_missing_runs_give_not_measured_not_a_verdict(tmp_path):
 
 def test_outcome_ok():
     assert Outcome("k", "resumed").ok and not Outcome("k", "blocked").ok
+
+
+def _write_curve(folder: Path, steps, returns, diverged=None) -> None:
+    diverged = np.zeros(len(steps)) if diverged is None else diverged
+    lines = ["env_steps,rmse_1,rmse_2,return,diverged"]
+    lines += [
+        f"{s},0.1,0.1,{r:.6g},{d:g}" for s, r, d in zip(steps, returns, diverged, strict=True)
+    ]
+    (folder / "eval.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_ablation_tests_the_one_effect_the_paper_reports_per_module(tmp_path):
+    from cmpo.experiments.ablation import ablation_runs
+    from cmpo.experiments.base import Context
+
+    out = tmp_path / "results"
+    layout = _write_fixture(out, seeds=5)
+    steps = np.arange(20, 220, 20)  # TINY's 200 steps: the second half is steps >= 100
+    rise = 900 * (1 - np.exp(-steps / 60))
+    wobble = np.where((steps >= 100) & (np.arange(steps.size) % 2 == 1), -400.0, 0.0)
+    shapes = {
+        "CMPO": rise,
+        "no-expansion": rise + wobble,  # as fast, unstable where it should converge
+        "no-posneg": 900 * (1 - np.exp(-steps / 180)),  # slower
+        "no-scheduler": rise,  # no effect
+    }
+    for name, specs in ablation_runs(TINY_BUDGET, 5).items():
+        for spec in specs:
+            noise = np.random.default_rng(spec.seed).normal(0, 5, steps.size)
+            _write_curve(layout.run_folder(spec), steps, shapes[name] + noise)
+    ctx = Context(layout, 5, out / "ablation")
+    (ctx.folder).mkdir(parents=True, exist_ok=True)
+    (claim,) = get_experiment("ablation").analyse(ctx)
+    status = {c.text: c.status for c in claim.conditions}
+    assert status == {
+        "removing expansion makes learning less stable": "holds",
+        "removing posneg slows learning": "holds",
+        "removing scheduler slows learning": "fails",
+    }
+    assert claim.verdict == "partly"
+
+
+def test_a_diverged_evaluation_scores_the_worst_return(tmp_path):
+    from cmpo.experiments.base import Context
+
+    layout = Layout(tmp_path, TINY_BUDGET)
+    spec = TINY_BUDGET.run("cmpo", "basic", 0)
+    folder = layout.run_folder(spec)
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps(to_dict(spec.config(TINY_BUDGET))))
+    (folder / "summary.json").write_text(json.dumps({"env_steps": 300}))
+    _write_curve(folder, [100, 200, 300], [500.0, -40.0, 600.0], [0, 1, 0])
+    x, y = Context(layout, 1, tmp_path).curve(spec)
+    # TINY's evaluation: 5.5 s = 550 steps at the reward's lower bound of -1
+    assert x.tolist() == [100, 200, 300] and y.tolist() == [500.0, -550.0, 600.0]
+
+
+def test_sensitivity_compares_spreads_in_return_units_with_a_near_zero_default(tmp_path):
+    from cmpo.experiments.base import Context
+    from cmpo.experiments.sensitivity import default_rate, sensitivity_runs
+
+    out = tmp_path / "results"
+    layout = _write_fixture(out, seeds=3)
+    steps = np.arange(20, 220, 20)
+    # The default's curve averages about zero (as on the arm); the model's and curiosity's rates
+    # move it by hundreds, the agent's by a few; the too-small model rate never rises.
+    base = 200 * np.sin(steps / 40)
+    for p, by_rate in sensitivity_runs(TINY_BUDGET, 3).items():
+        default = default_rate(TINY_BUDGET, p)
+        for rate, specs in by_rate.items():
+            shift = 0.0 if rate == default else (3.0 if p == "agent_lr" else -300.0)
+            if p == "model_lr" and rate < default / 50:
+                shift = -900.0
+            for spec in specs:
+                noise = np.random.default_rng(spec.seed).normal(0, 5, steps.size)
+                _write_curve(layout.run_folder(spec), steps, base + shift + noise)
+    ctx = Context(layout, 3, out / "sensitivity")
+    ctx.folder.mkdir(parents=True, exist_ok=True)
+    (claim,) = get_experiment("sensitivity").analyse(ctx)
+    assert [c.status for c in claim.conditions] == ["holds", "holds", "holds"]
+    assert claim.verdict == "reproduced"

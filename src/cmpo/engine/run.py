@@ -51,20 +51,36 @@ class RunError(ValueError):
     """A run folder cannot be created, resumed or read."""
 
 
+def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
+    """The arm task of ``config`` (its training or its evaluation episode)."""
+    task = config.task
+    return TrackingConfig(
+        variant=config.env,
+        duration=task.eval_duration if evaluation else task.train_duration,
+        disturbance_prob=task.disturbance_prob,
+        sigma=task.reward_sigma,
+        varsigma=task.reward_varsigma,
+    )
+
+
+def worst_eval_return(config: RunConfig) -> float | None:
+    """The lowest return the periodic evaluation can score on the arm.
+
+    Every step at the reward's lower bound; None for a Gymnasium env, whose bound is unknown.
+    Analyses score a diverged evaluation with it (docs/spec-notes.md §60): its own return
+    stops at the divergence and can exceed a poor but complete run's.
+    """
+    if not config.is_arm:
+        return None
+    task = arm_task(config, evaluation=True)
+    return task.reward_lower_bound * task.episode_steps
+
+
 def make_env(config: RunConfig, evaluation: bool = False) -> gym.Env[Any, Any]:
     """The training (or evaluation) env of ``config``: an arm variant or a Gymnasium id."""
     if config.is_arm:
         task = config.task
-        duration = task.eval_duration if evaluation else task.train_duration
-        arm = ManipulatorTrackingEnv(
-            TrackingConfig(
-                variant=config.env,
-                duration=duration,
-                disturbance_prob=task.disturbance_prob,
-                sigma=task.reward_sigma,
-                varsigma=task.reward_varsigma,
-            )
-        )
+        arm = ManipulatorTrackingEnv(arm_task(config, evaluation))
         # The evaluation env stays a plain arm: evaluation wraps the policy instead
         # (`arm_controller`), so that `rollout` records every plant step.
         if evaluation:

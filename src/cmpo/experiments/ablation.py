@@ -3,10 +3,17 @@
 Runs: CMPO on ``basic`` and its three ablations (``--no-expansion``, ``--no-posneg``,
 ``--no-scheduler``; SPEC §7), one per seed (5 by default).
 
-For each ablation the claim "slows or destabilises learning" holds when either the full CMPO
-has the larger area under the eval-return curve (slower without the part) or the ablation has
-the larger instability (mean drop between consecutive evaluations); the condition takes the
-better of the two statuses, and both numbers are shown.
+Each ablation is tested for the one effect the paper reports for it, declared before the
+runs (one test each, so noise cannot pass by either of two routes):
+
+- no expansion: "reward convergence is less stable" — a larger instability (mean drop between
+  consecutive evaluations) over the second half of training, where the curves converge; the
+  first half holds the collapse after the near-random start that every variant shows;
+- no positive–negative intrinsic: "the rate of convergence ... substantially reduced" — a
+  smaller area under the eval-return curve;
+- no scheduler: "the same distress" — a smaller area under the curve as well.
+
+A diverged evaluation scores the worst return the evaluation allows (docs/spec-notes.md §60).
 """
 
 from __future__ import annotations
@@ -16,7 +23,7 @@ from numpy.typing import NDArray
 
 from cmpo.experiments.base import Context, Experiment, summary_cell
 from cmpo.experiments.figures import BarPanel, Panel, band_series, bars_figure, curves_figure
-from cmpo.experiments.report import ClaimResult, Condition, compare, markdown_table
+from cmpo.experiments.report import ClaimResult, compare, markdown_table
 from cmpo.experiments.spec import Budget, Plan, RunSpec
 from cmpo.experiments.stats import area_under_curve, instability
 
@@ -26,7 +33,11 @@ ABLATIONS = {
     "no-posneg": {"cmpo.posneg": False},
     "no-scheduler": {"cmpo.scheduler": False},
 }
-_RANK = {"holds": 3, "weak": 2, "fails": 1, "missing": 0}
+#: Ablation name → the effect the paper reports for it: "slower" (smaller area under the
+#: curve) or "less stable" (larger late instability).
+EFFECTS = {"no-expansion": "less stable", "no-posneg": "slower", "no-scheduler": "slower"}
+#: Instability is measured from this fraction of the training budget on.
+LATE_FROM = 0.5
 
 
 def ablation_runs(budget: Budget, seeds: int) -> dict[str, list[RunSpec]]:
@@ -37,21 +48,13 @@ def ablation_runs(budget: Budget, seeds: int) -> dict[str, list[RunSpec]]:
     return out
 
 
-def either(text: str, first: Condition, second: Condition) -> Condition:
-    """A condition that holds as well as the better of two alternatives.
+def late_instability(x: NDArray[np.float64], y: NDArray[np.float64], start: float) -> float:
+    """Instability of the evaluations at ``x >= start`` (the converging part of a curve).
 
-    >>> a, b = Condition("a", "fails", "1"), Condition("b", "weak", "2")
-    >>> either("a or b", a, b).status
-    'weak'
+    >>> late_instability(np.array([1.0, 2, 3, 4]), np.array([9.0, 0, 5, 4]), 2.5)
+    1.0
     """
-    best = first if _RANK[first.status] >= _RANK[second.status] else second
-    if "missing" in (first.status, second.status):
-        best = first if first.status == "missing" else second
-    return Condition(
-        text,
-        best.status,
-        f"slower: {first.status}, {first.numbers}; less stable: {second.status}, {second.numbers}",
-    )
+    return instability(y[x >= start])
 
 
 class Ablation(Experiment):
@@ -73,7 +76,10 @@ class Ablation(Experiment):
         auc: dict[str, NDArray[np.float64]] = {
             k: np.array([area_under_curve(x, y) for x, y in c]) for k, c in curves.items()
         }
-        unstable = {k: np.array([instability(y) for _, y in c]) for k, c in curves.items()}
+        late = LATE_FROM * ctx.budget.config().total_steps
+        unstable = {
+            k: np.array([late_instability(x, y, late) for x, y in c]) for k, c in curves.items()
+        }
         final = {k: np.array([y[-1] for _, y in c]) for k, c in curves.items()}
         path = ctx.folder / "fig11_ablation_curves.png"
         curves_figure(
@@ -93,28 +99,35 @@ class Ablation(Experiment):
                 BarPanel("area under the eval-return curve", "AUC (mean eval return)", auc, "box"),
                 BarPanel("last evaluation return", "eval return", final, "box"),
                 BarPanel(
-                    "instability (mean drop between evaluations)", "mean drop", unstable, "box"
+                    "late instability (mean drop between evaluations, second half)",
+                    "mean drop",
+                    unstable,
+                    "box",
                 ),
             ],
             box,
             "Fig. 11: ablation summary (every dot a seed)",
         )
         conditions = [
-            either(
-                f"removing {name.removeprefix('no-')} slows or destabilises learning",
-                compare("", auc["CMPO"], auc[name], "higher", ("CMPO AUC", f"{name} AUC")),
-                compare(
-                    "",
-                    unstable[name],
-                    unstable["CMPO"],
-                    "higher",
-                    (f"{name} instability", "CMPO instability"),
-                ),
+            compare(
+                f"removing {name.removeprefix('no-')} makes learning less stable",
+                unstable[name],
+                unstable["CMPO"],
+                "higher",
+                (f"{name} late instability", "CMPO late instability"),
+            )
+            if EFFECTS[name] == "less stable"
+            else compare(
+                f"removing {name.removeprefix('no-')} slows learning",
+                auc["CMPO"],
+                auc[name],
+                "higher",
+                ("CMPO AUC", f"{name} AUC"),
             )
             for name in ABLATIONS
         ]
         table = markdown_table(
-            ["variant", "runs", "AUC (mean eval return)", "last eval return", "instability"],
+            ["variant", "runs", "AUC (mean eval return)", "last eval return", "late instability"],
             [
                 [
                     k,

@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from cmpo.engine.run import read_config, worst_eval_return
 from cmpo.experiments.figures import tracking_from_files
 from cmpo.experiments.report import ClaimResult, fmt, markdown_table
 from cmpo.experiments.results import joint_column, joint_metric, read_csv, read_json
@@ -199,6 +200,12 @@ class Context:
             y = joint_column(table, column)
         except KeyError:
             return None
+        if file == "eval.csv" and column == "return" and np.any(table.get("diverged", 0) > 0):
+            # A diverged evaluation's return stops at the divergence: score it as the worst
+            # return the evaluation allows (docs/spec-notes.md §60).
+            worst = worst_eval_return(read_config(self.layout.run_folder(spec)))
+            if worst is not None:
+                y = np.where(table["diverged"] > 0, worst, y)
         keep = np.isfinite(y)
         return table["env_steps"][keep], y[keep]
 

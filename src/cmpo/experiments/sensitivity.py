@@ -5,16 +5,18 @@ one at a time, per seed: the agent's (actor, critic and temperature together, th
 "agent_lr"), the world model's (``model.lr``) and the curiosity network's (``curiosity.lr``);
 plus the world model at 0.01 × its default, the "too small" rate.
 
-The sensitivity of a learning rate is the spread of the mean area under the eval-return curve
-over its three values, divided by the magnitude of the default's: ``(max − min) / |default|``.
-C11 holds when the agent's sensitivity is below the model's and below the curiosity's
-(bootstrap over the seeds of every configuration), and the too-small model rate ends with a
-lower evaluation return than the default.
+The sensitivity of a learning rate is the spread ``max − min`` of the mean area under the
+eval-return curve over its three values, in return units (the default's own mean is no scale:
+it can be near zero). C11 holds when the agent's sensitivity is below the model's and below the
+curiosity's (bootstrap over the seeds of every configuration, the shared default runs resampled
+once), and the too-small model rate "fails to converge": a lower late return (the mean of the
+evaluations in the last quarter of training) than the default. A diverged evaluation scores the
+worst return the evaluation allows (docs/spec-notes.md §60).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +37,8 @@ PARAMETERS = {
 FACTORS = (0.1, 1.0, 10.0)
 #: The "too small" world-model rate, as a factor of its default.
 TOO_SMALL = 0.01
+#: The late return averages the evaluations from this fraction of the training budget on.
+LATE_FROM = 0.75
 
 
 def _rounded(value: float) -> float:
@@ -73,15 +77,24 @@ def sensitivity_runs(budget: Budget, seeds: int) -> dict[str, dict[float, list[R
     }
 
 
-def spread(groups: Sequence[NDArray[np.float64]], default_index: int) -> float:
-    """``(max − min)`` of the groups' means over ``|mean of the default group|``.
+def spread(groups: Sequence[NDArray[np.float64]]) -> float:
+    """``max − min`` of the groups' means.
 
-    >>> spread([np.array([1.0, 3.0]), np.array([4.0]), np.array([5.0])], 1)
-    0.75
+    >>> spread([np.array([1.0, 3.0]), np.array([4.0]), np.array([5.0])])
+    3.0
     """
     means = [float(g.mean()) for g in groups]
-    scale = abs(means[default_index]) or 1.0
-    return (max(means) - min(means)) / scale
+    return max(means) - min(means)
+
+
+def late_return(x: NDArray[np.float64], y: NDArray[np.float64], start: float) -> float:
+    """Mean of the evaluations at ``x >= start`` (the last one if none is that late).
+
+    >>> late_return(np.array([1.0, 2, 3, 4]), np.array([9.0, 0, 5, 4]), 2.5)
+    4.5
+    """
+    late = y[x >= start]
+    return float(late.mean()) if late.size else float(y[-1])
 
 
 class Sensitivity(Experiment):
@@ -105,8 +118,9 @@ class Sensitivity(Experiment):
             p: {v: np.array([area_under_curve(x, y) for x, y in c]) for v, c in by_v.items()}
             for p, by_v in curves.items()
         }
+        late = LATE_FROM * ctx.budget.config().total_steps
         final = {
-            p: {v: np.array([y[-1] for _, y in c]) for v, c in by_v.items()}
+            p: {v: np.array([late_return(x, y, late) for x, y in c]) for v, c in by_v.items()}
             for p, by_v in curves.items()
         }
         path = ctx.folder / "fig12_sensitivity_curves.png"
@@ -139,33 +153,36 @@ class Sensitivity(Experiment):
         )
         defaults = {p: default_rate(ctx.budget, p) for p in PARAMETERS}
         sweeps = {p: sweep_values(ctx.budget, p) for p in PARAMETERS}
-        n_agent = len(sweeps["agent_lr"])
 
         def groups(p: str) -> list[NDArray[np.float64]]:
             return [auc[p][v] for v in sweeps[p]]
 
-        def spread_difference(other: str) -> Callable[[Sequence[NDArray[np.float64]]], float]:
-            def statistic(g: Sequence[NDArray[np.float64]]) -> float:
-                agent = spread(g[:n_agent], sweeps["agent_lr"].index(defaults["agent_lr"]))
-                return agent - spread(g[n_agent:], sweeps[other].index(defaults[other]))
+        def others(p: str) -> list[NDArray[np.float64]]:
+            """The non-default groups of ``p`` (its default runs are plain CMPO, shared)."""
+            return [auc[p][v] for v in sweeps[p] if v != defaults[p]]
 
-            return statistic
+        # Bootstrapped groups: [default, agent's others..., the other rate's others...].
+        n_agent = len(others("agent_lr"))
+
+        def spread_difference(g: Sequence[NDArray[np.float64]]) -> float:
+            default, rest = g[0], g[1:]
+            return spread([default, *rest[:n_agent]]) - spread([default, *rest[n_agent:]])
 
         conditions = [
             compare_statistic(
                 f"learning is less sensitive to the agent's rate than to the {name}'s",
-                spread_difference(other),
-                [*groups("agent_lr"), *groups(other)],
+                spread_difference,
+                [auc["agent_lr"][defaults["agent_lr"]], *others("agent_lr"), *others(other)],
                 False,
-                f"sensitivity(agent_lr) − sensitivity({other})",
+                f"sensitivity(agent_lr) − sensitivity({other}), in AUC units",
             )
             for other, name in (("model_lr", "world model"), ("curiosity_lr", "curiosity"))
         ]
         small = too_small_rate(ctx.budget)
         conditions.append(
             compare(
-                f"a too-small model rate ({small:g}) fails: lower last evaluation return than "
-                f"the default ({defaults['model_lr']:g})",
+                f"a too-small model rate ({small:g}) does not converge: lower late return (mean "
+                f"of the last quarter's evaluations) than the default ({defaults['model_lr']:g})",
                 final["model_lr"][small],
                 final["model_lr"][defaults["model_lr"]],
                 "lower",
@@ -187,18 +204,16 @@ class Sensitivity(Experiment):
         sens_rows = [
             [
                 p,
-                fmt(spread(groups(p), sweeps[p].index(defaults[p])))
-                if all(g.size for g in groups(p))
-                else "n/a",
+                fmt(spread(groups(p))) if all(g.size for g in groups(p)) else "n/a",
             ]
             for p in PARAMETERS
         ]
         table = (
             markdown_table(
-                ["rate", "value", "runs", "AUC (mean eval return)", "last eval return"], rows
+                ["rate", "value", "runs", "AUC (mean eval return)", "late eval return"], rows
             )
             + "\n\n"
-            + markdown_table(["rate", "sensitivity (max − min)/|default| of AUC"], sens_rows)
+            + markdown_table(["rate", "sensitivity: max − min of the mean AUC"], sens_rows)
         )
         return [
             ClaimResult(
