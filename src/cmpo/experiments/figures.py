@@ -116,13 +116,20 @@ def _draw_series(
             ax.plot(s.x, s.mean, "o", color=colour)
 
 
-def curves_figure(panels: Sequence[Panel], path: str | Path, title: str, ncols: int = 2) -> Path:
-    """Save learning-curve panels (mean ± 95 % CI against env steps) as one PNG."""
+def curves_figure(
+    panels: Sequence[Panel], path: str | Path, title: str, ncols: int = 2, sharey: bool = False
+) -> Path:
+    """Save learning-curve panels (mean ± 95 % CI against env steps) as one PNG.
+
+    ``sharey`` gives every panel the same y range (panels meant to be compared side by side).
+    """
     if not panels:
         raise ValueError("curves_figure needs at least one panel")
     ncols = min(ncols, len(panels))
     nrows = -(-len(panels) // ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(6.0 * ncols, 3.8 * nrows), squeeze=False)
+    fig, axes = plt.subplots(
+        nrows, ncols, figsize=(6.0 * ncols, 3.8 * nrows), squeeze=False, sharey=sharey
+    )
     for i, panel in enumerate(panels):
         ax = axes[i // ncols, i % ncols]
         _draw_series(ax, panel.series)

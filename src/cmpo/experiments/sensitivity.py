@@ -77,6 +77,15 @@ def sensitivity_runs(budget: Budget, seeds: int) -> dict[str, dict[float, list[R
     }
 
 
+def rate_label(parameter: str, value: float, default: float) -> str:
+    """A legend entry: ``"model_lr=0.001 (default)"``.
+
+    >>> rate_label("model_lr", 1e-4, 1e-3), rate_label("model_lr", 1e-3, 1e-3)
+    ('model_lr=0.0001', 'model_lr=0.001 (default)')
+    """
+    return f"{parameter}={value:g}" + (" (default)" if value == default else "")
+
+
 def spread(groups: Sequence[NDArray[np.float64]]) -> float:
     """``max − min`` of the groups' means.
 
@@ -114,6 +123,7 @@ class Sensitivity(Experiment):
         """C11 with Fig. 12 (curves per rate, and a box summary)."""
         runs = sensitivity_runs(ctx.budget, ctx.seeds)
         curves = {p: {v: ctx.curves(rs) for v, rs in by_v.items()} for p, by_v in runs.items()}
+        defaults = {p: default_rate(ctx.budget, p) for p in PARAMETERS}
         auc = {
             p: {v: np.array([area_under_curve(x, y) for x, y in c]) for v, c in by_v.items()}
             for p, by_v in curves.items()
@@ -129,13 +139,18 @@ class Sensitivity(Experiment):
                 Panel(
                     f"{p}: evaluation return per rate",
                     "eval return",
-                    [s for v, c in by_v.items() if (s := band_series(f"{p}={v:g}", c)) is not None],
+                    [
+                        s
+                        for v, c in by_v.items()
+                        if (s := band_series(rate_label(p, v, defaults[p]), c)) is not None
+                    ],
                 )
                 for p, by_v in curves.items()
             ],
             path,
             f"Fig. 12: sensitivity of CMPO to its learning rates ({ctx.seeds} seeds)",
             ncols=3,
+            sharey=True,
         )
         box = ctx.folder / "fig12_sensitivity_summary.png"
         bars_figure(
@@ -151,7 +166,6 @@ class Sensitivity(Experiment):
             box,
             "Fig. 12: sensitivity summary (every dot a seed)",
         )
-        defaults = {p: default_rate(ctx.budget, p) for p in PARAMETERS}
         sweeps = {p: sweep_values(ctx.budget, p) for p in PARAMETERS}
 
         def groups(p: str) -> list[NDArray[np.float64]]:
