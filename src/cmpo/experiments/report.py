@@ -501,7 +501,8 @@ def write_top_report(out: Path) -> Path:
                     c.claim,
                     c.statement,
                     f"**{c.verdict}**",
-                    "; ".join(f"{cond.status}: {cond.numbers}" for cond in c.conditions)[:400],
+                    # one line per condition, none cut (a cut fell mid-number)
+                    "<br>".join(f"{cond.status}: {cond.numbers}" for cond in c.conditions),
                     f"[{exp}]({exp}/report.md)",
                 ]
                 for exp, _, c in entries
