@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from cmpo.experiments.base import Context, Experiment, summary_cell
+from cmpo.experiments.base import Context, Experiment, iqm_cell, summary_cell
 from cmpo.experiments.figures import BarPanel, Panel, band_series, bars_figure, curves_figure
 from cmpo.experiments.report import ClaimResult, compare, markdown_table
 from cmpo.experiments.spec import Budget, Plan, RunSpec
@@ -127,12 +127,20 @@ class Ablation(Experiment):
             for name in ABLATIONS
         ]
         table = markdown_table(
-            ["variant", "runs", "AUC (mean eval return)", "last eval return", "late instability"],
+            [
+                "variant",
+                "runs",
+                "AUC (mean eval return)",
+                "AUC IQM",
+                "last eval return",
+                "late instability",
+            ],
             [
                 [
                     k,
                     f"{len(curves[k])}/{len(runs[k])}",
                     summary_cell(auc[k], 1.0, 4),
+                    iqm_cell(auc[k]),
                     summary_cell(final[k], 1.0, 4),
                     summary_cell(unstable[k]),
                 ]

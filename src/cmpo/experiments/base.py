@@ -29,7 +29,7 @@ from cmpo.experiments.figures import tracking_from_files
 from cmpo.experiments.report import ClaimResult, fmt, markdown_table
 from cmpo.experiments.results import joint_column, joint_metric, read_csv, read_json
 from cmpo.experiments.spec import Budget, EvalSpec, Layout, Plan, RunSpec
-from cmpo.experiments.stats import summarize
+from cmpo.experiments.stats import interquartile_mean, summarize
 from cmpo.provenance import describe
 
 __all__ = [
@@ -125,6 +125,12 @@ def summary_cell(values: NDArray[np.float64], scale: float = 1.0, digits: int = 
     if finite.size == 0:
         return "n/a"
     return summarize(finite).format(scale, digits)
+
+
+def iqm_cell(values: NDArray[np.float64], scale: float = 1.0, digits: int = 4) -> str:
+    """The interquartile mean of the finite values, or ``n/a`` if there are none."""
+    finite = values[np.isfinite(values)]
+    return fmt(interquartile_mean(finite), scale, digits) if finite.size else "n/a"
 
 
 @dataclass

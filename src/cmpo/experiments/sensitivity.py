@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from cmpo.experiments.base import Context, Experiment, summary_cell
+from cmpo.experiments.base import Context, Experiment, iqm_cell, summary_cell
 from cmpo.experiments.figures import BarPanel, Panel, band_series, bars_figure, curves_figure
 from cmpo.experiments.report import ClaimResult, compare, compare_statistic, fmt, markdown_table
 from cmpo.experiments.spec import Budget, Plan, RunSpec, config_value
@@ -212,6 +212,7 @@ class Sensitivity(Experiment):
                         f"{v:g}" + (" (default)" if v == defaults[p] else ""),
                         f"{len(curves[p][v])}/{len(by_v[v])}",
                         summary_cell(auc[p][v], 1.0, 4),
+                        iqm_cell(auc[p][v]),
                         summary_cell(final[p][v], 1.0, 4),
                     ]
                 )
@@ -224,7 +225,8 @@ class Sensitivity(Experiment):
         ]
         table = (
             markdown_table(
-                ["rate", "value", "runs", "AUC (mean eval return)", "late eval return"], rows
+                ["rate", "value", "runs", "AUC (mean eval return)", "AUC IQM", "late eval return"],
+                rows,
             )
             + "\n\n"
             + markdown_table(["rate", "sensitivity: max − min of the mean AUC"], sens_rows)

@@ -28,6 +28,7 @@ from cmpo.experiments.base import (
     Context,
     Experiment,
     agent_eval,
+    iqm_cell,
     median_tracking,
     summary_cell,
     tracking_table,
@@ -153,7 +154,7 @@ class Training(Experiment):
                     LABELS[a],
                     f"{len(returns[a])}/{len(runs[a])}",
                     summary_cell(auc[a], 1.0, 4),
-                    _iqm(auc[a]),
+                    iqm_cell(auc[a]),
                     summary_cell(final[a], 1.0, 4),
                     summary_cell(final_rmse[a], MRAD),
                     f"{median} ({reached.size}/{r.size} reached)",
@@ -342,12 +343,6 @@ class Training(Experiment):
             f"{ctx.budget.config().task.eval_duration:g} s evaluations of the final agents on "
             "disturbance seeds 1000 + seed.",
         )
-
-
-def _iqm(values: NDArray[np.float64]) -> str:
-    from cmpo.experiments.stats import interquartile_mean
-
-    return fmt(interquartile_mean(values), 1.0, 4) if values.size else "n/a"
 
 
 EXPERIMENT = Training()
