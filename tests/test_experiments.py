@@ -685,3 +685,18 @@ def test_sensitivity_compares_spreads_in_return_units_with_a_near_zero_default(t
     (claim,) = get_experiment("sensitivity").analyse(ctx)
     assert [c.status for c in claim.conditions] == ["holds", "holds", "holds"]
     assert claim.verdict == "reproduced"
+
+
+def test_report_only_starts_nothing_and_marks_the_report_interim(tmp_path):
+    out = tmp_path / "results"
+    layout = _write_fixture(out, seeds=2)
+    ampo = [s for s in get_experiment("training").declare(2, TINY_BUDGET).runs if s.algo == "ampo"]
+    for spec in ampo:  # AMPO "still training": no summary.json yet
+        (layout.run_folder(spec) / "summary.json").unlink()
+    result = run_experiment("training", out, seeds=2, overrides=TINY, report_only=True)
+    assert result.outcomes == {}  # nothing was trained
+    assert all(not (layout.run_folder(s) / "summary.json").exists() for s in ampo)
+    report = (out / "training" / "report.md").read_text()
+    assert "**interim report**" in report and "runs: 6 of 8 finished" in report
+    verdicts = {c.claim: c.verdict for c in result.claims["training"]}
+    assert verdicts["C4"] == "not measured"  # its AMPO curves are not finished

@@ -102,6 +102,9 @@ class RunExperiment:
     """KEY=VALUE config overrides for every run, e.g. total_steps=2000 sac.hidden-sizes=64,64."""
     dry_run: bool = False
     """Only list the runs and evaluations with their states."""
+    report_only: bool = False
+    """Start nothing: write the reports from the runs that have finished (an interim report
+    while the experiment runs elsewhere)."""
 
 
 @dataclass(frozen=True)
@@ -204,6 +207,7 @@ def run_experiment_command(args: RunExperiment) -> None:
         retries=args.retries,
         overrides=[parse_override(o) for o in args.override],
         dry_run=args.dry_run,
+        report_only=args.report_only,
     )
     if result.failed:
         for outcome in result.failed:

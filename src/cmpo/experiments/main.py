@@ -89,6 +89,7 @@ def run_experiment(
     overrides: Iterable[tuple[str, Any]] = (),
     command: Sequence[str] | None = None,
     dry_run: bool = False,
+    report_only: bool = False,
     echo: Callable[[str], None] | None = None,
 ) -> ExperimentResult:
     """Run experiment ``name`` into ``out``: train and evaluate what is missing, then report.
@@ -104,6 +105,8 @@ def run_experiment(
         overrides: ``(dotted field, value)`` applied to every run (e.g. a tiny test budget).
         command: The ``cmpo`` command line (default: ``python -m cmpo.cli``).
         dry_run: Only list the jobs and their states.
+        report_only: Start nothing; write the reports from what has finished (an interim
+            report while the runs go on elsewhere; each report says it is interim).
         echo: Progress messages (default: stderr).
 
     Returns:
@@ -139,9 +142,10 @@ def run_experiment(
             say(f"  {states[job.key]:8s} {job.kind:9s} {job.folder}")
         return result
     begin = time.perf_counter()
-    result.outcomes = run_jobs(
-        jobs_list, backend, jobs, retries, command, say, storage=layout.out / "ray"
-    )
+    if not report_only:
+        result.outcomes = run_jobs(
+            jobs_list, backend, jobs, retries, command, say, storage=layout.out / "ray"
+        )
     invocation = time.perf_counter() - begin
     errors = []
     for member in members:
@@ -161,6 +165,7 @@ def run_experiment(
             continue
         result.claims[member.name] = claims
         info = ctx.budget_info(member_plans[member.name], failed, invocation)
+        info["interim"] = report_only
         text = _command_text(member.name, member_seeds[member.name], budget, str(out), backend)
         result.reports.append(write_experiment_report(ctx.folder, member.name, claims, info, text))
         for claim in claims:

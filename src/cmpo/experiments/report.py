@@ -394,6 +394,11 @@ def _budget_lines(budget: dict[str, Any]) -> list[str]:
     ]
     if budget.get("code"):
         lines.append(f"- code the runs were trained with (summary.json): {budget['code']}")
+    if budget.get("interim"):
+        lines.append(
+            "- **interim report** (`--report-only`): verdicts from the runs finished so far; "
+            "the experiment is still running"
+        )
     failed = budget.get("failed", [])
     if failed:
         lines.append(f"- **failed or blocked ({len(failed)})**: " + "; ".join(failed))
