@@ -14,7 +14,10 @@ implementation) on the loss of Eq. 15 plus the bound regulariser.
 Rounds alternate between the two sides so that drifts in machine load hit both alike; medians
 of the rounds and of the paired ratios are reported.
 
-Run: ``taskset -c 1 .venv/bin/python benchmarks/ensemble_speed.py``
+Run: ``taskset -c 1 .venv/bin/python benchmarks/ensemble_speed.py``; on a GPU,
+``.venv/bin/python benchmarks/ensemble_speed.py --device cuda`` (timings synchronise the
+device; the issue's 3x target is a GPU-style expectation: on one CPU core both sides run at the
+matrix products' own speed).
 """
 
 from __future__ import annotations
@@ -84,11 +87,19 @@ def loop_train_step(model: LoopEnsemble, opt: torch.optim.Optimizer, x: Tensor, 
     opt.step()
 
 
+def sync() -> None:
+    """Wait for queued device work (timings on a GPU would measure only the launches)."""
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        torch.cuda.synchronize()
+
+
 def timed(fn: Callable[[], None], repeats: int) -> float:
     """Seconds per call of ``fn`` over ``repeats`` calls (after the caller's warm-up)."""
+    sync()
     start = time.perf_counter()
     for _ in range(repeats):
         fn()
+    sync()
     return (time.perf_counter() - start) / repeats
 
 
@@ -98,17 +109,21 @@ def main() -> None:
     parser.add_argument("--train-steps", type=int, default=40, help="steps per round")
     parser.add_argument("--infer-rounds", type=int, default=5)
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--device", default="cpu", help="cpu, or cuda on a GPU machine")
     args = parser.parse_args()
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        parser.error(f"--device {args.device}: this torch build sees no CUDA device")
     torch.set_num_threads(1)
     load_at_start = os.getloadavg()
     torch.manual_seed(0)
 
-    batched = GaussianEnsemble(IN, OUT, EnsembleConfig(), seed=0)
-    loop = LoopEnsemble()
+    batched = GaussianEnsemble(IN, OUT, EnsembleConfig(), seed=0).to(device)
+    loop = LoopEnsemble().to(device)
     opt_b = torch.optim.Adam(batched.parameters(), lr=1e-3)
     opt_l = torch.optim.Adam(loop.parameters(), lr=1e-3)
-    x = torch.randn(B, BATCH, IN)
-    y = torch.randn(B, BATCH, OUT)
+    x = torch.randn(B, BATCH, IN, device=device)
+    y = torch.randn(B, BATCH, OUT, device=device)
 
     def step_b() -> None:
         batched_train_step(batched, opt_b, x, y)
@@ -116,7 +131,7 @@ def main() -> None:
     def step_l() -> None:
         loop_train_step(loop, opt_l, x, y)
 
-    x_inf = torch.randn(N_INFER, IN)
+    x_inf = torch.randn(N_INFER, IN, device=device)
 
     def infer_b() -> None:
         with torch.no_grad():
@@ -138,7 +153,7 @@ def main() -> None:
             for c in chunks:
                 loop([c] * B)
 
-    gen = torch.Generator().manual_seed(0)
+    gen = torch.Generator(device=device).manual_seed(0)
 
     def predict_ts1() -> None:
         batched.predict(x_inf, "ts1", generator=gen)
@@ -173,10 +188,25 @@ def main() -> None:
             f"| {ratio:.2f}x | {'yes' if ratio >= 3.0 else '**no**'} | {rounds} |"
         )
 
+    train_ratio = statistics.median(b / lo for b, lo in zip(train_b, train_l, strict=True))
+    met = "met" if train_ratio >= 3.0 else "not met"
+    if device.type == "cpu":
+        verdict = (
+            "On one CPU thread both sides are bound by the matmuls themselves when their speeds"
+            " are this close, and the loop's extra cost (7x more operator dispatches and"
+            " autograd nodes) is a few milliseconds per step; mbrl-lib's ~2.5x comes from GPUs,"
+            f" where launches dominate. The >= 3x training target is {met} here"
+            f" ({train_ratio:.2f}x). Unchunked [7, 100k, 200] activations (560 MB each) fall out"
+            " of cache, which is why `predict` works in chunks."
+        )
+    else:
+        verdict = f"The >= 3x training target is {met} on this device ({train_ratio:.2f}x)."
     lines = [
         "# Ensemble speed: batched `GaussianEnsemble` against a loop over member MLPs",
         "",
         *machine_report(sys.argv, load_at_start),
+        f"- Device: {args.device}"
+        + (f" ({torch.cuda.get_device_name(device)})" if device.type == "cuda" else ""),
         f"- Both sides: {B} members, {len(HIDDEN)} x {HIDDEN[0]} SiLU, input {IN}, output {OUT}"
         f" means + {OUT} log-variances, float32, Adam 1e-3 (foreach), NLL of Eq. 15 + bound"
         " regulariser",
@@ -216,12 +246,7 @@ def main() -> None:
         f" at {step_flops * statistics.median(train_b) / 1e9:.0f} GFLOP/s and the loop at"
         f" {step_flops * statistics.median(train_l) / 1e9:.0f} GFLOP/s; chunked inference runs at"
         f" {flops_row * B * statistics.median(chunk_b) / 1e9:.0f} and"
-        f" {flops_row * B * statistics.median(chunk_l) / 1e9:.0f} GFLOP/s. On one CPU thread"
-        " both sides are bound by the matmuls themselves, and the loop's extra cost (7x more"
-        " operator dispatches and autograd nodes) is a few milliseconds per step; the ~2.5x of"
-        " mbrl-lib comes from GPUs, where launches dominate. The >= 3x target is therefore not"
-        " met on this machine. Unchunked [7, 100k, 200] activations (560 MB each) fall out of"
-        " cache, which is why `predict` works in chunks.",
+        f" {flops_row * B * statistics.median(chunk_l) / 1e9:.0f} GFLOP/s. {verdict}",
         "",
     ]
     text = "\n".join(lines)
