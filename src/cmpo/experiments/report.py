@@ -115,10 +115,24 @@ def _arr(x: ArrayLike) -> np.ndarray:
     return arr[np.isfinite(arr)]
 
 
-def _side(low: float, high: float, mean: float, want_positive: bool) -> ConditionStatus:
+#: Fewest samples in every group for a condition to *hold*: one seed's bootstrap interval has
+#: zero width, so a single seed can show at most the direction ("weak").
+MIN_SAMPLES_TO_HOLD = 2
+
+
+def _side(
+    low: float, high: float, mean: float, want_positive: bool, n: int = MIN_SAMPLES_TO_HOLD
+) -> ConditionStatus:
+    """The status of an interval ``[low, high]`` around ``mean``; ``n``: the smallest group.
+
+    >>> _side(0.5, 1.0, 0.7, True), _side(0.5, 1.0, 0.7, True, n=1), _side(-1, 1, 0.1, True)
+    ('holds', 'weak', 'weak')
+    """
     if want_positive:
-        return "holds" if low > 0 else ("weak" if mean > 0 else "fails")
-    return "holds" if high < 0 else ("weak" if mean < 0 else "fails")
+        status: ConditionStatus = "holds" if low > 0 else ("weak" if mean > 0 else "fails")
+    else:
+        status = "holds" if high < 0 else ("weak" if mean < 0 else "fails")
+    return "weak" if status == "holds" and n < MIN_SAMPLES_TO_HOLD else status
 
 
 def _summary_text(name: str, x: np.ndarray, scale: float, unit: str) -> str:
@@ -143,6 +157,8 @@ def compare(
     'weak'
     >>> compare("a below b", [], [2.0], "lower", ("A", "B")).status
     'missing'
+    >>> compare("a below b", [1.0], [2.0, 2.1], "lower", ("A", "B")).status  # one seed
+    'weak'
     """
     xa, xb = _arr(a), _arr(b)
     if xa.size == 0 or xb.size == 0:
@@ -151,7 +167,7 @@ def compare(
         )
     diff = float(xa.mean() - xb.mean())
     low, high = bootstrap_diff_ci(xa, xb)
-    status = _side(low, high, diff, better == "higher")
+    status = _side(low, high, diff, better == "higher", min(xa.size, xb.size))
     numbers = (
         f"{_summary_text(names[0], xa, scale, unit)} vs "
         f"{_summary_text(names[1], xb, scale, unit)}; "
@@ -178,7 +194,7 @@ def within(
     ratio = float(xa.mean() / xb.mean())
     low, high = bootstrap_ratio_ci(xa, xb)
     lo_ok, hi_ok = 1.0 - tolerance, 1.0 + tolerance
-    if lo_ok <= low and high <= hi_ok:
+    if lo_ok <= low and high <= hi_ok and min(xa.size, xb.size) >= MIN_SAMPLES_TO_HOLD:
         status: ConditionStatus = "holds"
     elif lo_ok <= ratio <= hi_ok:
         status = "weak"
@@ -234,7 +250,7 @@ def _against_bound(
         return Condition(text, "missing", f"no finished runs for {name}")
     low, high = bootstrap_ci(x)
     mean = float(x.mean())
-    status = _side(low - bound, high - bound, mean - bound, above)
+    status = _side(low - bound, high - bound, mean - bound, above, x.size)
     if above and mean == bound:
         status = "weak"
     numbers = (
@@ -264,7 +280,7 @@ def sign(
         return Condition(text, "missing", f"no finished runs for {name}")
     low, high = bootstrap_ci(x)
     mean = float(x.mean())
-    status = _side(low, high, mean, positive)
+    status = _side(low, high, mean, positive, x.size)
     numbers = (
         f"{name} {fmt(mean, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit} (n={x.size})"
     )
@@ -291,7 +307,7 @@ def compare_statistic(
         return Condition(text, "missing", "no finished runs for one of the groups")
     value = float(statistic(arrays))
     low, high = bootstrap_statistic_ci(statistic, arrays)
-    status = _side(low, high, value, positive)
+    status = _side(low, high, value, positive, min(a.size for a in arrays))
     return Condition(text, status, f"{description} = {fmt(value)} [{fmt(low)}, {fmt(high)}]")
 
 
