@@ -110,7 +110,10 @@ def test_same_seed_same_csvs_and_smoke(tmp_path, algo):
     assert all(np.isfinite(float(r["rmse_1"])) for r in evals)
     summary = json.loads((a / "summary.json").read_text())
     assert summary["env_steps"] == 500 and summary["final_eval"]["rmse_1"] > 0
-    assert summary["code"]["cmpo"] == cmpo.__version__ and "commit" in summary["code"]
+    from cmpo.provenance import code_version
+
+    assert summary["code"] == code_version() and summary["code"]["cmpo"] == cmpo.__version__
+    assert summary["code_history"] == [code_version()]
     assert read_scalars(next((a / "tb").iterdir()))  # TensorBoard events beside the CSVs
     torch.load(a / "agent.pt", weights_only=True)
 
@@ -331,3 +334,15 @@ def test_code_version_names_the_commit_only_for_a_tracked_checkout(monkeypatch):
         assert provenance.describe(provenance.code_version()) == f"cmpo {cmpo.__version__}"
     finally:
         provenance.code_version.cache_clear()
+
+
+def test_worst_eval_return_is_the_reward_bound_times_the_evaluation_steps():
+    import dataclasses
+
+    from cmpo.engine.run import worst_eval_return
+
+    config = preset_config("quick")
+    assert worst_eval_return(config) == -3000.0  # 30 s at 10 ms, reward bound -1
+    held = dataclasses.replace(config, task=dataclasses.replace(config.task, action_hold=10))
+    assert worst_eval_return(held) == -3000.0  # the evaluation scores every plant step
+    assert worst_eval_return(dataclasses.replace(config, env="Pendulum-v1")) is None

@@ -31,7 +31,8 @@ def code_version() -> dict[str, Any]:
 
     ``commit`` is set only when this very file is tracked by the enclosing git repository (an
     editable install from a clone), never for an installed copy that merely sits inside some
-    other repository; ``modified`` says whether tracked files differed from that commit.
+    other repository; ``modified`` says whether the package's tracked code (``src/``,
+    ``pyproject.toml``) differed from that commit.
     Computed once per process: call it at start-up, while the working tree still holds the
     code the process has loaded.
     """
@@ -39,7 +40,10 @@ def code_version() -> dict[str, Any]:
     if _git("ls-files", "--error-unmatch", Path(__file__).name) is None:
         return version
     commit = _git("rev-parse", "HEAD")
-    status = _git("status", "--porcelain", "--untracked-files=no")
+    # Only the code: docs, benchmarks and the experiment reports that runs rewrite don't count.
+    status = _git(
+        "status", "--porcelain", "--untracked-files=no", "--", ":/src", ":/pyproject.toml"
+    )
     version["commit"] = commit
     version["modified"] = None if status is None else bool(status)
     return version

@@ -208,9 +208,13 @@ class Run:
         self.folder = folder
         self.config = config
         self.checkpoint = checkpoint
-        # Read now, while the working tree is the code this process has loaded.
-        self.code = code_version()
         state = checkpoint.state if checkpoint is not None else {}
+        # Read now, while the working tree is the code this process has loaded; a resumed run
+        # keeps the versions of its earlier segments.
+        self.code = code_version()
+        self.code_history: list[dict[str, Any]] = list(state.get("code_history", []))
+        if not self.code_history or self.code_history[-1] != self.code:
+            self.code_history.append(self.code)
         self.env_steps: int = state.get("env_steps", 0)
         self.episode: int = state.get("episode", 0)
         self.next_eval: int = state.get("next_eval", config.train.eval_every)
@@ -387,6 +391,7 @@ class Run:
             "rows": self.logger.rows(),
             "last_eval": self.last_eval,
             "last_eval_step": self.last_eval_step,
+            "code_history": self.code_history,
         }
         save_checkpoint(
             self.folder / "checkpoint",
@@ -455,6 +460,7 @@ class Run:
             "python": platform.python_version(),
             "torch": torch.__version__,
             "code": self.code,
+            "code_history": self.code_history,
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             **(extra or {}),
         }

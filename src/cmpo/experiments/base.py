@@ -24,11 +24,11 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from cmpo.engine.run import read_config, worst_eval_return
+from cmpo.engine.run import worst_eval_return
 from cmpo.experiments.figures import tracking_from_files
 from cmpo.experiments.report import ClaimResult, fmt, markdown_table
 from cmpo.experiments.results import joint_column, joint_metric, read_csv, read_json
-from cmpo.experiments.spec import Budget, EvalSpec, Layout, Plan, RunSpec
+from cmpo.experiments.spec import Budget, EvalSpec, Layout, Plan, RunSpec, apply_overrides
 from cmpo.experiments.stats import interquartile_mean, summarize
 from cmpo.provenance import describe
 
@@ -209,7 +209,8 @@ class Context:
         if file == "eval.csv" and column == "return" and np.any(table.get("diverged", 0) > 0):
             # A diverged evaluation's return stops at the divergence: score it as the worst
             # return the evaluation allows (docs/spec-notes.md §60).
-            worst = worst_eval_return(read_config(self.layout.run_folder(spec)))
+            # The declared config (the runner checked config.json against it).
+            worst = worst_eval_return(apply_overrides(self.budget.config(), spec.overrides))
             if worst is not None:
                 y = np.where(table["diverged"] > 0, worst, y)
         keep = np.isfinite(y)

@@ -58,8 +58,9 @@ Verdict = Literal["reproduced", "partly", "not reproduced", "not measured"]
 
 RULE = (
     "A condition **holds** when the 95 % bootstrap confidence interval (10 000 resamples of "
-    "the seeds, seeded) of the compared quantity lies entirely on the claimed side, is "
-    "**weak** when only the mean does, and **fails** otherwise; it is **missing** while a "
+    "the seeds, seeded) of the compared quantity lies entirely on the claimed side, with at "
+    "least 2 seeds in every group, is **weak** when only the mean does (or a group has a "
+    "single seed), and **fails** otherwise; it is **missing** while a "
     "group has no finished run. A claim is **reproduced** when all its conditions hold, "
     "**not reproduced** when all fail, **partly** otherwise, and **not measured** while a "
     "condition is missing."

@@ -209,7 +209,7 @@ class Sensitivity(Experiment):
                 rows.append(
                     [
                         p,
-                        f"{v:g}" + (" (default)" if v == defaults[p] else ""),
+                        rate_label(p, v, defaults[p]).removeprefix(f"{p}="),
                         f"{len(curves[p][v])}/{len(by_v[v])}",
                         summary_cell(auc[p][v], 1.0, 4),
                         iqm_cell(auc[p][v]),
