@@ -1,6 +1,6 @@
 """SAC, MBPO, AMPO and CMPO on `basic` (quick preset, same seeds): curves, η/ξ and a table.
 
-Reads finished or partial run folders (it trains nothing; `runs/q-basic/run_*.sh` do):
+Reads finished or partial run folders (it trains nothing; `benchmarks/train_or_resume.sh` does):
 ``{root}/{algo}-s{seed}`` for the model-based algorithms and the SAC runs of
 ``benchmarks/sac_arm.py``. Writes ``benchmarks/results/algos_basic.{md,png}`` and
 ``benchmarks/results/cmpo_eta_xi.png``. Example:
@@ -23,10 +23,11 @@ import numpy as np
 
 from cmpo.control.fixed_pid import FixedGainPID
 from cmpo.engine.config import TaskSettings
+from cmpo.engine.run import read_config, worst_eval_return
 from cmpo.evaluation.evaluate import evaluation_config
 from cmpo.evaluation.metrics import tracking_metrics
 from cmpo.evaluation.rollout import rollout
-from cmpo.experiments.stats import area_under_curve, summarize
+from cmpo.experiments.stats import area_under_curve, score_diverged, summarize
 
 COLORS = {"sac": "C0", "mbpo": "C1", "ampo": "C4", "cmpo": "C2"}
 
@@ -40,11 +41,17 @@ def read(path: Path) -> list[dict[str, str]]:
 
 
 def eval_curve(folder: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Env steps, joint-mean eval RMSE and eval return of a run."""
+    """Env steps, joint-mean eval RMSE and eval return of a run.
+
+    A diverged evaluation's return is scored as the worst the evaluation allows, as the
+    experiments do (docs/spec-notes.md §60).
+    """
     rows = read(folder / "eval.csv")
     steps = np.array([int(r["env_steps"]) for r in rows])
     rmse = np.array([(float(r["rmse_1"]) + float(r["rmse_2"])) / 2 for r in rows])
     ret = np.array([float(r["return"]) for r in rows])
+    diverged = np.array([float(r.get("diverged", 0.0)) for r in rows])
+    ret = score_diverged(ret, diverged, worst_eval_return(read_config(folder)))
     return steps, rmse, ret
 
 

@@ -29,7 +29,7 @@ from cmpo.experiments.figures import tracking_from_files
 from cmpo.experiments.report import ClaimResult, fmt, markdown_table
 from cmpo.experiments.results import joint_column, joint_metric, read_csv, read_json
 from cmpo.experiments.spec import Budget, EvalSpec, Layout, Plan, RunSpec, apply_overrides
-from cmpo.experiments.stats import interquartile_mean, summarize
+from cmpo.experiments.stats import interquartile_mean, score_diverged, summarize
 from cmpo.provenance import describe
 
 __all__ = [
@@ -211,8 +211,7 @@ class Context:
             # return the evaluation allows (docs/spec-notes.md §60).
             # The declared config (the runner checked config.json against it).
             worst = worst_eval_return(apply_overrides(self.budget.config(), spec.overrides))
-            if worst is not None:
-                y = np.where(table["diverged"] > 0, worst, y)
+            y = score_diverged(y, table["diverged"], worst)
         keep = np.isfinite(y)
         return table["env_steps"][keep], y[keep]
 

@@ -313,6 +313,21 @@ def area_under_curve(x: ArrayLike, y: ArrayLike) -> float:
     return area / float(xa[-1] - xa[0])
 
 
+def score_diverged(returns: ArrayLike, diverged: ArrayLike, worst: float | None) -> np.ndarray:
+    """Evaluation returns with each diverged evaluation scored ``worst`` (spec-notes §60).
+
+    A diverged evaluation's own return stops at the divergence; ``worst`` is the lowest return
+    the evaluation allows. ``worst=None`` (no known bound, e.g. a Gymnasium env) keeps them.
+
+    >>> score_diverged([500.0, -40.0], [0, 1], -3000.0).tolist()
+    [500.0, -3000.0]
+    """
+    ra = np.asarray(returns, dtype=np.float64)
+    if worst is None:
+        return ra
+    return np.where(np.asarray(diverged, dtype=np.float64) > 0, worst, ra)
+
+
 def steps_to_threshold(x: ArrayLike, y: ArrayLike, threshold: float) -> float:
     """The first x at which ``y >= threshold`` (``math.inf`` if it never gets there).
 
