@@ -60,6 +60,9 @@ class Series:
     """Upper edge of the band."""
     n: int = 1
     """Number of curves (seeds) behind it."""
+    colour: str | None = None
+    """Matplotlib colour; None takes the next of the cycle (the same setting can then keep one
+    colour across panels)."""
 
 
 def band_series(
@@ -109,7 +112,7 @@ def _draw_series(
     ax: plt.Axes, series: Sequence[Series], style: str = "-", first_colour: int = 0
 ) -> None:
     for k, s in enumerate(series):
-        colour = f"C{(first_colour + k) % 10}"
+        colour = s.colour or f"C{(first_colour + k) % 10}"
         ax.plot(s.x, s.mean, style, lw=1.4, color=colour, label=s.label)
         ax.fill_between(s.x, s.low, s.high, color=colour, alpha=0.2, lw=0)
         if len(s.x) == 1:

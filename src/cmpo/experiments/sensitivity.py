@@ -16,6 +16,8 @@ worst return the evaluation allows (docs/spec-notes.md §60).
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -75,6 +77,16 @@ def sensitivity_runs(budget: Budget, seeds: int) -> dict[str, dict[float, list[R
         }
         for p, keys in PARAMETERS.items()
     }
+
+
+def factor_colour(factor: float) -> str:
+    """One colour per factor of the default, the same in every panel of Fig. 12.
+
+    >>> factor_colour(1.0), factor_colour(0.01), factor_colour(10.0)
+    ('C2', 'C3', 'C1')
+    """
+    palette = {TOO_SMALL: "C3", FACTORS[0]: "C0", 1.0: "C2", FACTORS[-1]: "C1"}
+    return min(palette.items(), key=lambda kv: abs(math.log(kv[0] / factor)))[1]
 
 
 def rate_label(parameter: str, value: float, default: float) -> str:
@@ -140,7 +152,7 @@ class Sensitivity(Experiment):
                     f"{p}: evaluation return per rate",
                     "eval return",
                     [
-                        s
+                        dataclasses.replace(s, colour=factor_colour(v / defaults[p]))
                         for v, c in by_v.items()
                         if (s := band_series(rate_label(p, v, defaults[p]), c)) is not None
                     ],
