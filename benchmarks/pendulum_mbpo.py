@@ -35,8 +35,15 @@ def main() -> None:
     parser.add_argument(
         "--solved", type=float, default=-200.0, help="a second bar: issue 3's 'solved' return"
     )
+    parser.add_argument(
+        "--variants", nargs="+", default=["sac", "mbpo", "mbpo-ref"], help="the first is SAC"
+    )
+    parser.add_argument(
+        "--column-every", type=int, default=1000, help="env steps between the table's columns"
+    )
     args = parser.parse_args()
-    variants = ["sac", "mbpo", "mbpo-ref"]
+    variants = list(args.variants)
+    ref = variants[0]
     curves: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
     walls: dict[str, dict[int, float | None]] = {}
     for variant in variants:
@@ -49,11 +56,13 @@ def main() -> None:
                 walls[variant][seed] = (
                     json.loads(summary.read_text())["wall_time_s"] if summary.exists() else None
                 )
-    sac_final = [c[1][-1] for c in curves["sac"].values()]
+    sac_final = [c[1][-1] for c in curves[ref].values()]
     level = float(np.mean(sac_final)) if sac_final else float("nan")
-    grid = sorted({int(s) for c in curves["sac"].values() for s in c[0]})
+    grid = sorted(
+        {int(s) for c in curves[ref].values() for s in c[0] if int(s) % args.column_every == 0}
+    )
     lines = [
-        f"SAC's final level (mean over seeds of the last evaluation): {level:.0f}; "
+        f"SAC ({ref}): final level (mean over seeds of the last evaluation) {level:.0f}; "
         f"the second bar is a return of {args.solved:.0f}.",
         "",
         "| variant | seed | " + " | ".join(f"{s}" for s in grid) + " | steps to SAC's level "
@@ -68,7 +77,7 @@ def main() -> None:
             reach = int(steps[hits[0]]) if len(hits) else None
             hits = np.nonzero(ret >= args.solved)[0]
             solved = int(steps[hits[0]]) if len(hits) else None
-            if variant == "sac":
+            if variant == ref:
                 sac_steps[seed] = solved
             cells = [f"{ret[list(steps).index(s)]:.0f}" if s in list(steps) else "" for s in grid]
             ratio = ""

@@ -700,3 +700,22 @@ def test_report_only_starts_nothing_and_marks_the_report_interim(tmp_path):
     assert "**interim report**" in report and "runs: 6 of 8 finished" in report
     verdicts = {c.claim: c.verdict for c in result.claims["training"]}
     assert verdicts["C4"] == "not measured"  # its AMPO curves are not finished
+
+
+def test_readme_verdict_table_is_the_committed_results():
+    """The README's verdict table is ``verdict_table`` of the committed ``results/``, verbatim.
+
+    It is pasted by hand after an experiment finishes; this catches a README that was not
+    refreshed (or a report rebuilt without it).
+    """
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    start, end = "<!-- verdicts -->", "<!-- /verdicts -->"
+    assert start in readme and end in readme, "README.md lost its verdict-table markers"
+    pasted = readme[readme.index(start) + len(start) : readme.index(end)].strip()
+    expected = verdict_table(root / "results", "results/").strip()
+    assert pasted == expected, (
+        "README.md's verdict table differs from results/; paste the output of "
+        '`python -c "from pathlib import Path; from cmpo.experiments.report import '
+        "verdict_table; print(verdict_table(Path('results'), 'results/'))\"` between the markers"
+    )
