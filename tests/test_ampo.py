@@ -73,6 +73,11 @@ def test_losses_hand_computed() -> None:
     assert estimate.tolist() == pytest.approx([1.0, -1.0])
     assert float(critic_loss(estimate, torch.tensor([0.5, 0.0]), 10.0)) == pytest.approx(5.0)
     assert float(feature_loss(estimate)) == pytest.approx(0.0)
+    # A non-zero sum pins sign and sum-versus-mean: (2 + 0.5) summed, never averaged or negated.
+    assert float(feature_loss(torch.tensor([2.0, 0.5]))) == pytest.approx(2.5)
+    # -(2 + 0.5) + 10 (0.1 + 0.3) = 1.5 (a mean over members would give 0.75).
+    penalty = torch.tensor([0.1, 0.3])
+    assert float(critic_loss(torch.tensor([2.0, 0.5]), penalty, 10.0)) == pytest.approx(1.5)
 
 
 def test_elite_mse_hand_computed() -> None:

@@ -42,26 +42,19 @@ def test_evaluate_pid_writes_the_three_files(tmp_path, capsys):
 
 
 def test_evaluate_smc_with_model_error(tmp_path):
-    main(
-        [
-            "evaluate",
-            "--controller",
-            "smc",
-            "--model-error",
-            "0.2",
-            "--duration",
-            "6",
-            "--disturbance-prob",
-            "0.5",
-            "--env",
-            "small-change",
-            "--out",
-            str(tmp_path),
-        ]
-    )
-    metrics = json.loads((tmp_path / "metrics.json").read_text())
-    assert metrics["model_error"] == 0.2 and metrics["disturbance_prob"] == 0.5
-    assert metrics["env"] == "small-change" and "gains" not in metrics
+    rmse = {}
+    for env, error in (("basic", "0"), ("basic", "0.2"), ("small-change", "0.2")):
+        out = tmp_path / f"{env}-{error}"
+        main(["evaluate", "--controller", "smc", "--model-error", error, "--duration", "6",
+              "--disturbance-prob", "0.5", "--env", env, "--out", str(out)])  # fmt: skip
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["model_error"] == float(error) and metrics["disturbance_prob"] == 0.5
+        assert metrics["env"] == env and "gains" not in metrics
+        rmse[env, error] = float(np.mean(metrics["rmse"]))
+    # The model error reaches the controller: on basic, whose parameters are the controller's
+    # nominal model, 20 % error tracks clearly worse than the exact model (same seed). (On
+    # small-change the heavier plant is closer to the overestimated model, so no order there.)
+    assert rmse["basic", "0.2"] > 1.5 * rmse["basic", "0"]
 
 
 def test_tune_pid_writes_gains_json(tmp_path):

@@ -23,21 +23,21 @@ def metrics_of(controller, **overrides):
 
 def test_sliding_mode_torque_hand_computed():
     arm = TwoLinkArm(arm_params("basic"))
-    q, qd = np.array([0.2, -0.1]), np.array([0.5, 0.3])
+    q, qd = np.array([0.2, -0.095]), np.array([0.5, 0.3])
     q_des, qd_des, qdd_des = np.array([0.25, -0.1]), np.array([0.4, 0.3]), np.array([1.0, -2.0])
     lam, k, phi = np.array([10.0, 10.0]), np.array([20.0, 5.0]), 0.1
-    e, e_dot = np.array([-0.05, 0.0]), np.array([0.1, 0.0])
-    s = e_dot + lam * e  # (-0.4, 0): joint 1 saturates the boundary layer, joint 2 is on it
-    qd_r, qdd_r = qd_des - lam * e, qdd_des - lam * e_dot  # (0.9, 0.3), (0, -2)
+    # e = q − q_d = (−0.05, 0.005), ė = (0.1, 0), s = ė + Λe = (−0.4, 0.05): joint 1 saturates
+    # the boundary layer (sat = −1), joint 2 is inside it (sat = s/φ = 0.5).
+    qd_r = np.array([0.9, 0.25])  # q̇_d − Λe
+    qdd_r = np.array([0.0, -2.0])  # q̈_d − Λė
     expected = (
         arm.mass_matrix(q) @ qdd_r
         + arm.coriolis(q, qd) @ qd_r
         + arm.gravity(q)
-        - k * np.array([-1.0, 0.0])
+        - k * np.array([-1.0, 0.5])
     )
     got = sliding_mode_torque(arm, q, qd, q_des, qd_des, qdd_des, lam, k, phi)
     np.testing.assert_allclose(got, expected, atol=1e-12)
-    assert s[0] / phi < -1
 
 
 def test_sliding_mode_tracks_and_degrades_with_model_error():
@@ -133,7 +133,9 @@ def test_tuning_improves_on_its_start():
     tune = TuneConfig(seeds=(0,), population=8, elites=2, iterations=2, starts=1)
     result = tune_pid(config, tune)
     start = objective(score_actions(np.zeros((1, 6)), config, (0,)), tune.max_saturation)[0]
-    assert result["objective"] <= start
+    # The start is always scored and the best is kept, so `<=` would hold by construction:
+    # the search must find a clearly better point (measured: 0.018 against 0.035).
+    assert result["objective"] < 0.75 * start
     assert set(result) >= {"Kp", "Ki", "Kd", "objective", "tuning"}
     with pytest.raises(ValueError, match="elites=9 > population=8"):
         TuneConfig(population=8, elites=9)

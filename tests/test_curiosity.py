@@ -138,6 +138,17 @@ def test_forward_model_feeds_the_action_to_every_block():
     fwd = module.forward_model
     assert fwd.inp.in_features == 8 + 2 and fwd.out.in_features == 16 + 2
     assert all(block[0].in_features == 16 + 2 for block in fwd.blocks)
+    # What every block (and the input and output layers) receives: its last 2 columns are a_t.
+    seen: list[torch.Tensor] = []
+    layers = [fwd.inp, *(block[0] for block in fwd.blocks), fwd.out]
+    hooks = [m.register_forward_pre_hook(lambda _, args: seen.append(args[0])) for m in layers]
+    action = torch.rand(5, 2) * 2 - 1
+    fwd(module.phi(torch.randn(5, 4)), action)
+    for hook in hooks:
+        hook.remove()
+    assert len(seen) == len(layers) >= 3
+    for inputs in seen:
+        assert torch.equal(inputs[:, -2:], action)
 
 
 def toy_linear_data(n=512, seed=0):
@@ -274,14 +285,14 @@ def test_each_ablation_changes_exactly_its_module(switch):
         assert torch.equal(diff[3:], torch.zeros(5))
 
 
-def test_state_dict_round_trip_restores_everything():
+def test_state_dict_round_trip_restores_everything(tmp_path):
     lrn = learner(CMPOSettings(eta_lr=0.1))
     s, a, s_next = toy_linear_data(64)
     for _ in range(3):
         lrn.update(batch_of(s, a, s_next))
     lrn.refresh_snapshot()
     state = lrn.state_dict()
-    path = "/tmp/_cmpo_curiosity_state.pt"
+    path = tmp_path / "curiosity_state.pt"
     torch.save(state, path)
     other = learner(CMPOSettings(eta_lr=0.1), seed=9)
     other.load_state_dict(torch.load(path, weights_only=True))

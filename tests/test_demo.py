@@ -59,5 +59,8 @@ def test_demo_evaluates_the_shipped_agent_and_the_classical_controllers(tmp_path
     assert (tmp_path / "tracking.png").stat().st_size > 0
     metrics = json.loads((tmp_path / "cmpo" / "shipped" / "metrics.json").read_text())
     assert metrics["controller"] == "agent" and metrics["env"] == "basic"
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exit_info:
         demo(["--out", str(tmp_path), "--train-steps", "-3"])
+    # The demo's own check, not `cmpo train --total-steps -3` failing further down.
+    assert exit_info.value.code == 2
+    assert "--train-steps -3: expected an integer >= 0" in capsys.readouterr().err

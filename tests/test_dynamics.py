@@ -212,7 +212,9 @@ def test_rk4_matches_tight_reference_on_closed_loop():
         )
         s = env._state
         worst = max(worst, abs(s.q1 - x[0]), abs(s.q2 - x[1]))
-    assert worst < 1e-4, worst
+    # Issue 2 asks < 1e-4 rad; RK4 measures ~1e-6 here, and a second-order step would not
+    # pass 1e-5.
+    assert worst < 1e-5, worst
 
 
 def env_gains(env, action):

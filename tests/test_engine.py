@@ -306,10 +306,11 @@ def test_divergence_is_learned_as_an_absorbing_worst_state(tmp_path):
     config = preset_config("quick")
     run = Run.start(tmp_path / "run", config)
     env = run.make_env()
-    assert run.learning_reward(env, -1.0, {"diverged": True}, 0.99) == pytest.approx(-100.0)
+    # The env's own reward (−0.3 here) is replaced by the lower bound −1 forever: −1/(1 − γ).
+    assert run.learning_reward(env, -0.3, {"diverged": True}, 0.99) == pytest.approx(-100.0)
     assert run.learning_reward(env, 0.2, {"diverged": False}, 0.99) == 0.2
     terminal = Run.start(tmp_path / "t", RunConfig(train=TrainSettings(divergence="terminal")))
-    assert terminal.learning_reward(env, -1.0, {"diverged": True}, 0.99) == -1.0
+    assert terminal.learning_reward(env, -0.3, {"diverged": True}, 0.99) == -0.3
     with pytest.raises(ValueError, match="divergence='never'"):
         TrainSettings(divergence="never")
 

@@ -48,7 +48,7 @@ def test_spaces_and_registration_kwargs():
 def test_reward_hand_computed():
     zero = ((0.0, 0.0), (0.0, 0.0))
     # mean(tanh(2(0.35 − 0.1)/2), tanh(2(0.35 − 0.2)/2)) = mean(tanh 0.25, tanh 0.15)
-    expected = 0.5 * (0.24491866240370913 + 0.14888503362331795)
+    expected = 0.5 * (math.tanh(0.25) + math.tanh(0.15))
     assert tracking_reward(0.1, -0.2, 5.0, 5.0, 0.35, 2.0, zero) == pytest.approx(expected)
     # The sign changes at |e| = σ; the upper bound is tanh(ςσ/2).
     assert tracking_reward(0.35, -0.35, 0, 0, 0.35, 2.0, zero) == pytest.approx(0.0, abs=1e-15)
@@ -62,7 +62,9 @@ def test_reward_hand_computed():
 
 def test_pid_and_antiwindup_hand_computed():
     assert trapezoid_integral(0.2, 0.1, 0.3, 0.01, 0.5) == pytest.approx(0.202)
-    assert pid_torque(100.0, 10.0, 5.0, 0.1, 0.2, -0.4) == pytest.approx(10.0 + 2.0 - 2.0)
+    # Kp·e + Ki·I + Kd·ė = 10 + 2 + 2: no two terms cancel, so each one is checked.
+    assert pid_torque(100.0, 10.0, 5.0, 0.1, 0.2, 0.4) == pytest.approx(14.0)
+    assert pid_torque(100.0, 10.0, 5.0, 0.1, 0.2, -0.4) == pytest.approx(10.0)
     assert integration_frozen(61.0, 0.1, -60, 60) and integration_frozen(-61.0, -0.1, -60, 60)
     assert not integration_frozen(61.0, -0.1, -60, 60) and not integration_frozen(59, 1, -60, 60)
 

@@ -374,7 +374,9 @@ def test_real_tiny_experiment_killed_resumed_and_replotted(tmp_path):
 
 # ============================================================================ ray backend
 def test_ray_backend_runs_a_two_run_experiment_and_reports_a_failing_trial(tmp_path):
-    pytest.importorskip("ray", reason="the ray extra is not installed: pip install -e '.[ray]'")
+    # `make test` installs the ray extra; a broken or missing Ray must fail here, not skip.
+    import ray  # noqa: F401
+
     layout = Layout(tmp_path / "out", TINY_BUDGET)
     good = [TINY_BUDGET.run("sac", "basic", s) for s in (0, 1)]
     bad = TINY_BUDGET.run("sac", "no-such-env", 0)  # `cmpo train` rejects it every time
@@ -405,14 +407,45 @@ def test_statistics_on_known_samples():
     low, high = stats.bootstrap_ci(x, seed=7)
     assert (low, high) == stats.bootstrap_ci(x, seed=7)  # seeded
     se = x.std(ddof=1) / math.sqrt(x.size)  # normal approximation: mean ± 1.96 se
-    assert low == pytest.approx(x.mean() - 1.96 * se, abs=0.08)
-    assert high == pytest.approx(x.mean() + 1.96 * se, abs=0.08)
-    lo, hi = stats.bootstrap_diff_ci([5.0, 5.0, 5.0], [1.0, 2.0, 3.0])
-    assert 2.0 <= lo <= 3.0 <= hi <= 4.0
+    # Measured within 0.01 of the normal approximation; a 90 % interval would be 0.047 off.
+    assert low == pytest.approx(x.mean() - 1.96 * se, abs=0.02)
+    assert high == pytest.approx(x.mean() + 1.96 * se, abs=0.02)
+    # 5 − mean of a resample of {1, 2, 3}: the extremes 1 and 3 each have probability
+    # 1/27 ≈ 3.7 % > 2.5 %, so the exact 95 % percentile interval is (5 − 3, 5 − 1).
+    assert stats.bootstrap_diff_ci([5.0, 5.0, 5.0], [1.0, 2.0, 3.0]) == (2.0, 4.0)
     s = stats.summarize([1, 2, 3, 4, 100])
     assert (s.n, s.mean, s.iqm) == (5, 22.0, 3.0)
     with pytest.raises(ValueError, match="non-finite"):
         stats.summarize([1.0, math.nan])
+
+
+def test_paired_bootstrap_removes_the_shared_seed_variation():
+    # Three agents of very different quality, each a little better under condition b.
+    a = np.array([10.0, 100.0, 1000.0])
+    b = a * 0.98
+    low, high = stats.bootstrap_ratio_ci(b, a, paired=True)
+    assert (low, high) == pytest.approx((0.98, 0.98))
+    wide = stats.bootstrap_ratio_ci(b, a)  # apart: the agents' spread swamps the 2 %
+    assert wide[0] < 0.2 and wide[1] > 5
+    assert stats.bootstrap_diff_ci(b, a, paired=True)[1] < 0 < stats.bootstrap_diff_ci(b, a)[1]
+    with pytest.raises(ValueError, match="equal sizes, got 3 and 2"):
+        stats.bootstrap_diff_ci(a, a[:2], paired=True)
+    # The conditions built on them: similar within ±5 % holds only when paired.
+    assert within("similar", b, a, 0.05, ("b", "a"), paired=True).status == "holds"
+    assert within("similar", b, a, 0.05, ("b", "a")).status == "weak"
+    paired = compare("b lower", b, a, "lower", ("b", "a"), paired=True)
+    assert paired.status == "holds" and "paired by seed" in paired.numbers
+    assert compare("b lower", b, a, "lower", ("b", "a")).status == "weak"
+
+
+def test_settling_cell_says_when_nothing_settled():
+    from cmpo.experiments.base import settling_cell
+
+    never = np.array([True, True])
+    assert settling_cell(np.array([30.0, 30.0]), never) == "never within 30 s (all 2 censored)"
+    cell = settling_cell(np.array([3.0, 30.0]), np.array([False, True]))
+    assert cell.endswith("(1 censored)") and cell.startswith("16.5")
+    assert "censored" not in settling_cell(np.array([3.0, 4.0]), np.array([False, False]))
     with pytest.raises(ValueError, match="at least one value"):
         stats.bootstrap_ci([])
 
@@ -563,7 +596,8 @@ def test_figures_and_reports_from_a_fixture_of_csvs(tmp_path):
     verdicts = {c.claim: c.verdict for claims in result.claims.values() for c in claims}
     assert sorted(verdicts, key=lambda c: int(c[1:])) == [f"C{i}" for i in range(1, 12)]
     assert verdicts["C1"] == "reproduced"  # CMPO 2 mrad vs PID 4 mrad by construction
-    assert verdicts["C4"] in ("reproduced", "partly")
+    # The fixture's CMPO learns 3x faster than SAC (2x MBPO, 2.5x AMPO) and ends highest.
+    assert verdicts["C4"] == "reproduced"
     assert verdicts["C7"] == "reproduced"
     assert verdicts["C5"] == "reproduced"
     assert "not measured" not in verdicts.values()

@@ -9,7 +9,7 @@ from test_engine import train
 
 from cmpo.cli import main
 from cmpo.engine.config import RunConfig, TaskSettings
-from cmpo.engine.run import make_env
+from cmpo.engine.run import make_env, trained_agent_state
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.hold import ActionHold, HeldController
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
@@ -99,7 +99,7 @@ def test_error_inputs_hand_computed_and_bad_shape():
     assert out.shape == (12,) and np.array_equal(out[:8], obs)
     # e = (0.5, -10) mrad, ė = (10, -100) mrad/s on symlog scales of 1 mrad and 10 mrad/s.
     expected = [np.log(1.5), -np.log(11.0), np.log(2.0), -np.log(11.0)]
-    np.testing.assert_allclose(out[8:], expected, rtol=2e-3)
+    np.testing.assert_allclose(out[8:], expected, rtol=1e-5)  # float32: measured 1.7e-6
     assert with_errors(np.stack([obs, obs])).shape == (2, 12)
     with pytest.raises(ValueError, match=r"shape \(6,\)"):
         with_errors(np.zeros(6))
@@ -125,3 +125,7 @@ def test_error_inputs_wrap_training_only_and_reach_the_agent(tmp_path):
           "--out", str(tmp_path / "ev")])  # fmt: skip
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert metrics["controller"] == "agent" and metrics["run"] == str(run)
+    # The trained actor reads the 12 inputs (8 observations + 4 symlog errors).
+    state = trained_agent_state(run)
+    assert state["actor"]["trunk.0.weight"].shape[1] == 12
+    assert state["critic"]["weights.0"].shape[1] == 12 + 6

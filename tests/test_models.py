@@ -80,7 +80,9 @@ def test_soft_clamp_stays_inside_bounds_with_gradient() -> None:
     out = soft_clamp_logvar(lv, lo, hi)
     # The second softplus can lift the top by softplus(lo - hi) = 2.8e-5: the bound is soft.
     assert bool((out >= lo).all()) and bool((out <= hi + 1e-4).all())
-    assert out[200].item() == pytest.approx(0.0, abs=0.5)  # near identity inside
+    # At lv = 0 the top bound bends it: hi − softplus(hi − 0) (the lower softplus is ~e^-10).
+    assert out[200].item() == pytest.approx(0.5 - math.log1p(math.exp(0.5)), abs=1e-4)
+    assert out[190].item() == pytest.approx(-5.0, abs=0.01)  # near identity well inside
     out.sum().backward()
     assert lv.grad is not None and bool((lv.grad >= 0).all())
 

@@ -142,6 +142,25 @@ def test_critic_loss_treats_a_truncated_row_like_a_running_one() -> None:
     assert ended.item() == pytest.approx(1.0)
 
 
+def test_update_bootstraps_through_a_truncation() -> None:
+    """``SAC.update`` on a batch whose rows are truncated equals the update on running rows.
+
+    Two agents with the same seed see the same batch up to the ``truncated`` flag (all 1 vs
+    all 0); a learner that stopped the bootstrap at ``terminated | truncated`` would differ.
+    A third agent sees the rows as terminated and must differ, so the comparison can fail.
+    """
+    batch = _filled_buffer(n=64).sample(64, np.random.default_rng(0))
+    running = dataclasses.replace(batch, terminated=torch.zeros(64), truncated=torch.zeros(64))
+    cut = dataclasses.replace(running, truncated=torch.ones(64))
+    ended = dataclasses.replace(running, terminated=torch.ones(64))
+    agents = [SAC(_box(3), _box(2), SACConfig(hidden_sizes=(16,)), seed=1) for _ in range(3)]
+    metrics = [agent.update(b) for agent, b in zip(agents, (running, cut, ended), strict=True)]
+    assert metrics[0] == metrics[1]
+    for a, b in zip(agents[0].critic.parameters(), agents[1].critic.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert metrics[2]["losses/critic"] != metrics[0]["losses/critic"]
+
+
 def test_actor_loss_hand_computed() -> None:
     q_pi = torch.tensor([[1.0, 4.0], [2.0, 3.0]], requires_grad=True)
     log_prob = torch.tensor([-1.0, 0.5], requires_grad=True)

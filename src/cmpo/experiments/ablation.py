@@ -157,7 +157,9 @@ class Ablation(Experiment):
                 table,
                 [path.name, box.name],
                 "no-expansion keeps η = η₀, no-posneg makes every sign +1, no-scheduler keeps "
-                "ξ = ξ₀ (SPEC §7).",
+                f"ξ = ξ₀ = {ctx.budget.config().cmpo.xi_init:g} (SPEC §7). Where the full "
+                "CMPO's ξ sits on its clip bound all along (see C5), no-scheduler compares two "
+                "fixed real-data shares rather than a schedule against none.",
             )
         ]
 

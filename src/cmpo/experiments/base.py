@@ -41,6 +41,7 @@ __all__ = [
     "cmpo_runs",
     "eval_seed",
     "median_index",
+    "settling_cell",
     "summary_cell",
     "tracking_table",
 ]
@@ -244,7 +245,7 @@ class Context:
             "evals_done": evals_done,
             "env_steps": int(sum(int(s.get("env_steps", 0)) for s in summaries)),
             "wall_time_s": float(sum(float(s.get("wall_time_s", 0.0)) for s in summaries)),
-            "invocation_s": invocation_s,
+            "invocation_s": round(invocation_s),  # whole seconds: a re-plot writes 0
             "machine": "; ".join(machines) if machines else here,
             "code": ", ".join(f"{c} ({n} runs)" for c, n in sorted(codes.items())),
             "report_machine": here,
@@ -347,23 +348,34 @@ def values_text(values: NDArray[np.float64], scale: float = 1.0) -> str:
     return "[" + ", ".join(fmt(float(v), scale) for v in values) + "]"
 
 
-def settling_times(ctx: Context, specs: Sequence[EvalSpec], band: float) -> NDArray[np.float64]:
+def settling_times(
+    ctx: Context, specs: Sequence[EvalSpec], band: float
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Settling time of each finished evaluation: when every ``|e_j|`` stays within ``band``.
 
     A run that never settles counts as its whole duration (a censored value), so that the
-    comparison stays finite.
+    comparison stays finite; the second array flags those censored values.
     """
     from cmpo.experiments.results import read_trajectory
     from cmpo.experiments.stats import settling_time
 
-    out = []
+    out, censored = [], []
     for spec in specs:
         record = read_trajectory(ctx.trajectory_file(spec))
         if record is None:
             continue
-        t = settling_time(record.t, record.error, band)
-        out.append(min(t, float(record.t[-1])))
-    return np.asarray(out, dtype=np.float64)
+        t, end = settling_time(record.t, record.error, band), float(record.t[-1])
+        out.append(min(t, end))
+        censored.append(not t < end)
+    return np.asarray(out, dtype=np.float64), np.asarray(censored, dtype=bool)
+
+
+def settling_cell(times: NDArray[np.float64], censored: NDArray[np.bool_]) -> str:
+    """A settling-time cell that says how many evaluations never settled."""
+    if times.size and censored.all():
+        return f"never within {times.max():.3g} s (all {times.size} censored)"
+    cell = summary_cell(times)
+    return f"{cell} ({int(censored.sum())} censored)" if censored.any() else cell
 
 
 def paired_values(

@@ -19,6 +19,7 @@ from cmpo.experiments.base import (
     agent_eval,
     cmpo_runs,
     median_tracking,
+    paired_values,
     plan_of,
     tracking_table,
 )
@@ -93,10 +94,10 @@ class Disturbance(Experiment):
         conditions = [
             within(
                 f"the rmse barely changes: p_d = {hi:g} within ±{BARELY:.0%} of p_d = {lo:g}",
-                ctx.eval_values(ev[hi], "rmse"),
-                ctx.eval_values(ev[lo], "rmse"),
+                *paired_values(ctx, ev[hi], ev[lo], "rmse"),
                 BARELY,
                 (f"p_d={hi:g}", f"p_d={lo:g}"),
+                paired=True,  # the same agent and disturbance seed at both probabilities
             ),
             sign(
                 "more disturbance, more input: slope of input cost against p_d > 0",

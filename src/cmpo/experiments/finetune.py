@@ -14,6 +14,8 @@ whole run if never) is longer; (b) fine-tuning lowers the rmse on ``large-change
 
 from __future__ import annotations
 
+import dataclasses
+
 from cmpo.experiments.base import (
     MRAD,
     Context,
@@ -24,8 +26,8 @@ from cmpo.experiments.base import (
     median_tracking,
     paired_values,
     plan_of,
+    settling_cell,
     settling_times,
-    summary_cell,
     tracking_table,
 )
 from cmpo.experiments.figures import Panel, band_series, curves_figure
@@ -117,31 +119,51 @@ class Finetune(Experiment):
         )
         figures.append(path.name)
 
-        settle_basic = settling_times(ctx, ev["source-basic"], SETTLING_BAND)
-        settle_large = settling_times(ctx, ev["source-large"], SETTLING_BAND)
+        settle_basic, never_basic = settling_times(ctx, ev["source-basic"], SETTLING_BAND)
+        settle_large, never_large = settling_times(ctx, ev["source-large"], SETTLING_BAND)
         ft_large, src_basic = paired_values(ctx, ev["ft-large"], ev["source-basic"], "rmse")
         ratio = ft_large / src_basic if src_basic.size else src_basic
+        settles = compare(
+            f"the basic agent settles later on large-change than on basic (|e| ≤ "
+            f"{SETTLING_BAND} rad for good)",
+            settle_large,
+            settle_basic,
+            "higher",
+            ("large-change", "basic"),
+            1.0,
+            " s",
+        )
+        if settle_basic.size and settle_large.size and never_basic.all() and never_large.all():
+            # Both sides censored at the duration: "later" cannot be shown, and a zero
+            # difference would read as a measurement.
+            settles = dataclasses.replace(
+                settles,
+                status="fails",
+                numbers=f"no evaluation settles within the band in {settle_basic.max():.3g} s "
+                f"(basic {settle_basic.size}/{settle_basic.size}, large-change "
+                f"{settle_large.size}/{settle_large.size} censored): not measurable at this "
+                "tracking error",
+            )
+        ft_rmse, zero_shot = paired_values(ctx, ev["ft-large"], ev["source-large"], "rmse")
+        lowers = compare(
+            f"fine-tuning ({FINETUNE_SHARE:.0%} of the env steps) lowers the rmse on large-change",
+            ft_rmse,
+            zero_shot,
+            "lower",
+            ("fine-tuned", "zero-shot"),
+            MRAD,
+            " mrad",
+            paired=True,
+        )
+        if ft_rmse.size:
+            per_seed = ", ".join(f"{MRAD * d:+.0f}" for d in ft_rmse - zero_shot)
+            lowers = dataclasses.replace(
+                lowers,
+                numbers=f"{lowers.numbers}; per seed (fine-tuned − zero-shot) {per_seed} mrad",
+            )
         conditions = [
-            compare(
-                f"the basic agent settles later on large-change than on basic (|e| ≤ "
-                f"{SETTLING_BAND} rad for good)",
-                settle_large,
-                settle_basic,
-                "higher",
-                ("large-change", "basic"),
-                1.0,
-                " s",
-            ),
-            compare(
-                f"fine-tuning ({FINETUNE_SHARE:.0%} of the env steps) lowers the rmse on "
-                "large-change",
-                ctx.eval_values(ev["ft-large"], "rmse"),
-                ctx.eval_values(ev["source-large"], "rmse"),
-                "lower",
-                ("fine-tuned", "zero-shot"),
-                MRAD,
-                " mrad",
-            ),
+            settles,
+            lowers,
             at_most(
                 f"the fine-tuned rmse on large-change is at most {RECOVERY} × the basic agent's "
                 "rmse on basic (per seed)",
@@ -162,11 +184,11 @@ class Finetune(Experiment):
         table += "\n\n" + markdown_table(
             ["", f"settling time [s] (|e| ≤ {SETTLING_BAND} rad)"],
             [
-                ["basic agent on basic", summary_cell(settle_basic)],
-                ["basic agent on large-change", summary_cell(settle_large)],
+                ["basic agent on basic", settling_cell(settle_basic, never_basic)],
+                ["basic agent on large-change", settling_cell(settle_large, never_large)],
                 [
                     "fine-tuned on large-change",
-                    summary_cell(settling_times(ctx, ev["ft-large"], SETTLING_BAND)),
+                    settling_cell(*settling_times(ctx, ev["ft-large"], SETTLING_BAND)),
                 ],
             ],
         )

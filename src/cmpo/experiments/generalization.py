@@ -22,6 +22,7 @@ from cmpo.experiments.base import (
     classical_eval,
     cmpo_runs,
     median_tracking,
+    paired_values,
     plan_of,
     tracking_table,
 )
@@ -107,17 +108,17 @@ class Generalization(Experiment):
             [
                 within(
                     f"CMPO tracks small-change like basic (rmse ratio within ±{SIMILAR:.0%})",
-                    rmse("cmpo-small"),
-                    rmse("cmpo-basic"),
+                    *paired_values(ctx, ev["cmpo-small"], ev["cmpo-basic"], "rmse"),
                     SIMILAR,
                     ("small", "basic"),
+                    paired=True,  # the same agent and disturbance seed on both arms
                 ),
                 within(
                     f"the PID tracks small-change like basic (rmse ratio within ±{SIMILAR:.0%})",
-                    rmse("pid-small"),
-                    rmse("pid-basic"),
+                    *paired_values(ctx, ev["pid-small"], ev["pid-basic"], "rmse"),
                     SIMILAR,
                     ("small", "basic"),
+                    paired=True,
                 ),
                 compare(
                     "CMPO's input cost (mean τ², summed over joints) on small-change is below "

@@ -63,7 +63,10 @@ RULE = (
     "single seed), and **fails** otherwise; it is **missing** while a "
     "group has no finished run. A claim is **reproduced** when all its conditions hold, "
     "**not reproduced** when all fail, **partly** otherwise, and **not measured** while a "
-    "condition is missing."
+    "condition is missing. Where the same agents are compared under two conditions (marked "
+    "*paired by seed*), each seed's pair is resampled together. With 3 seeds the interval "
+    "of a mean spans nearly the range of the seeds, so there **holds** means that every seed "
+    "agrees; **fails** means the claimed side is not shown, not that the opposite is."
 )
 
 
@@ -149,8 +152,12 @@ def compare(
     names: tuple[str, str],
     scale: float = 1.0,
     unit: str = "",
+    paired: bool = False,
 ) -> Condition:
     """Whether ``a`` is ``better`` (lower or higher) than ``b``: the difference of means.
+
+    With ``paired``, ``a[i]`` and ``b[i]`` are the same seed under two conditions and the
+    bootstrap resamples the pairs (:func:`~cmpo.experiments.stats.bootstrap_diff_ci`).
 
     >>> compare("a below b", [1.0, 1.1], [2.0, 2.1], "lower", ("A", "B")).status
     'holds'
@@ -167,20 +174,28 @@ def compare(
             text, "missing", f"no finished runs for {names[0] if xa.size == 0 else names[1]}"
         )
     diff = float(xa.mean() - xb.mean())
-    low, high = bootstrap_diff_ci(xa, xb)
+    low, high = bootstrap_diff_ci(xa, xb, paired=paired)
     status = _side(low, high, diff, better == "higher", min(xa.size, xb.size))
     numbers = (
         f"{_summary_text(names[0], xa, scale, unit)} vs "
         f"{_summary_text(names[1], xb, scale, unit)}; "
         f"difference {fmt(diff, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit}"
+        f"{' (paired by seed)' if paired else ''}"
     )
     return Condition(text, status, numbers)
 
 
 def within(
-    text: str, a: ArrayLike, b: ArrayLike, tolerance: float, names: tuple[str, str]
+    text: str,
+    a: ArrayLike,
+    b: ArrayLike,
+    tolerance: float,
+    names: tuple[str, str],
+    paired: bool = False,
 ) -> Condition:
     """Whether ``mean(a) / mean(b)`` lies within ``1 ± tolerance`` ("similar").
+
+    ``paired`` as in :func:`compare`: the same seeds under two conditions, resampled as pairs.
 
     >>> within("similar", [1.0, 1.0], [1.1, 1.1], 0.25, ("A", "B")).status
     'holds'
@@ -193,7 +208,7 @@ def within(
     if np.any(xb <= 0):
         return Condition(text, "fails", f"{names[1]} has non-positive values {xb.tolist()}")
     ratio = float(xa.mean() / xb.mean())
-    low, high = bootstrap_ratio_ci(xa, xb)
+    low, high = bootstrap_ratio_ci(xa, xb, paired=paired)
     lo_ok, hi_ok = 1.0 - tolerance, 1.0 + tolerance
     if lo_ok <= low and high <= hi_ok and min(xa.size, xb.size) >= MIN_SAMPLES_TO_HOLD:
         status: ConditionStatus = "holds"
@@ -202,8 +217,9 @@ def within(
     else:
         status = "fails"
     numbers = (
-        f"{names[0]}/{names[1]} = {fmt(ratio)} [{fmt(low)}, {fmt(high)}], "
-        f"accepted {fmt(lo_ok)}–{fmt(hi_ok)}"
+        f"{names[0]}/{names[1]} = {fmt(ratio, digits=4)} [{fmt(low, digits=4)}, "
+        f"{fmt(high, digits=4)}]"
+        f"{' (paired by seed)' if paired else ''}, accepted {fmt(lo_ok)}–{fmt(hi_ok)}"
     )
     return Condition(text, status, numbers)
 
@@ -405,9 +421,14 @@ def _budget_lines(budget: dict[str, Any]) -> list[str]:
         f"{budget.get('env_steps', 0):,} env steps in all; evaluations: "
         f"{budget.get('evals_done', 0)} of {budget.get('evals', 0)}",
         f"- wall-clock: {wall / 3600:.2f} h ({wall:.0f} s) of training, summed over the runs' "
-        "summary.json; "
-        f"this invocation {budget.get('invocation_s', 0.0):.0f} s",
-        f"- machine: {budget.get('machine', '')}",
+        "summary.json"
+        + (
+            f"; this invocation (its jobs) {invocation:.0f} s"
+            if (invocation := float(budget.get("invocation_s", 0.0))) >= 1
+            else ""
+        ),
+        f"- machine (runs): {budget.get('machine', '')}; report written on "
+        f"{budget.get('report_machine', '')}",
     ]
     if budget.get("code"):
         lines.append(f"- code the runs were trained with (summary.json): {budget['code']}")

@@ -109,26 +109,48 @@ def bootstrap_ci(
     return _percentile_interval(_resampled_means(arr, n_boot, rng), confidence)
 
 
+def _paired_or_apart(
+    arr_a: NDArray[np.float64], arr_b: NDArray[np.float64], n_boot: int, seed: int, paired: bool
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Resampled means of both groups: the same seed indices for both (paired) or apart."""
+    rng = np.random.default_rng(seed)
+    if not paired:
+        return _resampled_means(arr_a, n_boot, rng), _resampled_means(arr_b, n_boot, rng)
+    if arr_a.size != arr_b.size:
+        raise ValueError(
+            f"paired samples need equal sizes, got {arr_a.size} and {arr_b.size}: pair them "
+            "by seed first"
+        )
+    idx = rng.integers(0, arr_a.size, size=(n_boot, arr_a.size))
+    return arr_a[idx].mean(axis=1), arr_b[idx].mean(axis=1)
+
+
 def bootstrap_diff_ci(
     a: ArrayLike,
     b: ArrayLike,
     confidence: float = CONFIDENCE,
     n_boot: int = N_BOOT,
     seed: int = 0,
+    paired: bool = False,
 ) -> tuple[float, float]:
-    """Bootstrap confidence interval of ``mean(a) − mean(b)`` (each group resampled apart).
+    """Bootstrap confidence interval of ``mean(a) − mean(b)``.
+
+    Each group is resampled apart, or, with ``paired``, both with the same indices: ``a[i]``
+    and ``b[i]`` belong together (the same agent and evaluation seed under two conditions),
+    so their shared seed-to-seed variation cancels.
 
     >>> bootstrap_diff_ci([3.0, 3.0], [1.0, 1.0, 1.0])
     (2.0, 2.0)
     >>> low, high = bootstrap_diff_ci([0.0, 1.0], [0.0, 0.0])
     >>> (low, high)
     (0.0, 1.0)
+    >>> bootstrap_diff_ci([1.0, 5.0], [0.0, 4.0], paired=True)  # every pair differs by 1
+    (1.0, 1.0)
     """
     _check_confidence(confidence, n_boot)
     arr_a, arr_b = _as_1d(a, "a"), _as_1d(b, "b")
-    rng = np.random.default_rng(seed)
-    diff = _resampled_means(arr_a, n_boot, rng) - _resampled_means(arr_b, n_boot, rng)
-    return _percentile_interval(diff, confidence)
+    mean_a, mean_b = _paired_or_apart(arr_a, arr_b, n_boot, seed, paired)
+    return _percentile_interval(mean_a - mean_b, confidence)
 
 
 def bootstrap_ratio_ci(
@@ -137,19 +159,23 @@ def bootstrap_ratio_ci(
     confidence: float = CONFIDENCE,
     n_boot: int = N_BOOT,
     seed: int = 0,
+    paired: bool = False,
 ) -> tuple[float, float]:
     """Bootstrap confidence interval of ``mean(a) / mean(b)`` (``b``'s values must be > 0).
 
+    ``paired`` as in :func:`bootstrap_diff_ci`.
+
     >>> bootstrap_ratio_ci([3.0, 3.0], [2.0, 2.0])
     (1.5, 1.5)
+    >>> bootstrap_ratio_ci([1.0, 4.0], [2.0, 8.0], paired=True)  # every pair has ratio 0.5
+    (0.5, 0.5)
     """
     _check_confidence(confidence, n_boot)
     arr_a, arr_b = _as_1d(a, "a"), _as_1d(b, "b")
     if np.any(arr_b <= 0):
         raise ValueError(f"b={arr_b.tolist()}: a ratio needs positive denominators")
-    rng = np.random.default_rng(seed)
-    ratio = _resampled_means(arr_a, n_boot, rng) / _resampled_means(arr_b, n_boot, rng)
-    return _percentile_interval(ratio, confidence)
+    mean_a, mean_b = _paired_or_apart(arr_a, arr_b, n_boot, seed, paired)
+    return _percentile_interval(mean_a / mean_b, confidence)
 
 
 def bootstrap_statistic_ci(

@@ -184,7 +184,8 @@ class Training(Experiment):
         ]
         conditions.append(
             compare(
-                "CMPO's asymptote is at least SAC's (last evaluation return)",
+                "CMPO's asymptote is at least SAC's (read as the last evaluation return; the "
+                "curves have not converged at this budget)",
                 final["cmpo"],
                 final["sac"],
                 "higher",
@@ -200,7 +201,10 @@ class Training(Experiment):
             [path.name],
             f"AUC: trapezoid area under the eval-return curve divided by its env-step range. "
             f"Threshold: {THRESHOLD_SHARE:.0%} of the tuned PID's return "
-            f"({fmt(pid_return, 1.0, 4)}) on the runs' own evaluation.",
+            f"({fmt(pid_return, 1.0, 4)}) on the runs' own evaluation. The final rmse here is "
+            "the runs' last periodic evaluation (disturbance seed "
+            f"{ctx.budget.config().task.eval_seed}); C7 evaluates the same final agents on "
+            "seeds 1000 + seed, so its numbers differ.",
         )
 
     # ----------------------------------------------------------------- C5, C6
@@ -274,7 +278,7 @@ class Training(Experiment):
             ],
             markdown_table(["run", "first ξ", "last ξ", f"slope per {PER_STEPS:,} steps"], xi_rows),
             [path_cd.name],
-            "ξ as logged at every world-model retrain (curiosity.csv).",
+            "ξ as logged at every world-model retrain (curiosity.csv)." + _xi_clip_note(ctx, runs),
         )
         c6_conditions: list[Condition] = [
             sign(
@@ -301,7 +305,9 @@ class Training(Experiment):
             "",
             [path_cd.name],
             "Both columns come from the same CMPO runs: `intrinsic` is η·r^o, `intrinsic_fixed` "
-            "is η₀·r^o on the same fresh batches (curiosity.csv).",
+            "is η₀·r^o on the same fresh batches (curiosity.csv), so their ratio is η/η₀: "
+            "these conditions test η's trajectory (below η₀ early, not vanishing late), not an "
+            "independent effect of the adaptation.",
         )
         return [c5, c6]
 
@@ -343,6 +349,24 @@ class Training(Experiment):
             f"{ctx.budget.config().task.eval_duration:g} s evaluations of the final agents on "
             "disturbance seeds 1000 + seed.",
         )
+
+
+def _xi_clip_note(ctx: Context, runs: list[RunSpec]) -> str:
+    """Say how often ξ sat on a clip bound of Eq. 26 (then no trend can show)."""
+    cmpo = ctx.budget.config().cmpo
+    curves = [y for _, y in ctx.curves(runs, "xi", "curiosity.csv")]
+    if not curves:
+        return ""
+    values = np.concatenate(curves)
+    at_max = int(np.sum(np.isclose(values, cmpo.xi_max)))
+    at_min = int(np.sum(np.isclose(values, cmpo.xi_min)))
+    if at_max + at_min == 0:
+        return ""
+    return (
+        f" Of {values.size} logged values, {at_max} sit at ξ_max = {cmpo.xi_max:g} and "
+        f"{at_min} at ξ_min = {cmpo.xi_min:g}: where Eq. 26's clip holds ξ on a bound, a "
+        'trend cannot appear (BENCHMARKS.md, "ξ never leaves ξ_max").'
+    )
 
 
 EXPERIMENT = Training()
