@@ -104,7 +104,7 @@ def main() -> None:
         noise = torch.randn((batch.obs.shape[0], 1), generator=agent.generator)
         total = compiled(agent, tensors, noise_next, noise)
         for opt in (agent.critic_optimizer, agent.actor_optimizer, agent.alpha_optimizer):
-            opt.zero_grad(set_to_none=True)
+            opt.zero_grad()
         total.backward()
         for opt in (agent.critic_optimizer, agent.actor_optimizer, agent.alpha_optimizer):
             opt.step()

@@ -3,12 +3,14 @@ Gaussian density, the batched twin critic, the learner's contracts and a learnin
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import io
 import itertools
 import math
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -545,3 +547,40 @@ def test_policy_regularizer_off_by_default_and_validated() -> None:
     assert SACConfig().policy_reg == 0.0
     with pytest.raises(ValueError, match="policy_reg=-1"):
         SACConfig(policy_reg=-1.0)
+
+
+def test_fused_adam_equals_torch_adam_bit_for_bit() -> None:
+    """FusedAdam's lean step is torch's fused Adam, through a reload and a missing gradient."""
+    from cmpo.agents.fused_adam import FusedAdam
+
+    gen = torch.Generator().manual_seed(0)
+    init = [torch.randn(7, 5, generator=gen), torch.randn(5, generator=gen)]
+    ours = [nn.Parameter(t.clone()) for t in init]
+    theirs = [nn.Parameter(t.clone()) for t in init]
+    fast = FusedAdam(ours, lr=3e-3)
+    plain = torch.optim.Adam(theirs, lr=3e-3, fused=True)
+    x = torch.randn(16, 7, generator=gen)
+
+    def step(params: list[nn.Parameter], opt: Any, only_first: bool = False) -> None:
+        opt.zero_grad()
+        loss = ((x @ params[0]).tanh().sum(-1) ** 2).mean()
+        if not only_first:
+            loss = loss + (params[1] ** 3).sum()
+        loss.backward()
+        opt.step()
+
+    for k in range(12):
+        only_first = k == 7  # params[1] gets no gradient: torch's path, which skips it
+        step(ours, fast, only_first)
+        step(theirs, plain, only_first)
+        if k == 4:  # a reload replaces the moment tensors the fast path cached
+            fast.load_state_dict(copy.deepcopy(fast.state_dict()))
+    for a, b in zip(ours, theirs, strict=True):
+        assert torch.equal(a, b)
+    assert fast.state_dict()["state"][1]["step"].item() == 11.0  # one step was skipped
+    assert torch.equal(
+        fast.state_dict()["state"][0]["exp_avg_sq"], plain.state_dict()["state"][0]["exp_avg_sq"]
+    )
+    # A learner that stopped stepping would fail the first check; so would one that stepped
+    # a parameter without a gradient (its moments would decay): pin that the cache is used.
+    assert fast._state is not None

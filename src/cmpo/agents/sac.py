@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from cmpo.agents.fused_adam import FusedAdam
 from cmpo.validation import is_real
 
 __all__ = [
@@ -547,16 +548,13 @@ class SAC:
         self.critic_target.requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(cfg.init_alpha), requires_grad=cfg.learn_alpha)
 
-        # fused=True: one C++ pass per tensor for the whole Adam step; on one CPU thread it
+        # Fused Adam: one C++ pass per tensor for the whole step; on one CPU thread it
         # measured about 2x faster than foreach=True (a list kernel per arithmetic step) for
-        # these [256, 256] networks, and the state dicts are the same.
-        self.actor_optimizer = torch.optim.Adam(
-            self.actor.parameters(), lr=cfg.lr_actor, fused=True
-        )
-        self.critic_optimizer = torch.optim.Adam(
-            self.critic.parameters(), lr=cfg.lr_critic, fused=True
-        )
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=cfg.lr_alpha, fused=True)
+        # these [256, 256] networks, and ~5 % more of an update comes from skipping
+        # Optimizer.step's Python (FusedAdam: the same kernel and state dicts, bit for bit).
+        self.actor_optimizer = FusedAdam(self.actor.parameters(), lr=cfg.lr_actor)
+        self.critic_optimizer = FusedAdam(self.critic.parameters(), lr=cfg.lr_critic)
+        self.alpha_optimizer = FusedAdam([self.log_alpha], lr=cfg.lr_alpha)
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
         self.num_updates = 0
@@ -634,11 +632,11 @@ class SAC:
             loss_pi = loss_pi + policy_regularizer(mean, log_std, cfg.policy_reg)
         loss_alpha, _ = temperature_loss(self.log_alpha, log_prob, self.target_entropy)
 
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        self.actor_optimizer.zero_grad(set_to_none=True)
+        self.critic_optimizer.zero_grad()
+        self.actor_optimizer.zero_grad()
         total = loss_q + loss_pi
         if cfg.learn_alpha:
-            self.alpha_optimizer.zero_grad(set_to_none=True)
+            self.alpha_optimizer.zero_grad()
             total = total + loss_alpha
         # The three losses have disjoint parameters (see the module docstring): one backward.
         total.backward()
