@@ -1,10 +1,12 @@
 """MBPO against SAC on Pendulum-v1 (same seeds): eval return per 1 000 steps, steps to SAC's level.
 
-Reads the run folders written by ``runs/q-pendulum/run.sh`` and ``run_ref.sh`` (it trains
-nothing): ``{root}/{variant}-s{seed}`` for the variants ``sac``, ``mbpo`` (quick preset's world
-model) and ``mbpo-ref`` (MBPO's reference world model). Writes
-``benchmarks/results/pendulum_mbpo.md``. Example:
-``.venv/bin/python benchmarks/pendulum_mbpo.py --root runs/q-pendulum``
+Reads run folders (it trains nothing): ``{root}/{variant}-s{seed}`` for each of ``--variants``,
+the first being the SAC reference. The default variants are ``sac``, ``mbpo`` (the quick
+preset's world model) and ``mbpo-ref`` (MBPO's reference world model); BENCHMARKS.md gives the
+``cmpo train`` command of each. Writes ``--out`` (default
+``benchmarks/results/pendulum_mbpo.md``). Examples:
+``.venv/bin/python benchmarks/pendulum_mbpo.py --root runs/q-pendulum`` and
+``... --variants sac mbpo-utd20 --seeds 0 --out benchmarks/results/pendulum_mbpo_utd20.md``
 """
 
 from __future__ import annotations

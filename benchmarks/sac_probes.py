@@ -10,9 +10,13 @@ random Pendulum-shaped buffer; the ratio of each pair is printed.
 (oneDNN then multiplies float32 matrices in bfloat16, on AMX where the CPU has it) against
 ``"highest"``, alternating rounds of 200 steps.
 
+``--probe adam``: ``SAC.update`` with its ``FusedAdam`` optimisers against the same update with
+plain ``torch.optim.Adam(fused=True)`` (what ``SAC`` used before), alternating rounds of 200
+steps on two agents that start equal.
+
 Benchmark only: ``SAC`` itself neither compiles nor lowers the precision.
 
-Run: ``taskset -c 1 .venv/bin/python benchmarks/sac_probes.py --probe compile|bf16``
+Run: ``taskset -c 1 .venv/bin/python benchmarks/sac_probes.py --probe compile|bf16|adam``
 (``--mode max-autotune-no-cudagraphs`` for another compile mode).
 """
 
@@ -61,7 +65,7 @@ def _losses(agent: SAC, batch: tuple[Tensor, ...], noise_next: Tensor, noise: Te
 def main() -> None:
     """Print the rounds."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--probe", choices=("compile", "bf16"), default="compile")
+    parser.add_argument("--probe", choices=("compile", "bf16", "adam"), default="compile")
     parser.add_argument("--mode", default="default", help="torch.compile mode")
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
@@ -81,6 +85,22 @@ def main() -> None:
         np.zeros(n, bool),
     )
     gen = np.random.default_rng(1)
+    if args.probe == "adam":
+        plain = SAC(box_obs, box_act, SACConfig(hidden_sizes=(256, 256)), seed=0)
+        plain.actor_optimizer = torch.optim.Adam(plain.actor.parameters(), lr=3e-4, fused=True)  # type: ignore[assignment]
+        plain.critic_optimizer = torch.optim.Adam(plain.critic.parameters(), lr=3e-4, fused=True)  # type: ignore[assignment]
+        plain.alpha_optimizer = torch.optim.Adam([plain.log_alpha], lr=3e-4, fused=True)  # type: ignore[assignment]
+        print("| round | torch.optim.Adam steps/s | FusedAdam steps/s | FusedAdam / Adam |")
+        print("|---|---:|---:|---:|")
+        for r in range(args.rounds):
+            rates = []
+            for learner in (plain, agent):
+                start = time.perf_counter()
+                for _ in range(200):
+                    learner.update(buffer.sample(256, gen))
+                rates.append(200 / (time.perf_counter() - start))
+            print(f"| {r} | {rates[0]:.1f} | {rates[1]:.1f} | {rates[1] / rates[0]:.2f} |")
+        return
     if args.probe == "bf16":
         print("| round | highest steps/s | medium (bf16) steps/s | medium / highest |")
         print("|---|---:|---:|---:|")

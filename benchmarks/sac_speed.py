@@ -164,8 +164,8 @@ _PARTS = [
     ("  losses: actor_loss (Eq. 8)", "cmpo/agents/sac.py", "actor_loss"),
     ("  losses: temperature_loss (Eq. 10)", "cmpo/agents/sac.py", "temperature_loss"),
     ("  backward (one pass, all losses)", "torch/_tensor.py", "backward"),
-    ("  optimiser: Adam.step (3 fused)", "torch/optim/adam.py", "step"),
-    ("  optimiser: zero_grad", "torch/optim/optimizer.py", "zero_grad"),
+    ("  optimiser: FusedAdam.step (3)", "cmpo/agents/fused_adam.py", "step"),
+    ("  optimiser: FusedAdam.zero_grad (3)", "cmpo/agents/fused_adam.py", "zero_grad"),
     ("  Polyak update", "cmpo/agents/sac.py", "polyak_update"),
 ]
 
