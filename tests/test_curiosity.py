@@ -460,3 +460,65 @@ def test_every_agent_batch_of_a_cmpo_run_equals_the_recomputed_one(tmp_path, mon
     main(["train", *TINY, *TINY_CMPO, "--total-steps", "700", "--out", str(out), "--seed", "2"])
     # Batches before and after several retrains (every 100 steps in TINY_CMPO) were checked.
     assert len(checked) > 100 and min(checked) < 300 and max(checked) >= 600
+
+
+# ------------------------------------------------------------ defaults, ξ and r̂ end to end
+def test_defaults_match_spec_sections_6_and_7():
+    from cmpo.engine.config import MBPOSettings
+    from cmpo.models import EnsembleConfig
+
+    assert CuriosityConfig().beta == 0.2  # Eq. 18
+    s = CMPOSettings()
+    assert (s.kappa, s.xi_min, s.xi_max) == (1.0, 0.05, 0.5)  # Eq. 26
+    assert s.model_input == "state_features"  # Eq. 14's (s, φ(s).detach(), a)
+    assert s.expansion and s.posneg and s.scheduler  # no ablation by default
+    m = MBPOSettings()
+    assert (m.real_ratio, m.model_train_freq, m.propagation) == (0.05, 250, "ts1")
+    e = EnsembleConfig()
+    assert (e.ensemble_size, e.num_elites, e.hidden_sizes) == (7, 5, (200, 200, 200, 200))
+    assert (e.max_logvar, e.min_logvar, e.activation) == (0.5, -10.0, "silu")
+
+
+def test_update_xi_is_eq_26_of_the_trained_networks_errors():
+    lrn = learner(CMPOSettings(kappa=3.0, xi_min=0.0, xi_max=1.0))
+    s, a, s_next = toy_linear_data(128, seed=3)
+    for _ in range(100):
+        lrn.update(batch_of(s, a, s_next))  # ξ must use the networks as they are now
+    real = batch_of(s[:64], a[:64], s_next[:64])
+    # A model that is off: its next states are unrelated to (s, a), so the error is larger.
+    wrong = torch.randn(64, 4, generator=torch.Generator().manual_seed(5)) * 3
+    model = batch_of(s[64:], a[64:], wrong)
+    xi = lrn.update_xi(real, model)
+    e_real = lrn.error(real.obs, real.action, real.next_obs).mean().item()
+    e_model = lrn.error(model.obs, model.action, model.next_obs).mean().item()
+    assert e_model > e_real  # the distance is not trivially zero
+    assert xi == pytest.approx(np.exp(-3.0 * (e_real - e_model) ** 2), rel=1e-6)
+    assert lrn.xi == xi and lrn.real_count(256) == round(xi * 256)
+    # with the scheduler off ξ stays where it is
+    off = learner(CMPOSettings(scheduler=False, xi_init=0.3))
+    assert off.update_xi(real, model) == 0.3
+
+
+def test_predicted_reward_is_the_elite_mean_reward_of_a_real_ensemble():
+    from cmpo.algos.cmpo import predicted_reward
+    from cmpo.models import EnsembleConfig, GaussianEnsemble
+
+    model = GaussianEnsemble(6, 5, EnsembleConfig(4, 2, hidden_sizes=(8,)), seed=0)
+    with torch.no_grad():  # member b predicts reward b + sum(x); the elites are 1 and 3
+        model.output.weight.zero_()
+        model.output.bias.zero_()
+    model.elites = [1, 3]
+    world = type("W", (), {"model": model})()
+    obs, action = torch.randn(5, 4), torch.rand(5, 2)
+    expected = model.predict(torch.cat([obs, action], dim=-1), "mean")[0][:, -1]
+    got = predicted_reward(learner(), world, obs, action)  # type: ignore[arg-type]
+    torch.testing.assert_close(got, expected)
+    # The reward column is the last output, averaged over the elites only (hand-computed:
+    # the network is zeroed, so every member predicts its own output bias).
+    with torch.no_grad():
+        for b in range(4):
+            model.output.bias[b, 0, 4] = float(b)  # the mean half comes first: column 4 = r
+    got = predicted_reward(learner(), world, obs, action)  # type: ignore[arg-type]
+    torch.testing.assert_close(got, torch.full((5,), 2.0))  # mean of members 1 and 3
+    off = learner(CMPOSettings(posneg=False))
+    assert torch.equal(predicted_reward(off, world, obs, action), torch.zeros(5))
