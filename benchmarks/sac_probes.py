@@ -14,9 +14,14 @@ random Pendulum-shaped buffer; the ratio of each pair is printed.
 plain ``torch.optim.Adam(fused=True)`` (what ``SAC`` used before), alternating rounds of 200
 steps on two agents that start equal.
 
+``--probe subnormal``: one ``FusedAdam`` step of SAC's critic when half of its first moments
+are subnormal (as dead ReLU units leave them in a CMPO run: their gradients are 0, so the
+moments decay by β₁ per step through the subnormal range), with subnormals kept (x86's slow
+path) and flushed to zero (``torch.set_flush_denormal(True)``, what ``cmpo`` sets).
+
 Benchmark only: ``SAC`` itself neither compiles nor lowers the precision.
 
-Run: ``taskset -c 1 .venv/bin/python benchmarks/sac_probes.py --probe compile|bf16|adam``
+Run: ``taskset -c 1 .venv/bin/python benchmarks/sac_probes.py --probe compile|bf16|adam|subnormal``
 (``--mode max-autotune-no-cudagraphs`` for another compile mode).
 """
 
@@ -65,7 +70,9 @@ def _losses(agent: SAC, batch: tuple[Tensor, ...], noise_next: Tensor, noise: Te
 def main() -> None:
     """Print the rounds."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--probe", choices=("compile", "bf16", "adam"), default="compile")
+    parser.add_argument(
+        "--probe", choices=("compile", "bf16", "adam", "subnormal"), default="compile"
+    )
     parser.add_argument("--mode", default="default", help="torch.compile mode")
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
@@ -85,6 +92,39 @@ def main() -> None:
         np.zeros(n, bool),
     )
     gen = np.random.default_rng(1)
+    if args.probe == "subnormal":
+        agent.update(buffer.sample(256, gen))  # creates the optimiser state
+        state = agent.critic_optimizer.optimizer.state
+        params = list(agent.critic.parameters())
+        masks = [
+            torch.rand(p.shape, generator=torch.Generator().manual_seed(0)) < 0.5 for p in params
+        ]
+        grads = [
+            torch.randn(p.shape).masked_fill_(d, 0.0) for p, d in zip(params, masks, strict=True)
+        ]
+
+        def make_subnormal() -> None:
+            torch.set_flush_denormal(False)  # else the write itself is flushed
+            for p, dead in zip(params, masks, strict=True):
+                # subnormal in float32 (< 1.18e-38); × β₁ per step, with gradient 0, stays so
+                state[p]["exp_avg"][dead] = 1e-39
+
+        print("| round | subnormals kept [ms/step] | flushed [ms/step] | kept / flushed |")
+        print("|---|---:|---:|---:|")
+        for r in range(args.rounds):
+            times = []
+            for flush in (False, True):
+                make_subnormal()
+                torch.set_flush_denormal(flush)
+                start = time.perf_counter()
+                for _ in range(20):
+                    for p, g in zip(params, grads, strict=True):
+                        p.grad = g.clone()
+                    agent.critic_optimizer.step()
+                times.append((time.perf_counter() - start) / 20 * 1e3)
+            print(f"| {r} | {times[0]:.3f} | {times[1]:.3f} | {times[0] / times[1]:.1f} |")
+        torch.set_flush_denormal(False)
+        return
     if args.probe == "adam":
         plain = SAC(box_obs, box_act, SACConfig(hidden_sizes=(256, 256)), seed=0)
         plain.actor_optimizer = torch.optim.Adam(plain.actor.parameters(), lr=3e-4, fused=True)  # type: ignore[assignment]

@@ -125,3 +125,21 @@ def test_installed_entry_point_runs():
         [sys.executable, "-m", "cmpo.cli", "--help"], capture_output=True, text=True, check=True
     )
     assert "evaluate" in done.stdout and "tune-pid" in done.stdout
+
+
+def test_configure_torch_uses_one_thread_and_flushes_subnormals():
+    import torch
+
+    from cmpo.cli import configure_torch
+
+    threads = torch.get_num_threads()
+    torch.set_flush_denormal(False)  # an earlier in-process `main` may have set it
+    tiny = torch.tensor([1e-20], dtype=torch.float32)
+    assert (tiny * tiny).item() > 0  # 1e-40 is a float32 subnormal without the flush
+    try:
+        configure_torch()
+        assert torch.get_num_threads() == 1
+        assert (tiny * tiny).item() == 0.0  # flushed to zero
+    finally:
+        torch.set_flush_denormal(False)
+        torch.set_num_threads(threads)

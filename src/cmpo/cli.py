@@ -228,12 +228,26 @@ ABLATION_FLAGS = {
 }
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``cmpo`` command."""
+def configure_torch() -> None:
+    """The process-wide torch settings of every ``cmpo`` command (and its workers).
+
+    * One thread: two threads collapse ~7x on a 2-core machine when another process competes.
+    * Subnormal floats flushed to zero: Adam's first moments of units whose gradient stays 0
+      decay geometrically through the subnormal range, where x86 arithmetic is ~100x slower;
+      in a CMPO run about half of the hidden layers' moments were subnormal and the fused Adam
+      kernel took 2.7 ms per update instead of 0.3 ms. A flushed moment moves a weight by at
+      most ~1e-34, so training is unchanged (a 3 500-step CMPO run was bit-identical with and
+      without it: BENCHMARKS.md).
+    """
     import torch
 
-    # One thread: two threads collapse ~7x on this 2-core machine when another process competes.
     torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # False (and no effect) where the CPU cannot
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``cmpo`` command."""
+    configure_torch()
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["train"]:  # the paper's ablation names (Fig. 11) as short flags
         argv = [ABLATION_FLAGS.get(a, a) for a in argv]
