@@ -522,3 +522,43 @@ def test_predicted_reward_is_the_elite_mean_reward_of_a_real_ensemble():
     torch.testing.assert_close(got, torch.full((5,), 2.0))  # mean of members 1 and 3
     off = learner(CMPOSettings(posneg=False))
     assert torch.equal(predicted_reward(off, world, obs, action), torch.zeros(5))
+
+
+def test_the_loop_runs_algorithm_1s_model_block_in_its_order(tmp_path, monkeypatch):
+    """At each model retrain: snapshot φ, retrain + roll out, curiosity and η, ξ, invalidate.
+
+    docs/spec-notes.md §38 fixes this order (ξ last, with the curiosity just trained); agent
+    batches come only after the first retrain (§64).
+    """
+    from test_engine import TINY, TINY_CMPO
+
+    import cmpo.algos.cmpo as algo
+    from cmpo.models.world import WorldModel
+
+    events: list[str] = []
+
+    def spy(owner, name, label):
+        original = getattr(owner, name)
+
+        def wrapped(*args, **kwargs):
+            events.append(label)
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(owner, name, wrapped)
+
+    spy(CuriosityLearner, "refresh_snapshot", "snapshot")
+    spy(WorldModel, "retrain_and_rollout", "retrain")
+    spy(CuriosityLearner, "update", "curiosity")
+    spy(CuriosityLearner, "update_xi", "xi")
+    spy(algo.ShapingMemo, "invalidate", "invalidate")
+    spy(algo, "curious_batch", "agent")
+    main(["train", *TINY, *TINY_CMPO, "--total-steps", "450", "--out", str(tmp_path / "r")])
+    # Collapse repeats: "curiosity" ×K and "agent" ×M become one entry each.
+    collapsed = [e for i, e in enumerate(events) if i == 0 or e != events[i - 1]]
+    block = ["snapshot", "retrain", "curiosity", "xi", "invalidate"]
+    assert collapsed[: len(block)] == block  # no agent batch before the first retrain
+    retrains = collapsed.count("retrain")
+    assert retrains >= 2
+    cycle = [*block, "agent"]
+    # Every retrain is followed by agent batches (unless it came at the very last step).
+    assert collapsed in (cycle * retrains, cycle * (retrains - 1) + block)
