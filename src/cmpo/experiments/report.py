@@ -521,7 +521,9 @@ def verdict_table(out: Path, link_prefix: str = "") -> str:
                 f"[{exp}]({link_prefix}{exp}/report.md)",
             ]
         )
-    return markdown_table(["claim", "statement (SPEC §8)", "verdict", "runs", "experiment"], rows)
+    return markdown_table(
+        ["claim", "statement (SPEC §8)", "verdict", "runs of its experiment", "experiment"], rows
+    )
 
 
 def write_top_report(out: Path) -> Path:
