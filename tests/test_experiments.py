@@ -373,6 +373,8 @@ def test_real_tiny_experiment_killed_resumed_and_replotted(tmp_path):
 
 
 # ============================================================================ ray backend
+# Ray's start-up and its trial processes take minutes when both cores already train.
+@pytest.mark.timeout(1500)
 def test_ray_backend_runs_a_two_run_experiment_and_reports_a_failing_trial(tmp_path):
     # `make test` installs the ray extra; a broken or missing Ray must fail here, not skip.
     import ray  # noqa: F401
