@@ -11,9 +11,10 @@ import torch
 from cmpo.engine.checkpoint import latest_checkpoint
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 
-# One thread, as the entry points do: two threads collapse ~7x on a 2-core machine whose
-# other core is busy.
+# One thread and subnormals flushed to zero, as every `cmpo` command sets them
+# (`cmpo.cli.configure_torch`), so that no test depends on whether an earlier one ran `main`.
 torch.set_num_threads(1)
+torch.set_flush_denormal(True)
 
 
 @pytest.fixture

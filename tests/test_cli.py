@@ -132,14 +132,17 @@ def test_configure_torch_uses_one_thread_and_flushes_subnormals():
 
     from cmpo.cli import configure_torch
 
+    if not torch.set_flush_denormal(True):
+        pytest.skip("this CPU cannot flush subnormals (set_flush_denormal returns False)")
     threads = torch.get_num_threads()
-    torch.set_flush_denormal(False)  # an earlier in-process `main` may have set it
     tiny = torch.tensor([1e-20], dtype=torch.float32)
-    assert (tiny * tiny).item() > 0  # 1e-40 is a float32 subnormal without the flush
     try:
+        torch.set_flush_denormal(False)
+        assert (tiny * tiny).item() > 0  # 1e-40 is a float32 subnormal without the flush
+        torch.set_num_threads(2)
         configure_torch()
         assert torch.get_num_threads() == 1
         assert (tiny * tiny).item() == 0.0  # flushed to zero
     finally:
-        torch.set_flush_denormal(False)
+        torch.set_flush_denormal(True)  # conftest's setting, the same as every command's
         torch.set_num_threads(threads)

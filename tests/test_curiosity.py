@@ -504,7 +504,7 @@ def test_predicted_reward_is_the_elite_mean_reward_of_a_real_ensemble():
     from cmpo.models import EnsembleConfig, GaussianEnsemble
 
     model = GaussianEnsemble(6, 5, EnsembleConfig(4, 2, hidden_sizes=(8,)), seed=0)
-    with torch.no_grad():  # member b predicts reward b + sum(x); the elites are 1 and 3
+    with torch.no_grad():  # a zeroed output layer: every member predicts its output bias
         model.output.weight.zero_()
         model.output.bias.zero_()
     model.elites = [1, 3]

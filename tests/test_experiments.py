@@ -419,6 +419,8 @@ def test_statistics_on_known_samples():
     assert (s.n, s.mean, s.iqm) == (5, 22.0, 3.0)
     with pytest.raises(ValueError, match="non-finite"):
         stats.summarize([1.0, math.nan])
+    with pytest.raises(ValueError, match="at least one value"):
+        stats.bootstrap_ci([])
 
 
 def test_paired_bootstrap_removes_the_shared_seed_variation():
@@ -438,6 +440,10 @@ def test_paired_bootstrap_removes_the_shared_seed_variation():
     paired = compare("b lower", b, a, "lower", ("b", "a"), paired=True)
     assert paired.status == "holds" and "paired by seed" in paired.numbers
     assert compare("b lower", b, a, "lower", ("b", "a")).status == "weak"
+    # A missing value drops its whole pair, never shifts the pairing.
+    gap_b = np.array([b[0], math.nan, b[2]])
+    kept = within("similar", gap_b, a, 0.05, ("b", "a"), paired=True)
+    assert kept.status == "holds" and "0.98 [0.98, 0.98]" in kept.numbers
 
 
 def test_settling_cell_says_when_nothing_settled():
@@ -448,8 +454,6 @@ def test_settling_cell_says_when_nothing_settled():
     cell = settling_cell(np.array([3.0, 30.0]), np.array([False, True]))
     assert cell.endswith("(1 censored)") and cell.startswith("16.5")
     assert "censored" not in settling_cell(np.array([3.0, 4.0]), np.array([False, False]))
-    with pytest.raises(ValueError, match="at least one value"):
-        stats.bootstrap_ci([])
 
 
 def test_learning_curves_on_a_common_grid():

@@ -569,18 +569,34 @@ def test_fused_adam_equals_torch_adam_bit_for_bit() -> None:
         loss.backward()
         opt.step()
 
+    slow_steps = []
+    torch_step = fast.optimizer.step
+    fast.optimizer.step = lambda: slow_steps.append(1) or torch_step()  # type: ignore[method-assign]
     for k in range(12):
         only_first = k == 7  # params[1] gets no gradient: torch's path, which skips it
         step(ours, fast, only_first)
         step(theirs, plain, only_first)
         if k == 4:  # a reload replaces the moment tensors the fast path cached
             fast.load_state_dict(copy.deepcopy(fast.state_dict()))
+    # torch's own step ran for the first step, after the reload and for the missing gradient
+    # only: the other 9 took the lean path.
+    assert len(slow_steps) == 3
     for a, b in zip(ours, theirs, strict=True):
         assert torch.equal(a, b)
     assert fast.state_dict()["state"][1]["step"].item() == 11.0  # one step was skipped
     assert torch.equal(
         fast.state_dict()["state"][0]["exp_avg_sq"], plain.state_dict()["state"][0]["exp_avg_sq"]
     )
-    # A learner that stopped stepping would fail the first check; so would one that stepped
-    # a parameter without a gradient (its moments would decay): pin that the cache is used.
-    assert fast._state is not None
+    # A reload with another learning rate: the lean path must read the new group.
+    for opt in (fast, plain):
+        saved = copy.deepcopy(opt.state_dict())
+        saved["param_groups"][0]["lr"] = 0.05
+        opt.load_state_dict(saved)
+    for _ in range(4):
+        step(ours, fast)
+        step(theirs, plain)
+    for a, b in zip(ours, theirs, strict=True):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="one plain Adam group"):
+        fast.optimizer.param_groups[0]["amsgrad"] = True
+        step(ours, fast)

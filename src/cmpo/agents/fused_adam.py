@@ -19,6 +19,9 @@ from torch import Tensor
 
 __all__ = ["FusedAdam"]
 
+#: Options of a group that the lean step does not implement (all False for SAC's optimisers).
+_UNSUPPORTED = ("amsgrad", "maximize", "capturable", "differentiable", "decoupled_weight_decay")
+
 
 class FusedAdam:
     """``torch.optim.Adam(params, lr, fused=True)`` with a lean :meth:`step` (CPU, float32).
@@ -37,9 +40,19 @@ class FusedAdam:
 
     def __init__(self, params: Iterable[Tensor], lr: float) -> None:
         self.optimizer = torch.optim.Adam(params, lr=lr, fused=True)
-        self._group = self.optimizer.param_groups[0]
-        self._params: list[Tensor] = list(self._group["params"])
+        self._params: list[Tensor] = list(self.optimizer.param_groups[0]["params"])
         self._state: tuple[list[Tensor], list[Tensor], list[Tensor]] | None = None
+
+    def _group(self) -> dict[str, Any]:
+        """The one parameter group, read afresh (``load_state_dict`` replaces the dict)."""
+        groups = self.optimizer.param_groups
+        group = groups[0]
+        if len(groups) != 1 or any(group.get(k, False) for k in _UNSUPPORTED):
+            options = {k: group.get(k, False) for k in _UNSUPPORTED}
+            raise ValueError(
+                f"FusedAdam steps one plain Adam group; got {len(groups)} group(s), {options}"
+            )
+        return group
 
     def zero_grad(self) -> None:
         """Drop every gradient (``zero_grad(set_to_none=True)``)."""
@@ -56,7 +69,7 @@ class FusedAdam:
             self._cache_state()
             return
         exp_avgs, exp_avg_sqs, steps = self._state
-        group = self._group
+        group = self._group()
         beta1, beta2 = group["betas"]
         torch._foreach_add_(steps, 1)
         torch._fused_adam_(

@@ -119,6 +119,16 @@ def _arr(x: ArrayLike) -> np.ndarray:
     return arr[np.isfinite(arr)]
 
 
+def _pair(a: ArrayLike, b: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Both arrays where *both* are finite, so that ``a[i]`` and ``b[i]`` stay a pair."""
+    xa = np.asarray(a, dtype=np.float64).reshape(-1)
+    xb = np.asarray(b, dtype=np.float64).reshape(-1)
+    if xa.size != xb.size:
+        raise ValueError(f"paired samples need equal sizes, got {xa.size} and {xb.size}")
+    keep = np.isfinite(xa) & np.isfinite(xb)
+    return xa[keep], xb[keep]
+
+
 #: Fewest samples in every group for a condition to *hold*: one seed's bootstrap interval has
 #: zero width, so a single seed can show at most the direction ("weak").
 MIN_SAMPLES_TO_HOLD = 2
@@ -168,7 +178,7 @@ def compare(
     >>> compare("a below b", [1.0], [2.0, 2.1], "lower", ("A", "B")).status  # one seed
     'weak'
     """
-    xa, xb = _arr(a), _arr(b)
+    xa, xb = _pair(a, b) if paired else (_arr(a), _arr(b))
     if xa.size == 0 or xb.size == 0:
         return Condition(
             text, "missing", f"no finished runs for {names[0] if xa.size == 0 else names[1]}"
@@ -202,7 +212,7 @@ def within(
     >>> within("similar", [2.0, 2.0], [1.0, 1.0], 0.25, ("A", "B")).status
     'fails'
     """
-    xa, xb = _arr(a), _arr(b)
+    xa, xb = _pair(a, b) if paired else (_arr(a), _arr(b))
     if xa.size == 0 or xb.size == 0:
         return Condition(text, "missing", "no finished runs for one of the groups")
     if np.any(xb <= 0):
