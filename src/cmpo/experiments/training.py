@@ -278,7 +278,8 @@ class Training(Experiment):
             ],
             markdown_table(["run", "first ξ", "last ξ", f"slope per {PER_STEPS:,} steps"], xi_rows),
             [path_cd.name],
-            "ξ as logged at every world-model retrain (curiosity.csv)." + _xi_clip_note(ctx, runs),
+            "ξ as logged at every world-model retrain (curiosity.csv)."
+            + _xi_clip_note(ctx, [y for _, y in xi_curves]),
         )
         c6_conditions: list[Condition] = [
             sign(
@@ -351,10 +352,9 @@ class Training(Experiment):
         )
 
 
-def _xi_clip_note(ctx: Context, runs: list[RunSpec]) -> str:
-    """Say how often ξ sat on a clip bound of Eq. 26 (then no trend can show)."""
+def _xi_clip_note(ctx: Context, curves: list[NDArray[np.float64]]) -> str:
+    """Say how often ξ (each run's logged values) sat on a clip bound of Eq. 26."""
     cmpo = ctx.budget.config().cmpo
-    curves = [y for _, y in ctx.curves(runs, "xi", "curiosity.csv")]
     if not curves:
         return ""
     values = np.concatenate(curves)
