@@ -82,6 +82,18 @@ class Condition:
     """The deciding numbers, with their intervals."""
 
 
+def status_counts(conditions: Sequence[Condition]) -> str:
+    """How many conditions hold, are weak, fail or are missing, e.g. ``"1 weak, 2 fails"``.
+
+    >>> status_counts([Condition("a", "fails", ""), Condition("b", "weak", "")])
+    '1 weak, 1 fails'
+    """
+    statuses = [c.status for c in conditions]
+    return ", ".join(
+        f"{statuses.count(k)} {k}" for k in ("holds", "weak", "fails", "missing") if k in statuses
+    )
+
+
 def verdict(conditions: Sequence[Condition]) -> Verdict:
     """The claim's verdict from its conditions (the module's rule).
 
@@ -402,11 +414,11 @@ class ClaimResult:
     def markdown(self, figure_prefix: str = "", level: int = 2) -> str:
         """The claim's section: verdict, conditions, table and figures."""
         hashes = "#" * level
-        held = sum(c.status == "holds" for c in self.conditions)
         lines = [
             f"{hashes} {self.claim} ({self.paper_figure}): {self.statement}",
             "",
-            f"**Verdict: {self.verdict}** ({held} of {len(self.conditions)} conditions hold).",
+            f"**Verdict: {self.verdict}** ({status_counts(self.conditions)}; "
+            f"{len(self.conditions)} condition{'s' if len(self.conditions) != 1 else ''}).",
             "",
             markdown_table(
                 ["condition", "status", "numbers (mean [95 % CI])"],
@@ -515,12 +527,7 @@ def verdict_table(out: Path, link_prefix: str = "") -> str:
     """
     rows = []
     for exp, data, c in _claim_entries(out):
-        statuses = [cond.status for cond in c.conditions]
-        counts = ", ".join(
-            f"{statuses.count(k)} {k}"
-            for k in ("holds", "weak", "fails", "missing")
-            if statuses.count(k)
-        )
+        counts = status_counts(c.conditions)
         budget = data.get("budget", {})
         rows.append(
             [
