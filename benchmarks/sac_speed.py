@@ -6,7 +6,9 @@ then a profile of where cmpo's time goes. Both agents: MLP [256, 256] ReLU, batc
 learned temperature, one torch thread. The rounds of (a) alternate between the two libraries so
 that drifts in machine load hit both alike; the medians are reported.
 
-Run: ``taskset -c 1 .venv/bin/python benchmarks/sac_speed.py`` (needs the ``bench`` extra).
+Run: ``taskset -c 1 .venv/bin/python benchmarks/sac_speed.py`` (needs the ``bench`` extra). The
+process runs under ``cmpo``'s own torch settings (one thread, subnormals flushed to zero, as every
+``cmpo`` command sets them); ``--subnormals keep`` measures with torch's default IEEE subnormals.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from torch.profiler import ProfilerActivity, profile
 
 from cmpo.agents.sac import SAC, SACConfig
+from cmpo.cli import configure_torch
 from cmpo.replay import ReplayBuffer
 
 ENV_ID = "Pendulum-v1"
@@ -263,10 +266,20 @@ def main() -> None:
     parser.add_argument("--e2e-repeats", type=int, default=3, help="training runs per side")
     parser.add_argument("--profile-steps", type=int, default=1000)
     parser.add_argument(
+        "--subnormals",
+        choices=("flush", "keep"),
+        default="flush",
+        help="flush: cmpo's process settings (cmpo.cli.configure_torch, as every cmpo command "
+        "sets them); keep: IEEE subnormals, torch's default. Process-wide: SB3 runs under "
+        "the same setting",
+    )
+    parser.add_argument(
         "--out", type=Path, default=Path(__file__).parent / "results" / "sac_speed.md"
     )
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    configure_torch()  # one thread and flushed subnormals, as `cmpo train` runs
+    if args.subnormals == "keep":
+        torch.set_flush_denormal(False)
     load_at_start = os.getloadavg()
 
     ours_g, sb3_g = gradient_steps(args.rounds, args.grad_steps)
@@ -297,6 +310,8 @@ def main() -> None:
         *machine_report(sys.argv, load_at_start),
         f"- Stable-Baselines3 {sys.modules['stable_baselines3'].__version__}; both sides: MLP "
         f"{NET} ReLU, batch {BATCH}, Adam 3e-4, learned temperature, float32 on CPU, one thread",
+        f"- Subnormal floats: {args.subnormals} (`--subnormals`; a process-wide CPU setting, so "
+        "both libraries run under it; `flush` is what every `cmpo` command sets)",
         "",
         "| measurement | cmpo (median) | SB3 (median) | cmpo / SB3 (median of paired "
         "ratios) | ≥ 1.5× | every round: cmpo / SB3 |",

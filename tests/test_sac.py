@@ -578,9 +578,14 @@ def test_fused_adam_equals_torch_adam_bit_for_bit() -> None:
         step(theirs, plain, only_first)
         if k == 4:  # a reload replaces the moment tensors the fast path cached
             fast.load_state_dict(copy.deepcopy(fast.state_dict()))
-    # torch's own step ran for the first step, after the reload and for the missing gradient
-    # only: the other 9 took the lean path.
-    assert len(slow_steps) == 3
+        if k == 9:  # as a checkpoint does: the step counters are views of one tensor here
+            saved_bytes = io.BytesIO()
+            torch.save(fast.state_dict(), saved_bytes)
+            saved_bytes.seek(0)
+            fast.load_state_dict(torch.load(saved_bytes, weights_only=True))
+    # torch's own step ran for the first step, after each reload and for the missing gradient
+    # only: the other 8 took the lean path.
+    assert len(slow_steps) == 4
     for a, b in zip(ours, theirs, strict=True):
         assert torch.equal(a, b)
     assert fast.state_dict()["state"][1]["step"].item() == 11.0  # one step was skipped

@@ -42,6 +42,8 @@ class FusedAdam:
         self.optimizer = torch.optim.Adam(params, lr=lr, fused=True)
         self._params: list[Tensor] = list(self.optimizer.param_groups[0]["params"])
         self._state: tuple[list[Tensor], list[Tensor], list[Tensor]] | None = None
+        self._one = torch.ones((), dtype=torch.float32)
+        self._steps_flat = torch.zeros(0)
 
     def _group(self) -> dict[str, Any]:
         """The one parameter group, read afresh (``load_state_dict`` replaces the dict)."""
@@ -71,7 +73,9 @@ class FusedAdam:
         exp_avgs, exp_avg_sqs, steps = self._state
         group = self._group()
         beta1, beta2 = group["betas"]
-        torch._foreach_add_(steps, 1)
+        # One add on the shared counter storage (see _cache_state): torch._foreach_add_ runs
+        # a per-tensor loop on CPU that wraps and casts the Python 1 for every parameter.
+        self._steps_flat.add_(self._one)
         torch._fused_adam_(
             self._params,
             grads,  # type: ignore[arg-type]  # checked above: none is None
@@ -95,6 +99,12 @@ class FusedAdam:
         if not all(p in state for p in self._params):
             self._state = None  # some parameter has never had a gradient yet
             return
+        # The step counters become views of one tensor, so that a step increments them all in
+        # one operator. They stay the optimiser's state entries (same values, same dtype), so
+        # state dicts and checkpoints are unchanged.
+        self._steps_flat = torch.stack([state[p]["step"] for p in self._params])
+        for i, p in enumerate(self._params):
+            state[p]["step"] = self._steps_flat[i]
         self._state = (
             [state[p]["exp_avg"] for p in self._params],
             [state[p]["exp_avg_sq"] for p in self._params],

@@ -427,9 +427,10 @@ class SquashedGaussianActor(nn.Module):
         h = obs
         for module in self.trunk:
             layer = cast(nn.Linear, module)
-            # F.linear skips nn.Module.__call__'s hook handling; relu_ is safe in place because
-            # addmm's backward does not read its output.
-            h = torch.relu_(F.linear(h, layer.weight, layer.bias))
+            # mm then an in-place bias add, not F.linear: addmm first copies the stride-0 bias
+            # into its output, a slow strided copy (as in TwinCritic); the result is the same
+            # bit for bit. relu_ is safe in place: mm's backward reads its inputs, not its output.
+            h = torch.relu_(torch.mm(h, layer.weight.t()).add_(layer.bias))
         mean, log_std = F.linear(h, self.head.weight, self.head.bias).split(self.action_dim, -1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
