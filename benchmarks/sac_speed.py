@@ -28,6 +28,7 @@ import torch
 from _offpolicy_loop import machine_report, train
 from stable_baselines3 import SAC as SB3SAC
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from torch.profiler import ProfilerActivity, profile
 
 from cmpo.agents.sac import SAC, SACConfig
@@ -43,7 +44,7 @@ _MATMUL = ("aten::bmm", "aten::baddbmm", "aten::addmm", "aten::mm")
 
 def make_sb3(learning_starts: int, seed: int) -> SB3SAC:
     """SB3 SAC with the same settings as ``SACConfig()``."""
-    return SB3SAC(
+    model = SB3SAC(
         "MlpPolicy",
         gym.make(ENV_ID),
         learning_rate=3e-4,
@@ -54,6 +55,10 @@ def make_sb3(learning_starts: int, seed: int) -> SB3SAC:
         seed=seed,
         verbose=0,
     )
+    # SB3's default logger writes nothing at verbose=0 but creates an empty /tmp/SB3-<date>
+    # folder per learn(); a logger without outputs is the same minus the folder.
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def filled_pair(n: int) -> tuple[SAC, ReplayBuffer, SB3SAC]:
