@@ -431,6 +431,7 @@ class SquashedGaussianActor(nn.Module):
             # into its output, a slow strided copy (as in TwinCritic); the result is the same
             # bit for bit. relu_ is safe in place: mm's backward reads its inputs, not its output.
             h = torch.relu_(torch.mm(h, layer.weight.t()).add_(layer.bias))
+        # The head's output is [B, 2·dim(A)]: its bias copy is negligible, F.linear stays.
         mean, log_std = F.linear(h, self.head.weight, self.head.bias).split(self.action_dim, -1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
