@@ -1,6 +1,8 @@
 """Environment speed: single-env step() against Pendulum-v1, batched throughput against N.
 
-Run pinned to one core, e.g. ``taskset -c 0 .venv/bin/python benchmarks/env_speed.py``.
+Run pinned to one core, e.g. ``taskset -c 0 .venv/bin/python benchmarks/env_speed.py``. The
+vector env's two kernels (numpy, and the torch.compile one) are timed in alternating rounds in
+one process, so that this machine's drift affects both alike.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import time
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 import cmpo  # noqa: F401  (registers the env)
 from cmpo.envs import ENV_ID
@@ -44,23 +47,41 @@ def single_env(env_id: str, n: int, **kwargs) -> tuple[float, float]:
     return wrapped, per_step_us(lambda: step(raw), n)
 
 
-def batched(num_envs: int, steps: int) -> float:
-    """Arm-steps per second of the numpy-batched vector env."""
-    envs = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point")
-    envs.reset(seed=0)
+KERNELS = ("numpy", "compiled")
+
+
+def batched(num_envs: int, steps: int, rounds: int) -> tuple[dict[str, float], float]:
+    """Best µs per batched step of each kernel over alternating rounds, and build time.
+
+    The build time is the compiled env's construction, i.e. its compilation (Inductor's disk
+    cache shortens reruns).
+    """
+    envs, build_s = {}, {}
+    for kernel in KERNELS:
+        start = time.perf_counter()
+        envs[kernel] = gym.make_vec(
+            ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", kernel=kernel
+        )
+        build_s[kernel] = time.perf_counter() - start
+        envs[kernel].reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (num_envs, 6)).astype(np.float32)
-    us = per_step_us(lambda: envs.step(actions), steps, repeats=3)
-    return num_envs / (us * 1e-6)
+    best = dict.fromkeys(KERNELS, np.inf)
+    for _ in range(rounds):
+        for kernel, env in envs.items():
+            best[kernel] = min(best[kernel], per_step_us(lambda e=env: e.step(actions), steps, 1))
+    return best, build_s["compiled"]
 
 
 def main() -> None:
     """Print the results as markdown."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="single-env steps per timing")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating rounds per N")
     args = parser.parse_args()
+    torch.set_num_threads(1)
     print(
         f"machine: {platform.processor() or platform.machine()}, numpy {np.__version__}, "
-        f"gymnasium {gym.__version__}\n"
+        f"gymnasium {gym.__version__}, torch {torch.__version__}\n"
     )
     ours = single_env(ENV_ID, args.steps)
     pendulum = single_env("Pendulum-v1", args.steps)
@@ -71,12 +92,16 @@ def main() -> None:
     print(
         f"| ratio ours / Pendulum | {ours[0] / pendulum[0]:.2f}× | {ours[1] / pendulum[1]:.2f}× |"
     )
-    print("\n| arms N | arm-steps/s | µs per batched step |")
-    print("|---|---|---|")
+    print(
+        "\n| arms N | numpy: arm-steps/s | numpy: µs per step "
+        "| compiled: arm-steps/s | compiled: µs per step | compile [s] |"
+    )
+    print("|---|---|---|---|---|---|")
     for n in (1, 64, 1024, 4096):
-        steps = {1: 5000, 64: 3000, 1024: 600, 4096: 300}[n]
-        rate = batched(n, steps)
-        print(f"| {n} | {rate / 1e6:.3f} M | {n / rate * 1e6:.1f} |")
+        steps = {1: 3000, 64: 2000, 1024: 300, 4096: 100}[n]
+        us, compile_s = batched(n, steps, args.rounds)
+        cells = " | ".join(f"{n / us[k]:.3f} M | {us[k]:.1f}" for k in KERNELS)
+        print(f"| {n} | {cells} | {compile_s:.1f} |")
 
 
 if __name__ == "__main__":

@@ -52,6 +52,7 @@ class Ops:
     where: F
     isfinite: F
     logical_not: F
+    exp: F
 
 
 def _scalar_where(cond: bool, x: Any, y: Any) -> Any:
@@ -59,10 +60,26 @@ def _scalar_where(cond: bool, x: Any, y: Any) -> Any:
 
 
 SCALAR_OPS = Ops(
-    cos_sin_scalar, math.tanh, abs, min, max, _scalar_where, math.isfinite, operator.not_
+    cos_sin_scalar,
+    math.tanh,
+    abs,
+    min,
+    max,
+    _scalar_where,
+    math.isfinite,
+    operator.not_,
+    math.exp,
 )
 NUMPY_OPS = Ops(
-    cos_sin_array, np.tanh, np.abs, np.minimum, np.maximum, np.where, np.isfinite, np.logical_not
+    cos_sin_array,
+    np.tanh,
+    np.abs,
+    np.minimum,
+    np.maximum,
+    np.where,
+    np.isfinite,
+    np.logical_not,
+    np.exp,
 )
 
 
@@ -157,6 +174,14 @@ def desired_table(config: TrackingConfig) -> np.ndarray:
     return np.stack([*np.broadcast_arrays(*qd), *np.broadcast_arrays(*vd)], axis=1)
 
 
+def log_scaled_gains(a: Any, low: Any, half_log_ratio: Any, ops: Ops) -> Any:
+    """Gains ``K = lo · (hi/lo)^((a + 1)/2)`` of actions ``a`` clipped to ``[-1, 1]`` (SPEC §2).
+
+    ``half_log_ratio`` is ``log(hi/lo)/2``; the arguments broadcast (rows of gains for arrays).
+    """
+    return low * ops.exp((ops.minimum(ops.maximum(a, -1.0), 1.0) + 1.0) * half_log_ratio)
+
+
 def pid_command(
     c: LoopConstants, s: LoopState, gains: tuple[Any, ...], ops: Ops
 ) -> tuple[Any, ...]:
@@ -196,20 +221,26 @@ def plant_step(
     command: tuple[Any, ...],
     desired_next: tuple[Any, Any, Any, Any],
     ops: Ops,
+    disturbance: tuple[Any, Any] | None = None,
 ) -> tuple[LoopState, StepOutput]:
     """Apply an unclipped torque command for one step and score the result.
 
     ``command`` is ``(tau_u1, tau_u2, integral1, integral2, frozen1, frozen2)`` as returned by
     :func:`pid_command` (a torque controller passes its own torque and the unchanged integral).
     ``desired_next`` is ``(q_d1, q_d2, q̇_d1, q̇_d2)`` at ``t_{k+1}``. The reward scores the
-    state the action led to: ``r_k = r^e(e_{k+1}, ė_{k+1})``.
+    state the action led to: ``r_k = r^e(e_{k+1}, ė_{k+1})``. ``disturbance`` is ``(d1, d2)``
+    drawn beforehand by :func:`~cmpo.envs.disturbance.joint_disturbance` for ``(s.key,
+    s.step)``, for a backend without 64-bit unsigned arithmetic (``None``: drawn here).
     """
     tau_u1, tau_u2, i1, i2, frozen1, frozen2 = command
     tau1 = saturate(tau_u1, c.tau_min, c.tau_max, ops.minimum, ops.maximum)
     tau2 = saturate(tau_u2, c.tau_min, c.tau_max, ops.minimum, ops.maximum)
     # The disturbance is external: added after the clip (SPEC §1).
-    d1 = joint_disturbance(s.key, s.step, 0, c.prob, c.bound)
-    d2 = joint_disturbance(s.key, s.step, 1, c.prob, c.bound)
+    if disturbance is None:
+        d1 = joint_disturbance(s.key, s.step, 0, c.prob, c.bound)
+        d2 = joint_disturbance(s.key, s.step, 1, c.prob, c.bound)
+    else:
+        d1, d2 = disturbance
     q1, q2, qd1, qd2 = rk4_step(
         c.arm, s.q1, s.q2, s.qd1, s.qd2, tau1 + d1, tau2 + d2, c.dt, ops.cos_sin
     )

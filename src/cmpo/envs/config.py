@@ -118,7 +118,9 @@ class TrackingConfig:
         a = self.velocity_weight
         # |ė| ≤ velocity_limit + max desired speed per joint while not diverged.
         speed = self.velocity_limit + self.trajectory.max_speed()
-        return -1.0 - speed * speed * sum(abs(v) for row in a for v in row)
+        weight = sum(abs(v) for row in a for v in row)
+        # Without a velocity term the bound is -1 for any limit (inf · 0 would give NaN).
+        return -1.0 if weight == 0 else -1.0 - speed * speed * weight
 
     def replace(self, **changes: object) -> TrackingConfig:
         """A copy with some fields changed (validated again)."""

@@ -13,21 +13,22 @@ from typing import Any
 
 MASK64 = (1 << 64) - 1
 GOLDEN_GAMMA = 0x9E3779B97F4A7C15
-_TWO_POW_M32 = 2.0**-32
+MIX1, MIX2 = 0xBF58476D1CE4E5B9, 0x94D049BB133111EB
+TWO_POW_M32 = 2.0**-32
 
 
 def splitmix64(x: Any) -> Any:
     """SplitMix64 finaliser of a 64-bit integer (Python int or numpy ``uint64`` array)."""
     z = x & MASK64
-    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & MASK64
-    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & MASK64
+    z = ((z ^ (z >> 30)) * MIX1) & MASK64
+    z = ((z ^ (z >> 27)) * MIX2) & MASK64
     return z ^ (z >> 31)
 
 
 def disturbance_uniforms(key: Any, counter: Any) -> tuple[Any, Any]:
     """Two independent ``U[0, 1)`` numbers (32-bit) for one (key, counter) pair."""
     h = splitmix64(key + counter * GOLDEN_GAMMA)
-    return (h >> 32) * _TWO_POW_M32, (h & 0xFFFFFFFF) * _TWO_POW_M32
+    return (h >> 32) * TWO_POW_M32, (h & 0xFFFFFFFF) * TWO_POW_M32
 
 
 def joint_disturbance(key: Any, step: Any, joint: int, prob: float, bound: float) -> Any:

@@ -5,11 +5,15 @@ env's semantics exactly: with ``reset(seed=s)`` sub-env ``i`` is seeded ``s + i`
 Gymnasium's ``SyncVectorEnv`` does) and reproduces ``ManipulatorTrackingEnv`` seeded ``s + i``,
 autoresets included (``NEXT_STEP``: the step after an episode ends resets that arm, ignores
 its action and returns reward 0).
+
+``kernel="compiled"`` runs the same step through :mod:`cmpo.envs.compiled_step`: the
+closed loop's functions on torch tensors, fused by ``torch.compile`` into one loop over the
+arms (faster at large N; needs a C++ compiler and ~10–30 s to compile at construction).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium.utils import seeding
@@ -21,6 +25,7 @@ from cmpo.envs.closed_loop import (
     LoopConstants,
     LoopState,
     desired_table,
+    log_scaled_gains,
     pid_command,
     plant_step,
 )
@@ -34,12 +39,20 @@ from cmpo.envs.tracking_env import (
     observation_space,
 )
 
+if TYPE_CHECKING:
+    from cmpo.envs.compiled_step import CompiledStep
+
+KERNELS = ("numpy", "compiled")
+"""How the vector env runs a step: numpy passes, or one kernel fused by ``torch.compile``."""
+
 
 class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     """``num_envs`` independent arms stepped as numpy arrays (see the single env's docstring).
 
     Infos follow Gymnasium's vector convention: ``info[key]`` is an array over arms and
     ``info["_key"]`` masks the arms that carry it (arms that were autoreset carry only ``t``).
+    ``kernel`` is ``"numpy"`` (default) or ``"compiled"`` (see the module docstring); both
+    give the same results up to the last bits of the trigonometry.
 
     >>> import gymnasium as gym, cmpo
     >>> envs = gym.make_vec("cmpo/ManipulatorTracking-v0", num_envs=4,
@@ -56,10 +69,13 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         num_envs: int = 1,
         config: TrackingConfig | None = None,
         render_mode: str | None = None,
+        kernel: str = "numpy",
         **overrides: Any,
     ) -> None:
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs={num_envs!r}: expected an integer >= 1")
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel={kernel!r}: expected one of {KERNELS}")
         if render_mode is not None:
             raise ValueError(f"render_mode={render_mode!r}: this env renders nothing (None)")
         overrides.pop("max_episode_steps", None)  # the env truncates itself after `duration`
@@ -78,6 +94,17 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         self._rngs: list[np.random.Generator | None] = [None] * num_envs
         self._state: LoopState | None = None
         self._autoreset = np.zeros(num_envs, dtype=bool)
+        self.kernel = kernel
+        self._compiled: CompiledStep | None = None
+        if kernel == "compiled":
+            from cmpo.envs.compiled_step import CompiledStep  # imports torch
+
+            bounds = (self.config.position_bound, self.config.velocity_limit)
+            self._compiled = CompiledStep(
+                self._c, self._table, self._gain_lo, self._half_log_ratio, bounds
+            )
+            self._compiled.compile(num_envs)
+        self._block: np.ndarray | None = None  # the state's float fields as rows of one array
 
     # ----------------------------------------------------------------- VectorEnv API
     def reset(
@@ -116,46 +143,29 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
                 f"actions of shape {actions.shape}: expected ({self.num_envs}, 6) gains in [-1, 1]"
             )
         live = ~self._autoreset
-        a = actions.T.copy()  # (6, N): one contiguous row per gain, never the caller's array
-        bad = ~(np.abs(a) <= 1.0 + ACTION_TOLERANCE)  # NaN counts as bad
-        bad &= live
-        if bad.any():
-            check_actions(np.where(live[:, None], actions, 0.0))
-        # K = lo · (hi/lo)^((a + 1)/2), in place.
-        np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)
-        a += 1.0
-        a *= self._half_log_ratio
-        np.exp(a, out=a)
-        a *= self._gain_lo
-        gains = tuple(a)
         with np.errstate(all="ignore"):  # a diverging arm may overflow; it is flagged below
-            command = pid_command(self._c, s, gains, NUMPY_OPS)
-            # Arms about to be autoreset are stepped too (and discarded): keep their index valid.
-            desired = tuple(self._table[:, np.minimum(s.step + 1, self._steps)])
-            new, out = plant_step(self._c, s, command, desired, NUMPY_OPS)
-        terminated = np.asarray(out.diverged, dtype=bool)
+            if self._compiled is None:
+                new, arrays, obs = self._numpy_step(s, actions, live)
+            else:
+                new, arrays, obs = self._compiled_step(s, actions, live)
+        terminated = arrays.pop("diverged")
+        rewards = arrays.pop("reward")
         truncated = ~terminated & (new.step >= self._steps)
-        finite = np.isfinite(new.q1) & np.isfinite(new.q2)
-        finite &= np.isfinite(new.qd1) & np.isfinite(new.qd2)
-        if not np.all(finite):
-            # No NaN leaves the env: a blown-up arm reports its last finite state.
-            new = LoopState._make(np.where(finite, x, y) for x, y in zip(new, s, strict=True))
-            new = new._replace(step=s.step + 1)
+        if terminated.any():
+            finite = np.isfinite(new.q1) & np.isfinite(new.q2)
+            finite &= np.isfinite(new.qd1) & np.isfinite(new.qd2)
+            if not np.all(finite):
+                # No NaN leaves the env: a blown-up arm reports its last finite state.
+                new = LoopState._make(np.where(finite, x, y) for x, y in zip(new, s, strict=True))
+                new = new._replace(step=s.step + 1)
+                arrays["error"] = np.stack([new.e1, new.e2], axis=1)
+                arrays["error_rate"] = np.stack([new.ed1, new.ed2], axis=1)
+                self._block = obs = None
         self._state = new
-        rewards = np.asarray(out.reward, dtype=np.float64)
-        c = self._c
         info: dict[str, Any] = {
-            "t": new.step * c.dt,
-            "error": np.stack([new.e1, new.e2], axis=1),
-            "error_rate": np.stack([new.ed1, new.ed2], axis=1),
-            "torque": np.stack([out.tau1, out.tau2], axis=1),
-            "torque_unclipped": np.stack([out.tau_unclipped1, out.tau_unclipped2], axis=1),
-            "disturbance": np.stack([out.d1, out.d2], axis=1),
-            "gains": a.T,
-            "saturated": np.stack(
-                [out.tau1 != out.tau_unclipped1, out.tau2 != out.tau_unclipped2], axis=1
-            ),
-            "integral_frozen": np.stack([out.frozen1, out.frozen2], axis=1),
+            "t": new.step * self._c.dt,
+            **arrays,
+            "saturated": arrays["torque"] != arrays["torque_unclipped"],
             "diverged": terminated.copy(),
         }
         for key in list(info):
@@ -167,10 +177,62 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
             truncated[~live] = False
             info["t"][~live] = 0.0
             info["_t"][:] = True
+            obs = None
         self._autoreset = terminated | truncated
-        return self._observations(), rewards, terminated, truncated, info
+        return (self._observations() if obs is None else obs), rewards, terminated, truncated, info
 
     # ----------------------------------------------------------------- internals
+    def _numpy_step(
+        self, s: LoopState, actions: np.ndarray, live: np.ndarray
+    ) -> tuple[LoopState, dict[str, np.ndarray], np.ndarray | None]:
+        """The closed loop on numpy arrays: next state, per-arm results, no observation."""
+        a = np.ascontiguousarray(actions.T)  # (6, N): one contiguous row per gain
+        bad = ~(np.abs(a) <= 1.0 + ACTION_TOLERANCE)  # NaN counts as bad
+        bad &= live
+        if bad.any():
+            check_actions(np.where(live[:, None], actions, 0.0))
+        gains = log_scaled_gains(a, self._gain_lo, self._half_log_ratio, NUMPY_OPS)
+        command = pid_command(self._c, s, tuple(gains), NUMPY_OPS)
+        # Arms about to be autoreset are stepped too (and discarded): keep their index valid.
+        desired = self._table[:, np.minimum(s.step + 1, self._steps)]
+        new, out = plant_step(self._c, s, command, tuple(desired), NUMPY_OPS)
+        arrays = {
+            "reward": np.asarray(out.reward, dtype=np.float64),
+            "diverged": np.asarray(out.diverged, dtype=bool),
+            "error": np.stack([new.e1, new.e2], axis=1),
+            "error_rate": np.stack([new.ed1, new.ed2], axis=1),
+            "torque": np.stack([out.tau1, out.tau2], axis=1),
+            "torque_unclipped": np.stack([out.tau_unclipped1, out.tau_unclipped2], axis=1),
+            "disturbance": np.stack([out.d1, out.d2], axis=1),
+            "integral_frozen": np.stack([out.frozen1, out.frozen2], axis=1),
+            "gains": gains.T,
+        }
+        return new, arrays, None
+
+    def _compiled_step(
+        self, s: LoopState, actions: np.ndarray, live: np.ndarray
+    ) -> tuple[LoopState, dict[str, np.ndarray], np.ndarray | None]:
+        """The same step through the compiled kernel, which also returns the observation."""
+        assert self._compiled is not None
+        x = self._block if self._block is not None else np.stack(s[:12])
+        k = self._compiled(x, actions, s.key, s.step)
+        if not k.max_abs_action <= 1.0 + ACTION_TOLERANCE:  # NaN counts as bad
+            check_actions(np.where(live[:, None], actions, 0.0))  # only live arms' count
+        self._block = k.state
+        new = LoopState._make([*k.state, s.step + 1, s.key])
+        arrays = {
+            "reward": k.reward,
+            "diverged": k.diverged,
+            "error": k.error,
+            "error_rate": k.error_rate,
+            "torque": k.torque,
+            "torque_unclipped": k.torque_unclipped,
+            "disturbance": k.disturbance,
+            "integral_frozen": k.frozen,
+            "gains": k.gains,
+        }
+        return new, arrays, k.observation
+
     def _reset_arms(
         self,
         mask: np.ndarray,
@@ -192,11 +254,13 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         if self._state is None:
             arrays = [np.full(n, v, dtype=np.float64) for v in fresh]
             self._state = LoopState._make([*arrays, np.zeros(n, dtype=np.uint64), keys])
+            self._block = None
             return
         old = self._state
         arrays = [np.where(mask, v, x) for v, x in zip(fresh, old[:12], strict=True)]
         step = np.where(mask, np.uint64(0), old.step).astype(np.uint64)
         self._state = LoopState._make([*arrays, step, keys])
+        self._block = None
 
     def _observations(self) -> np.ndarray:
         s = self._state
