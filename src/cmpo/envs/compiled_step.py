@@ -1,27 +1,28 @@
-"""The vector env's closed-loop step fused into one CPU kernel by ``torch.compile`` (opt-in).
+"""The vector env's closed-loop step fused into one CPU kernel by Inductor (opt-in).
 
 numpy runs the step of :mod:`cmpo.envs.closed_loop` as ~350 separate passes over the N arms,
 one per elementwise operation; at N = 4096 the passes cost more than the arithmetic
 (BENCHMARKS.md). Here the *same* functions (:func:`~cmpo.envs.closed_loop.log_scaled_gains`,
 :func:`~cmpo.envs.closed_loop.pid_command`, :func:`~cmpo.envs.closed_loop.plant_step` and
-everything they call) run on torch tensors with :data:`TORCH_OPS`, and ``torch.compile``
-(Inductor) traces them once into one loop over the arms with vectorised trigonometry.
+everything they call) run on torch tensors with :data:`TORCH_OPS`, and torch's compiler
+(Inductor) compiles them once into one loop over the arms with vectorised trigonometry.
 
 One piece is ported rather than shared: the disturbance's SplitMix64 needs unsigned 64-bit
 arithmetic, which torch lacks, so :func:`joint_disturbance_int64` computes the same bits on
 ``int64`` (a test checks equality with :func:`~cmpo.envs.disturbance.joint_disturbance`).
 
-Compiling needs a C++ compiler (Inductor's requirement) and takes ~10–30 s per process and
-config; Inductor caches the generated code on disk.
+Compiling needs a C++ compiler (Inductor's requirement) and takes ~20 s per env the first time
+on the project's machine; Inductor caches the generated code on disk, so a rebuild takes ~4 s.
 """
 
 from __future__ import annotations
 
-import types
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch
+import torch._inductor
+from torch.fx.experimental.proxy_tensor import make_fx
 
 from cmpo.envs.closed_loop import (
     LoopConstants,
@@ -172,70 +173,70 @@ def _step(
 
 
 class CompiledStep:
-    """The closed-loop step of N arms as one compiled kernel, called with numpy arrays.
+    """The closed-loop step of ``num_envs`` arms as one compiled kernel, called with numpy.
 
     ``table`` is the ``(4, steps + 1)`` desired trajectory; ``low`` and ``half_log_ratio`` the
     gain ranges' ``lo`` and ``log(hi/lo)/2`` as ``(6, 1)`` columns; ``bounds`` the
-    observation's position and velocity clip bounds.
+    observation's position and velocity clip bounds. Construction traces :func:`_step` into
+    an FX graph (``make_fx``) and compiles it with Inductor (``torch._inductor.compile``, the
+    entry point for graphs captured without Dynamo): the kernel then runs with no guard
+    evaluation per call, ~140 µs less per step at N = 4096 than through ``torch.compile``.
+    Raises ``RuntimeError`` naming what is missing if Inductor cannot build it (it needs a
+    C++ compiler).
     """
 
     def __init__(
         self,
+        num_envs: int,
         c: LoopConstants,
         table: np.ndarray,
         low: np.ndarray,
         half_log_ratio: np.ndarray,
         bounds: tuple[float, float],
     ) -> None:
-        self._c = c
-        self._bounds = (float(bounds[0]), float(bounds[1]))
-        self._last_step = table.shape[1] - 1
-        self._table = torch.from_numpy(np.array(table, dtype=np.float64))
-        self._gains = (
+        self.num_envs = num_envs
+        bounds = (float(bounds[0]), float(bounds[1]))
+        last_step = table.shape[1] - 1
+        desired = torch.from_numpy(np.array(table, dtype=np.float64))
+        gains = (
             tuple(float(v) for v in np.ravel(low)),
             tuple(float(v) for v in np.ravel(half_log_ratio)),
         )
-        # A private copy of the function's code: Dynamo keeps compiled graphs per code object,
-        # so every CompiledStep holds exactly its own graph (no shared recompile budget, no
-        # eager fallback once several envs exist), and any recompile is an error.
-        fn = types.FunctionType(_step.__code__.replace(), _step.__globals__, "_step")
-        self._fn = torch.compile(fn, fullgraph=True, dynamic=False)
-        self._stance = "default"  # "fail_on_recompile" once compiled
 
-    def compile(self, num_envs: int) -> None:
-        """Compile for ``num_envs`` arms now (~10–30 s) instead of at the first step.
+        def step(x: torch.Tensor, a: torch.Tensor, key: torch.Tensor, k: torch.Tensor) -> Any:
+            return _step(c, bounds, last_step, x, a, key, k, desired, *gains)
 
-        Raises ``RuntimeError`` naming what is missing if Inductor cannot build the kernel
-        (it needs a C++ compiler).
-        """
-        zeros = np.zeros(num_envs, dtype=np.uint64)
+        n, f64 = num_envs, torch.float64
+        examples: list[Any] = [
+            torch.zeros(12, n, dtype=f64),
+            torch.zeros(n, 6, dtype=f64),
+            torch.zeros(n, dtype=torch.int64),
+            torch.zeros(n, dtype=torch.int64),
+        ]
         try:
-            self(np.zeros((12, num_envs)), np.zeros((num_envs, 6)), zeros, zeros)
+            graph = make_fx(step)(*examples)
+            self._kernel = torch._inductor.compile(graph, examples)
         except Exception as error:  # Inductor's failures have many types; name them all
             raise RuntimeError(
-                "kernel='compiled' could not build its torch.compile kernel (Inductor needs a "
-                f"working C++ compiler; kernel='numpy' needs none): {error}"
+                "kernel='compiled' could not build its Inductor kernel (it needs a working C++ "
+                f"compiler; kernel='numpy' needs none): {error}"
             ) from error
 
     def __call__(
         self, x: np.ndarray, actions: np.ndarray, key: np.ndarray, step: np.ndarray
     ) -> KernelOutput:
-        """Step N arms; compiles at the first call.
+        """Step the arms.
 
         ``x`` is the float state ``(12, N)``, ``actions`` float64 ``(N, 6)``, ``key`` and
-        ``step`` the episodes' ``uint64`` keys and step indices ``(N,)``.
+        ``step`` the episodes' ``uint64`` keys and step indices ``(N,)``. (The kernel itself
+        asserts its inputs' sizes and strides.)
         """
-        tensors = (
+        result = self._kernel(
             torch.from_numpy(np.ascontiguousarray(x)),
             torch.from_numpy(np.ascontiguousarray(actions)),
             torch.from_numpy(key.view(np.int64)),
             torch.from_numpy(step.view(np.int64)),
         )
-        with torch.no_grad(), torch.compiler.set_stance(self._stance):
-            result = self._fn(
-                self._c, self._bounds, self._last_step, *tensors, self._table, *self._gains
-            )
-        self._stance = "fail_on_recompile"
         rows, obs = result[0].numpy(), result[1].numpy()
         return KernelOutput(
             state=rows[:12],

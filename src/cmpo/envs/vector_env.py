@@ -7,8 +7,9 @@ autoresets included (``NEXT_STEP``: the step after an episode ends resets that a
 its action and returns reward 0).
 
 ``kernel="compiled"`` runs the same step through :mod:`cmpo.envs.compiled_step`: the
-closed loop's functions on torch tensors, fused by ``torch.compile`` into one loop over the
-arms (faster at large N; needs a C++ compiler and ~10–30 s to compile at construction).
+closed loop's functions on torch tensors, fused by torch's compiler (Inductor) into one loop
+over the arms (faster at every N; needs a C++ compiler and ~20 s to compile at
+construction, ~4 s from Inductor's disk cache).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ if TYPE_CHECKING:
     from cmpo.envs.compiled_step import CompiledStep
 
 KERNELS = ("numpy", "compiled")
-"""How the vector env runs a step: numpy passes, or one kernel fused by ``torch.compile``."""
+"""How the vector env runs a step: numpy passes, or one kernel compiled by Inductor."""
 
 
 class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
@@ -101,9 +102,8 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
 
             bounds = (self.config.position_bound, self.config.velocity_limit)
             self._compiled = CompiledStep(
-                self._c, self._table, self._gain_lo, self._half_log_ratio, bounds
+                num_envs, self._c, self._table, self._gain_lo, self._half_log_ratio, bounds
             )
-            self._compiled.compile(num_envs)
         self._block: np.ndarray | None = None  # the state's float fields as rows of one array
 
     # ----------------------------------------------------------------- VectorEnv API
