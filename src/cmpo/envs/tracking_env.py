@@ -15,6 +15,7 @@ from cmpo.envs.closed_loop import (
     LoopState,
     StepOutput,
     desired_table,
+    log_scaled_gains,
     pid_command,
     plant_step,
 )
@@ -133,8 +134,11 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_space = gain_action_space()
         self.observation_space = observation_space(self.config)
         ranges = self.config.gains
-        self._gain_lo = tuple(float(v) for v in ranges.low)
-        self._gain_log_ratio = tuple(float(v) for v in np.log(ranges.high / ranges.low))
+        # (lo, log(hi/lo)/2) per gain, as the vector env computes them.
+        self._gain_range = (
+            tuple(float(v) for v in ranges.low),
+            tuple(float(v) for v in 0.5 * np.log(ranges.high / ranges.low)),
+        )
         self._state: LoopState | None = None
         self._done = True
 
@@ -176,9 +180,9 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         a = action.tolist() if isinstance(action, np.ndarray) else list(action)
         if len(a) != 6 or not all(math.isfinite(v) and abs(v) <= 1 + ACTION_TOLERANCE for v in a):
             check_actions(np.asarray(action, dtype=np.float64))
-        lo, lr = self._gain_lo, self._gain_log_ratio
+        low, half_log_ratio = self._gain_range
         gains = tuple(
-            lo[i] * math.exp(0.5 * (min(max(a[i], -1.0), 1.0) + 1.0) * lr[i]) for i in range(6)
+            log_scaled_gains(a[i], low[i], half_log_ratio[i], SCALAR_OPS) for i in range(6)
         )
         return self._advance(s, pid_command(self._c, s, gains, SCALAR_OPS), gains)
 
