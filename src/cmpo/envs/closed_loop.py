@@ -182,6 +182,28 @@ def log_scaled_gains(a: Any, low: Any, half_log_ratio: Any, ops: Ops) -> Any:
     return low * ops.exp((ops.minimum(ops.maximum(a, -1.0), 1.0) + 1.0) * half_log_ratio)
 
 
+def observation_rows(
+    s: LoopState, desired: tuple[Any, Any, Any, Any], bounds: tuple[float, float], ops: Ops
+) -> tuple[Any, ...]:
+    """The observation's 8 entries (SPEC §1's order), angles and velocities clipped to ``bounds``.
+
+    ``desired`` is ``(q_d1, q_d2, q̇_d1, q̇_d2)`` at the state's step. (The single env builds
+    the same vector from Python floats inline: it is its hot path.)
+    """
+    p, v = bounds
+    qd_1, qd_2, vd_1, vd_2 = desired
+    return (
+        ops.minimum(ops.maximum(s.q1, -p), p),
+        ops.minimum(ops.maximum(s.q2, -p), p),
+        qd_1,
+        qd_2,
+        ops.minimum(ops.maximum(s.qd1, -v), v),
+        ops.minimum(ops.maximum(s.qd2, -v), v),
+        vd_1,
+        vd_2,
+    )
+
+
 def pid_command(
     c: LoopConstants, s: LoopState, gains: tuple[Any, ...], ops: Ops
 ) -> tuple[Any, ...]:

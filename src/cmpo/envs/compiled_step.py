@@ -29,6 +29,7 @@ from cmpo.envs.closed_loop import (
     LoopState,
     Ops,
     log_scaled_gains,
+    observation_rows,
     pid_command,
     plant_step,
 )
@@ -139,7 +140,6 @@ def _step(
     command = pid_command(c, s, tuple(gains), TORCH_OPS)
     qd_1, qd_2, vd_1, vd_2 = desired.unbind(0)
     new, out = plant_step(c, s, command, (qd_1, qd_2, vd_1, vd_2), TORCH_OPS, disturbance=(d1, d2))
-    p, v = bounds
     rows = (
         *new[:12],
         out.reward,
@@ -158,16 +158,7 @@ def _step(
         d2,
         *gains,
     )
-    obs = (
-        new.q1.clamp(-p, p),
-        new.q2.clamp(-p, p),
-        desired[0],
-        desired[1],
-        new.qd1.clamp(-v, v),
-        new.qd2.clamp(-v, v),
-        desired[2],
-        desired[3],
-    )
+    obs = observation_rows(new, (qd_1, qd_2, vd_1, vd_2), bounds, TORCH_OPS)
     max_abs = a.abs().amax()
     return torch.stack(rows), torch.stack(obs, dim=1).to(torch.float32), max_abs
 

@@ -27,6 +27,7 @@ from cmpo.envs.closed_loop import (
     LoopState,
     desired_table,
     log_scaled_gains,
+    observation_rows,
     pid_command,
     plant_step,
 )
@@ -265,13 +266,11 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
     def _observations(self) -> np.ndarray:
         s = self._state
         assert s is not None
-        p, v = self.config.position_bound, self.config.velocity_limit
+        bounds = (self.config.position_bound, self.config.velocity_limit)
+        rows = observation_rows(s, tuple(self._table[:, s.step]), bounds, NUMPY_OPS)
         obs = np.empty((8, self.num_envs), dtype=np.float32)  # rows first: contiguous writes
-        for row, x, bound in ((0, s.q1, p), (1, s.q2, p), (4, s.qd1, v), (5, s.qd2, v)):
-            np.minimum(np.maximum(x, -bound), bound, out=obs[row], casting="same_kind")
-        desired = self._table[:, s.step]
-        obs[2:4] = desired[0:2]
-        obs[6:8] = desired[2:4]
+        for row, x in enumerate(rows):
+            obs[row] = x
         return np.ascontiguousarray(obs.T)
 
     @property
