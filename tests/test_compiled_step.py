@@ -1,6 +1,7 @@
 """The vector env's torch.compile kernel against its numpy kernel (same semantics)."""
 
 import shutil
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -137,3 +138,22 @@ def test_compiled_kernel_blown_up_arms_errors_and_info_ownership():
 def test_unknown_kernel_is_rejected():
     with pytest.raises(ValueError, match=r"kernel='jax'.*'numpy', 'compiled'"):
         ManipulatorTrackingVectorEnv(2, kernel="jax")
+
+
+@needs_compiler
+def test_compiled_kernel_takes_int_bounds_and_read_only_actions():
+    # A config may hold ints (e.g. from `--override env.tau_max=60`) or numpy scalars.
+    config = {"tau_min": -60, "tau_max": np.int64(60), "velocity_weight": ((0.01, 0), (0, 0.01))}
+    envs = ManipulatorTrackingVectorEnv(5, kernel="compiled", **config)
+    ref = ManipulatorTrackingVectorEnv(5, kernel="numpy", **config)
+    actions = np.random.default_rng(0).uniform(-1, 1, (5, 6))
+    actions.setflags(write=False)
+    envs.reset(seed=1)
+    ref.reset(seed=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # torch warns on a non-writable array: not ours to see
+        for _ in range(20):
+            o, r, *_ = envs.step(actions)
+            o2, r2, *_ = ref.step(actions)
+            np.testing.assert_allclose(o, o2, rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(r, r2, rtol=1e-9, atol=1e-9)

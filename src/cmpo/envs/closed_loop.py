@@ -143,23 +143,27 @@ class LoopConstants:
 
     @classmethod
     def from_config(cls, config: TrackingConfig) -> LoopConstants:
-        """Unpack a config."""
+        """Unpack a config, every number as a Python float.
+
+        (A config may hold ints or numpy scalars; the torch kernel takes floats as constants.)
+        """
         arm = config.arm
+        (a11, a12), (a21, a22) = config.velocity_weight
         return cls(
-            arm=arm_coefficients(arm.p(), arm.g),
-            dt=config.dt,
-            tau_min=config.tau_min,
-            tau_max=config.tau_max,
+            arm=ArmCoefficients(*(float(v) for v in arm_coefficients(arm.p(), arm.g))),
+            dt=float(config.dt),
+            tau_min=float(config.tau_min),
+            tau_max=float(config.tau_max),
             prob=float(config.disturbance_prob),
-            bound=config.disturbance_bound,
-            delta=config.delta,
+            bound=float(config.disturbance_bound),
+            delta=float(config.delta),
             literal=config.integral == "literal",
-            anti_windup=config.anti_windup,
-            sigma=config.sigma,
-            varsigma=config.varsigma,
-            velocity_weight=config.velocity_weight,
-            velocity_limit=config.velocity_limit,
-            reward_lower_bound=config.reward_lower_bound,
+            anti_windup=bool(config.anti_windup),
+            sigma=float(config.sigma),
+            varsigma=float(config.varsigma),
+            velocity_weight=((float(a11), float(a12)), (float(a21), float(a22))),
+            velocity_limit=float(config.velocity_limit),
+            reward_lower_bound=float(config.reward_lower_bound),
         )
 
 

@@ -41,11 +41,11 @@ def _cos_sin(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def _minimum(x: Any, y: Any) -> Any:
-    return torch.clamp(x, max=y) if isinstance(y, float) else torch.minimum(x, y)
+    return torch.minimum(x, y) if isinstance(y, torch.Tensor) else torch.clamp(x, max=float(y))
 
 
 def _maximum(x: Any, y: Any) -> Any:
-    return torch.clamp(x, min=y) if isinstance(y, float) else torch.maximum(x, y)
+    return torch.maximum(x, y) if isinstance(y, torch.Tensor) else torch.clamp(x, min=float(y))
 
 
 def _where(cond: torch.Tensor, x: Any, y: Any) -> torch.Tensor:
@@ -204,8 +204,8 @@ class CompiledStep:
             torch.zeros(n, dtype=torch.int64),
             torch.zeros(n, dtype=torch.int64),
         ]
+        graph = make_fx(step)(*examples)  # plain torch: a failure here is not the compiler's
         try:
-            graph = make_fx(step)(*examples)
             self._kernel = torch._inductor.compile(graph, examples)
         except Exception as error:  # Inductor's failures have many types; name them all
             raise RuntimeError(
@@ -224,7 +224,8 @@ class CompiledStep:
         """
         result = self._kernel(
             torch.from_numpy(np.ascontiguousarray(x)),
-            torch.from_numpy(np.ascontiguousarray(actions)),
+            # (a read-only caller's array is copied: torch warns on every non-writable one)
+            torch.from_numpy(np.require(actions, requirements=("C", "W"))),
             torch.from_numpy(key.view(np.int64)),
             torch.from_numpy(step.view(np.int64)),
         )
