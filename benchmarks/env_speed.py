@@ -1,8 +1,8 @@
 """Environment speed: single-env step() against Pendulum-v1, batched throughput against N.
 
-Run pinned to one core, e.g. ``taskset -c 0 .venv/bin/python benchmarks/env_speed.py``. The
-vector env's two kernels (numpy, and the torch.compile one) are timed in alternating rounds in
-one process, so that this machine's drift affects both alike.
+Run pinned to one core, e.g. ``taskset -c 0 .venv/bin/python benchmarks/env_speed.py``. Our
+single env and Pendulum-v1, and the vector env's two kernels (numpy, and the compiled one), are
+timed in alternating rounds in one process, so that this machine's drift affects both alike.
 """
 
 from __future__ import annotations
@@ -30,21 +30,29 @@ def per_step_us(step, n: int, repeats: int = 5) -> float:
     return best * 1e6
 
 
-def single_env(env_id: str, n: int, **kwargs) -> tuple[float, float]:
-    """µs per step through ``gym.make`` (with its checker wrappers) and on the raw env."""
-    env = gym.make(env_id, **kwargs)
-    env.reset(seed=0)
-    action = np.zeros(env.action_space.shape, dtype=np.float32)
+def single_envs(env_ids: tuple[str, ...], n: int, rounds: int) -> dict[str, tuple[float, float]]:
+    """µs per step through ``gym.make`` (with its checker wrappers) and on the raw env, per id.
 
-    def step(e=env) -> None:
-        _, _, term, trunc, _ = e.step(action)
-        if term or trunc:
-            e.reset()
+    Best of ``rounds`` alternating timings of ``n`` steps, so that drift hits every env alike.
+    """
+    steps = {}
+    for env_id in env_ids:
+        env = gym.make(env_id)
+        action = np.zeros(env.action_space.shape, dtype=np.float32)
+        for kind, e in (("wrapped", env), ("raw", env.unwrapped)):
+            e.reset(seed=0)
 
-    wrapped = per_step_us(step, n)
-    raw = env.unwrapped
-    raw.reset(seed=0)
-    return wrapped, per_step_us(lambda: step(raw), n)
+            def step(e=e, action=action) -> None:
+                _, _, term, trunc, _ = e.step(action)
+                if term or trunc:
+                    e.reset()
+
+            steps[env_id, kind] = step
+    best = dict.fromkeys(steps, np.inf)
+    for _ in range(rounds):
+        for key, step in steps.items():
+            best[key] = min(best[key], per_step_us(step, n, repeats=1))
+    return {env_id: (best[env_id, "wrapped"], best[env_id, "raw"]) for env_id in env_ids}
 
 
 KERNELS = ("numpy", "compiled")
@@ -76,15 +84,15 @@ def main() -> None:
     """Print the results as markdown."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="single-env steps per timing")
-    parser.add_argument("--rounds", type=int, default=5, help="alternating rounds per N")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating timing rounds")
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(
         f"machine: {platform.processor() or platform.machine()}, numpy {np.__version__}, "
         f"gymnasium {gym.__version__}, torch {torch.__version__}\n"
     )
-    ours = single_env(ENV_ID, args.steps)
-    pendulum = single_env("Pendulum-v1", args.steps)
+    single = single_envs((ENV_ID, "Pendulum-v1"), args.steps, args.rounds)
+    ours, pendulum = single[ENV_ID], single["Pendulum-v1"]
     print("| env | step via gym.make [µs] | raw step [µs] |")
     print("|---|---|---|")
     print(f"| Pendulum-v1 | {pendulum[0]:.2f} | {pendulum[1]:.2f} |")
