@@ -48,17 +48,13 @@ def _maximum(x: Any, y: Any) -> Any:
     return torch.maximum(x, y) if isinstance(y, torch.Tensor) else torch.clamp(x, min=float(y))
 
 
-def _where(cond: torch.Tensor, x: Any, y: Any) -> torch.Tensor:
-    return torch.where(cond, x, y)
-
-
 TORCH_OPS = Ops(
     _cos_sin,
     torch.tanh,
     torch.abs,
     _minimum,
     _maximum,
-    _where,
+    torch.where,
     torch.isfinite,
     torch.logical_not,
     torch.exp,
@@ -129,9 +125,10 @@ def _step(
     low: tuple[float, ...],
     half_log_ratio: tuple[float, ...],
 ) -> tuple[torch.Tensor, ...]:
-    a = actions
     # One gain per column of the (N, 6) actions: computed inside the loop over arms.
-    gains = [log_scaled_gains(a[:, i], low[i], half_log_ratio[i], TORCH_OPS) for i in range(6)]
+    gains = [
+        log_scaled_gains(actions[:, i], low[i], half_log_ratio[i], TORCH_OPS) for i in range(6)
+    ]
     d1 = joint_disturbance_int64(key, step, 0, c.prob, c.bound)
     d2 = joint_disturbance_int64(key, step, 1, c.prob, c.bound)
     # Arms about to be autoreset are stepped too (and discarded): keep their index valid.
@@ -159,7 +156,7 @@ def _step(
         *gains,
     )
     obs = observation_rows(new, (qd_1, qd_2, vd_1, vd_2), bounds, TORCH_OPS)
-    max_abs = a.abs().amax()
+    max_abs = actions.abs().amax()
     return torch.stack(rows), torch.stack(obs, dim=1).to(torch.float32), max_abs
 
 
