@@ -1,6 +1,7 @@
 """CMPO's curiosity: every equation on hand-computed tensors, the networks, η, ξ, ablations."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from cmpo.curiosity.equations import (
     eta_loss,
     forward_error,
     inverse_loss,
+    novelty_distance,
     novelty_ratio,
     positive_negative_intrinsic,
     total_reward,
@@ -102,6 +104,8 @@ def test_total_reward_eq25():
 
 def test_novelty_ratio_eq26_value_and_clip_bounds():
     # |r_o| of env samples: mean(0.5, 0.25) = 0.375; model mean 0.125 -> d = 0.25
+    assert novelty_distance(torch.tensor([-0.5, 0.25]), torch.tensor([0.125])) == 0.25
+    assert novelty_distance(torch.tensor([0.5]), torch.tensor([1.5, 0.5])) == -0.5
     value = novelty_ratio(torch.tensor([-0.5, 0.25]), torch.tensor([0.125]), 2.0, 0.0, 1.0)
     assert value == pytest.approx(np.exp(-2.0 * 0.25**2))
     assert novelty_ratio(torch.tensor([3.0]), torch.tensor([0.0])) == 0.05  # clipped at min
@@ -345,6 +349,27 @@ def test_short_ablation_flags_reach_the_config(tmp_path):
     assert all(float(r["negative_share"]) == 0.0 for r in rows)
 
 
+def test_logged_novelty_distance_is_the_one_xi_came_from(tmp_path):
+    """curiosity.csv's novelty columns give back each row's ξ by Eq. 26 (Fig. 7C's data)."""
+    from test_engine import TINY, TINY_CMPO
+
+    out = tmp_path / "run"
+    kappa = 300.0
+    main(["train", *TINY, *TINY_CMPO, "--total-steps", "500", "--out", str(out),
+          "--cmpo.kappa", str(kappa), "--cmpo.xi-min", "0", "--cmpo.xi-max", "1"])  # fmt: skip
+    import csv
+
+    rows = list(csv.DictReader(open(out / "curiosity.csv")))
+    assert len(rows) >= 2
+    for r in rows:
+        error_real, error_model = float(r["novelty_error_real"]), float(r["novelty_error_model"])
+        distance = float(r["novelty_distance"])
+        assert error_real > 0 and error_model > 0
+        assert distance == pytest.approx(error_real - error_model, rel=1e-6, abs=1e-9)
+        assert float(r["xi"]) == pytest.approx(math.exp(-kappa * distance**2), rel=1e-6)
+    assert any(0.0 < float(r["xi"]) < 0.99 for r in rows)  # not trivially at a clip bound
+
+
 # ----------------------------------------------------------------------- the shaping memo
 def filled_buffer(n, seed, capacity=1000):
     from cmpo.replay import ReplayBuffer
@@ -381,6 +406,22 @@ def fake_world_and_run(model_buffer, seed):
     config = types.SimpleNamespace(sac=types.SimpleNamespace(batch_size=64))
     run = types.SimpleNamespace(config=config, rng=np.random.default_rng(seed))
     return world, run
+
+
+@pytest.mark.parametrize("xi", [0.0, 0.004, 1.0])
+def test_a_share_that_rounds_to_no_rows_draws_only_from_the_other_buffer(xi):
+    from cmpo.algos.cmpo import ShapingMemo, curious_batch
+
+    lrn = learner(CMPOSettings(xi_min=0.0, xi_max=1.0, xi_init=xi))
+    real, model = filled_buffer(300, seed=1), filled_buffer(500, seed=2)
+    world, run = fake_world_and_run(model, seed=7)
+    batch, stats = curious_batch(run, lrn, world, real, ShapingMemo(real, model))
+    n_real = lrn.real_count(64)
+    assert n_real in (0, 64) and batch.obs.shape == (64, 4)
+    assert torch.isfinite(batch.reward).all()
+    assert math.isnan(stats.ro_real if n_real == 0 else stats.ro_model)
+    with pytest.raises(ValueError, match="n_real=65"):
+        world.mixed_indices(run, real, 65)
 
 
 def test_memoised_shaping_equals_recomputed_shaping_and_goes_stale_on_invalidate():
@@ -494,9 +535,15 @@ def test_update_xi_is_eq_26_of_the_trained_networks_errors():
     assert e_model > e_real  # the distance is not trivially zero
     assert xi == pytest.approx(np.exp(-3.0 * (e_real - e_model) ** 2), rel=1e-6)
     assert lrn.xi == xi and lrn.real_count(256) == round(xi * 256)
-    # with the scheduler off ξ stays where it is
+    assert lrn.novelty == pytest.approx(
+        {"error_real": e_real, "error_model": e_model, "distance": e_real - e_model}, rel=1e-6
+    )
+    # with the scheduler off ξ stays where it is; the distance is still measured for the log
     off = learner(CMPOSettings(scheduler=False, xi_init=0.3))
+    assert math.isnan(off.novelty["distance"])
     assert off.update_xi(real, model) == 0.3
+    off_real = off.error(real.obs, real.action, real.next_obs).mean().item()
+    assert off.novelty["error_real"] == pytest.approx(off_real, rel=1e-6)
 
 
 def test_predicted_reward_is_the_elite_mean_reward_of_a_real_ensemble():

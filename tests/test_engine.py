@@ -283,9 +283,11 @@ def test_logger_csv_truncate_and_tensorboard(tmp_path):
     log.record("eval/rmse_1", 0.5)
     log.dump(30)
     assert log.rows() == {"train": 3, "eval": 1}
-    with pytest.raises(ValueError, match="cannot add"):
-        log.record("train/new", 1.0)
-        log.dump(40)
+    log.record("train/new", 1.0)  # a column first seen later (a newer version resuming)
+    log.dump(40)
+    assert (tmp_path / "metrics.csv").read_text() == (
+        "env_steps,return,episode,new\n10,1.0,1,\n20,2.0,2,\n30,3.0,3,\n40,,,1.0\n"
+    )
     with pytest.raises(ValueError, match="namespace/name"):
         log.record("return", 1.0)
     log.close()
@@ -293,7 +295,7 @@ def test_logger_csv_truncate_and_tensorboard(tmp_path):
     again.truncate({"train": 2})
     assert (
         tmp_path / "metrics.csv"
-    ).read_text() == "env_steps,return,episode\n10,1.0,1\n20,2.0,2\n"
+    ).read_text() == "env_steps,return,episode,new\n10,1.0,1,\n20,2.0,2,\n"
     assert not (tmp_path / "eval.csv").exists()
     scalars = read_scalars(next((tmp_path / "tb").iterdir()))
     assert (30, "eval/rmse_1", 0.5) in scalars and (20, "train/return", 2.0) in scalars

@@ -253,4 +253,6 @@ def log_retrain(
         record(f"curiosity/{key}_last", losses[-1][key] if losses else nan)
     for key in EPISODE_KEYS[2:]:
         record(f"curiosity/{key}", getattr(fresh, key))
+    for key, value in curiosity.novelty.items():  # Eq. 26's two means and their distance
+        record(f"curiosity/novelty_{key}", value)
     run.logger.dump(run.env_steps)

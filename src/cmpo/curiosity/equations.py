@@ -16,6 +16,7 @@ __all__ = [
     "eta_loss",
     "forward_error",
     "inverse_loss",
+    "novelty_distance",
     "novelty_ratio",
     "positive_negative_intrinsic",
     "total_reward",
@@ -122,6 +123,20 @@ def total_reward(extrinsic: Tensor, curiosity: Tensor, eta: float) -> Tensor:
     return extrinsic + eta * curiosity
 
 
+def novelty_distance(env_curiosity: Tensor, model_curiosity: Tensor) -> float:
+    """Eq. 26's distance with SPEC.md §7's means: ``mean_env |r^o| − mean_model r^o``.
+
+    Args:
+        env_curiosity: ``r^o`` of samples of the real buffer (signed or not: the absolute
+            value is taken).
+        model_curiosity: ``r^o`` of samples of the model buffer.
+
+    >>> novelty_distance(torch.tensor([-0.5, 0.25]), torch.tensor([0.125]))
+    0.25
+    """
+    return float(env_curiosity.abs().mean() - model_curiosity.mean())
+
+
 def novelty_ratio(
     env_curiosity: Tensor,
     model_curiosity: Tensor,
@@ -151,6 +166,6 @@ def novelty_ratio(
     """
     if not 0.0 <= xi_min <= xi_max <= 1.0:
         raise ValueError(f"xi_min={xi_min!r}, xi_max={xi_max!r}; accepted: 0 <= min <= max <= 1")
-    distance = env_curiosity.abs().mean() - model_curiosity.mean()
-    value = math.exp(-kappa * float(distance) ** 2)
+    distance = novelty_distance(env_curiosity, model_curiosity)
+    value = math.exp(-kappa * distance**2)
     return float(min(max(value, xi_min), xi_max))

@@ -22,6 +22,7 @@ from cmpo.curiosity.equations import (
     curiosity_loss,
     forward_error,
     inverse_loss,
+    novelty_distance,
     novelty_ratio,
     positive_negative_intrinsic,
     total_reward,
@@ -97,6 +98,9 @@ class CuriosityLearner:
         self.snapshot: FeatureNetwork = copy.deepcopy(self.module.phi).requires_grad_(False)
         self.eta = float(schedule.eta_init)
         self.xi = float(schedule.xi_init)
+        # The last update_xi's mean forward errors and Eq. 26's distance (NaN before the first).
+        nan = float("nan")
+        self.novelty: dict[str, float] = {"error_real": nan, "error_model": nan, "distance": nan}
 
     # ------------------------------------------------------------------ features
     def normalize_action(self, action: Tensor) -> Tensor:
@@ -150,17 +154,19 @@ class CuriosityLearner:
         """Recompute ξ by Eq. 26 from fresh samples of both buffers (unless the scheduler is off).
 
         Eq. 26 takes ``|r^o|`` of real samples, so the sign of Eq. 20 drops out: both means are
-        of Eq. 17's forward error.
+        of Eq. 17's forward error. They are kept in :attr:`novelty` (``error_real``,
+        ``error_model``, ``distance``) for the log, with the scheduler off too.
         """
+        env_error = self.error(real.obs, real.action, real.next_obs)
+        model_error = self.error(model.obs, model.action, model.next_obs)
+        self.novelty = {
+            "error_real": float(env_error.mean()),
+            "error_model": float(model_error.mean()),
+            "distance": novelty_distance(env_error, model_error),
+        }
         if self.schedule.scheduler:
             s = self.schedule
-            self.xi = novelty_ratio(
-                self.error(real.obs, real.action, real.next_obs),
-                self.error(model.obs, model.action, model.next_obs),
-                s.kappa,
-                s.xi_min,
-                s.xi_max,
-            )
+            self.xi = novelty_ratio(env_error, model_error, s.kappa, s.xi_min, s.xi_max)
         return self.xi
 
     def real_count(self, batch_size: int) -> int:

@@ -64,15 +64,13 @@ class Logger:
         scalars: dict[str, float] = {}
         for namespace, values in self._pending.items():
             header = self._headers.get(namespace)
-            if header is None:
+            if not header:  # no file yet, or an empty one
                 header = ["env_steps", *values]
                 self._headers[namespace] = header
                 self._append(namespace, ",".join(header) + "\n")
-            extra = sorted(set(values) - set(header))
+            extra = [k for k in values if k not in header]
             if extra:
-                raise ValueError(
-                    f"{csv_name(namespace)} has columns {header}; cannot add {extra} later"
-                )
+                header = self._widen(namespace, extra)
             row = [str(env_steps)] + [_fmt(values[k]) if k in values else "" for k in header[1:]]
             self._append(namespace, ",".join(row) + "\n")
             self._rows[namespace] = self._rows.get(namespace, 0) + 1
@@ -115,6 +113,22 @@ class Logger:
     def _append(self, namespace: str, line: str) -> None:
         with open(self.folder / csv_name(namespace), "a") as f:
             f.write(line)
+
+    def _widen(self, namespace: str, extra: list[str]) -> list[str]:
+        """Append columns to a CSV's header; the rows so far get empty cells.
+
+        This happens when a run is resumed by a version that logs more, or when a key is
+        first recorded after the namespace's first row. The file is rewritten atomically.
+        """
+        header, data = self._read(namespace)
+        header = header + extra
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(header)
+        writer.writerows(row + [""] * len(extra) for row in data)
+        atomic_write_text(self.folder / csv_name(namespace), buf.getvalue())
+        self._headers[namespace] = header
+        return header
 
     def _existing_namespaces(self) -> list[str]:
         out = []

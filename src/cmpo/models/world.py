@@ -185,10 +185,16 @@ class WorldModel:
     def mixed_indices(
         self, run: Run, real: ReplayBuffer, n_real: int
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The rows of :meth:`mixed_batch`: ``n_real`` of ``real``, the rest of the model buffer."""
+        """The rows of :meth:`mixed_batch`: ``n_real`` of ``real``, the rest of the model buffer.
+
+        A share of zero rows (CMPO's ξ may round to 0 or to the whole batch) draws nothing.
+        """
         n = run.config.sac.batch_size
-        idx_real = real.sample_indices(n_real, run.rng)
-        return idx_real, self.buffer.sample_indices(n - n_real, run.rng)
+        if not 0 <= n_real <= n:
+            raise ValueError(f"n_real={n_real!r}: expected 0 <= n_real <= batch size {n}")
+        none = np.empty(0, dtype=np.int64)
+        idx_real = real.sample_indices(n_real, run.rng) if n_real else none
+        return idx_real, self.buffer.sample_indices(n - n_real, run.rng) if n_real < n else none
 
     def buffers(self, real: ReplayBuffer) -> dict[str, ReplayBuffer]:
         """The buffers a checkpoint holds: the real one and the model buffer."""
