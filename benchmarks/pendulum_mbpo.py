@@ -68,11 +68,12 @@ def main() -> None:
         f"the second bar is a return of {args.solved:.0f}.",
         "",
         "| variant | seed | " + " | ".join(f"{s}" for s in grid) + " | steps to SAC's level "
-        f"| steps to {args.solved:.0f} | SAC's steps / these (to {args.solved:.0f}) "
-        "| wall-clock [s] |",
-        "|---|---|" + "---|" * len(grid) + "---|---|---|---|",
+        f"| SAC's steps / these (to its level) | steps to {args.solved:.0f} "
+        f"| SAC's steps / these (to {args.solved:.0f}) | wall-clock [s] |",
+        "|---|---|" + "---|" * len(grid) + "---|---|---|---|---|",
     ]
-    sac_steps = {}
+    sac_reach: dict[int, int | None] = {}
+    sac_solved: dict[int, int | None] = {}
     for variant in variants:
         for seed, (steps, ret) in curves[variant].items():
             hits = np.nonzero(ret >= level)[0]
@@ -80,15 +81,16 @@ def main() -> None:
             hits = np.nonzero(ret >= args.solved)[0]
             solved = int(steps[hits[0]]) if len(hits) else None
             if variant == ref:
-                sac_steps[seed] = solved
+                sac_reach[seed], sac_solved[seed] = reach, solved
             cells = [f"{ret[list(steps).index(s)]:.0f}" if s in list(steps) else "" for s in grid]
-            ratio = ""
-            if solved and sac_steps.get(seed):
-                ratio = f"{sac_steps[seed] / solved:.2f}"
+            ratios = []
+            for mine, sac in ((reach, sac_reach.get(seed)), (solved, sac_solved.get(seed))):
+                ratios.append(f"{sac / mine:.2f}" if mine and sac else "")
             wall = walls[variant][seed]
             lines.append(
                 f"| {variant} | {seed} | " + " | ".join(cells) + f" | {reach or 'never'} | "
-                f"{solved or 'never'} | {ratio} | {f'{wall:.0f}' if wall else 'unfinished'} |"
+                f"{ratios[0]} | {solved or 'never'} | {ratios[1]} | "
+                f"{f'{wall:.0f}' if wall else 'unfinished'} |"
             )
     text = "\n".join(lines)
     args.out.write_text(text + "\n")
