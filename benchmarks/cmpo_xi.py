@@ -89,10 +89,8 @@ def main() -> None:
                 cells = []
                 for k, kappa in enumerate(KAPPAS):
                     x = xi_of(d, kappa, c.xi_min, c.xi_max)
-                    style = ["-", "--", ":", "-."][i % 4]
-                    axes[2].plot(
-                        steps, x, style, color=f"C{k}", label=f"κ = {kappa:g}, {folder.name}"
-                    )
+                    if c.kappa == 1.0:  # from runs with SPEC's κ, whose ξ the distance did not move
+                        axes[2].plot(steps, x, color=f"C{k}", label=f"κ = {kappa:g}, {folder.name}")
                     cells.append(f"{x[0]:.2f} → {x[-1]:.2f} ({thirds_trend(x):+.2f})")
                 counterfactual.append(
                     f"| `{folder}` | {np.abs(d).min():.3f} … {np.abs(d).max():.3f} | "
@@ -115,7 +113,7 @@ def main() -> None:
     axes[1].set(xlabel="env steps", ylabel="|mean_env |r^o| − mean_model r^o|")
     axes[1].set_title("Eq. 26's distance (runs that log it)")
     axes[2].set(xlabel="env steps", ylabel="ξ", ylim=(0, 0.55))
-    axes[2].set_title("ξ other κ would give from those distances (open loop)")
+    axes[2].set_title("ξ other κ would give (κ = 1 run's distances, open loop)")
     if counterfactual:
         axes[1].legend(fontsize=7)
         axes[2].legend(fontsize=7)
