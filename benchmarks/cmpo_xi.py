@@ -22,8 +22,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+import torch
 from algos_basic import eval_curve, read
 
+from cmpo.curiosity.equations import novelty_ratio
 from cmpo.engine.run import read_config
 
 KAPPAS = (1.0, 100.0, 1000.0, 3000.0, 10000.0)
@@ -36,8 +38,14 @@ def thirds_trend(values: np.ndarray) -> float:
 
 
 def xi_of(distance: np.ndarray, kappa: float, lo: float, hi: float) -> np.ndarray:
-    """Eq. 26 from a logged distance (the clip of ``cmpo.curiosity.equations.novelty_ratio``)."""
-    return np.clip(np.exp(-kappa * distance**2), lo, hi)
+    """Eq. 26 of each logged distance, through the library's own ``novelty_ratio``.
+
+    A distance ``d`` is the ratio's input pair ``(|r^o| = |d|, 0)``: the same ``d²``.
+    """
+    zero = torch.zeros(1)
+    return np.array(
+        [novelty_ratio(torch.tensor([d]), zero, kappa, lo, hi) for d in distance.tolist()]
+    )
 
 
 def main() -> None:
