@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -10,8 +11,8 @@ from typing import Annotated, Literal
 
 import tyro
 
-from cmpo.engine.config import RunConfig, preset_config
-from cmpo.envs.config import EVALUATION_DURATION
+from cmpo.engine.config import ArmSettings, RunConfig, preset_config
+from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
 from cmpo.envs.presets import VARIANTS
 
 Variant = Literal["basic", "small-change", "large-change"]
@@ -40,6 +41,10 @@ class Evaluate:
     """Seconds to simulate."""
     seed: int = 0
     """Disturbance seed."""
+    torque_limit: float = 60.0
+    """Actuator limit of Eq. 12 [N·m] of the plant."""
+    arm: ArmSettings = field(default_factory=ArmSettings)
+    """Your own arm: physical parameters replacing --env's (unset ones keep it)."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +65,10 @@ class TunePid:
     """Independent starts."""
     seed: int = 0
     """Seed of the optimiser."""
+    torque_limit: float = 60.0
+    """Actuator limit of Eq. 12 [N·m] of the plant."""
+    arm: ArmSettings = field(default_factory=ArmSettings)
+    """Your own arm: physical parameters replacing --env's (unset ones keep it)."""
 
 
 ExperimentName = Literal[
@@ -159,11 +168,37 @@ def run_evaluate(args: Evaluate) -> None:
     """Run ``cmpo evaluate``."""
     from cmpo.evaluation.evaluate import build_controller, evaluate, evaluation_config
 
-    config = evaluation_config(args.env, args.duration, args.disturbance_prob)
+    config = evaluation_config(
+        args.env, args.duration, args.disturbance_prob, args.arm.params(args.env), args.torque_limit
+    )
     controller = build_controller(args.controller, config, args.run, args.gains, args.model_error)
+    if args.run is not None:
+        _note_other_task(args.run, config)
     metrics = evaluate(controller, config, args.seed, args.out)
     rmse = ", ".join(f"{1e3 * v:.3f}" for v in metrics["rmse"])
-    print(f"{args.controller} on {args.env}: rmse (t>=5 s) = [{rmse}] mrad; wrote {args.out}/")
+    plant = args.env if config.params is None else f"your arm ({args.env} changed)"
+    print(f"{args.controller} on {plant}: rmse (t>=5 s) = [{rmse}] mrad; wrote {args.out}/")
+
+
+def _note_other_task(run: Path, config: TrackingConfig) -> None:
+    """Say so on stderr when an agent is evaluated on another arm than it was trained on."""
+    from cmpo.engine.run import arm_task, read_config
+
+    trained = arm_task(read_config(run), evaluation=True)
+    differ = [
+        f"{f.name} {getattr(trained.arm, f.name):g} -> {getattr(config.arm, f.name):g}"
+        for f in dataclasses.fields(config.arm)
+        if getattr(trained.arm, f.name) != getattr(config.arm, f.name)
+    ]
+    if trained.tau_max != config.tau_max:
+        differ.append(f"torque limit {trained.tau_max:g} -> {config.tau_max:g} N·m")
+    if differ:
+        print(
+            f"cmpo: note: evaluating {run} on another arm than it was trained on "
+            f"({', '.join(differ)}); give evaluate the run's --env, --arm.* and --torque-limit "
+            "to evaluate it on its own arm",
+            file=sys.stderr,
+        )
 
 
 def run_tune_pid(args: TunePid) -> None:
@@ -179,12 +214,17 @@ def run_tune_pid(args: TunePid) -> None:
         starts=args.starts,
         seed=args.seed,
     )
-    result = tune_pid(
-        evaluation_config(args.env, args.duration),
-        tune,
-        progress=lambda msg: print(msg, file=sys.stderr),
+    config = evaluation_config(
+        args.env, args.duration, params=args.arm.params(args.env), torque_limit=args.torque_limit
     )
-    result = {**result, "command": "cmpo " + " ".join(sys.argv[1:])}
+    result = tune_pid(config, tune, progress=lambda msg: print(msg, file=sys.stderr))
+    result = {
+        **result,
+        "env": args.env,
+        "arm": dataclasses.asdict(config.arm),
+        "torque_limit": args.torque_limit,
+        "command": "cmpo " + " ".join(sys.argv[1:]),
+    }
     path = atomic_write_json(args.out / "gains.json", result)
     print(
         f"Kp={result['Kp']} Ki={result['Ki']} Kd={result['Kd']} "

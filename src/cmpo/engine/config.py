@@ -16,6 +16,8 @@ from typing import Any, Literal
 
 from cmpo.agents.sac import SACConfig
 from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
+from cmpo.envs.dynamics import ArmParams
+from cmpo.envs.presets import arm_params
 from cmpo.models.adaptation import AdaptationConfig
 from cmpo.models.ensemble import EnsembleConfig
 from cmpo.models.trainer import TrainerConfig
@@ -31,6 +33,51 @@ UNREAD_SECTIONS: dict[str, frozenset[str]] = {
     "ampo": frozenset({"curiosity", "cmpo"}),
     "cmpo": frozenset({"ampo"}),
 }
+
+
+@dataclass(frozen=True)
+class ArmSettings:
+    """Your own arm: physical parameters that replace the variant's (SPEC §1's ``ArmParams``).
+
+    Every field left at None keeps the ``--env`` variant's value, so ``--task.arm.payload 0.5``
+    is ``basic`` with a 0.5 kg tip mass. The resolved values are what ``config.json`` records.
+    """
+
+    m1: float | None = None
+    """Mass of link 1 [kg] (None: the variant's)."""
+    m2: float | None = None
+    """Mass of link 2 [kg] (None: the variant's)."""
+    l1: float | None = None
+    """Length of link 1 [m] (None: the variant's)."""
+    l2: float | None = None
+    """Length of link 2 [m] (None: the variant's)."""
+    lc1: float | None = None
+    """Joint 1 to link 1's centre of mass [m] (None: the variant's)."""
+    lc2: float | None = None
+    """Joint 2 to link 2's centre of mass [m] (None: the variant's)."""
+    I1: float | None = None
+    """Inertia of link 1 about its centre of mass [kg m²] (None: the variant's)."""
+    I2: float | None = None
+    """Inertia of link 2 about its centre of mass [kg m²] (None: the variant's)."""
+    g: float | None = None
+    """Gravitational acceleration [m/s²] (None: the variant's, 9.8)."""
+    payload: float | None = None
+    """Point mass at the tip of link 2 [kg] (None: the variant's, 0)."""
+
+    def changes(self) -> dict[str, float]:
+        """The fields set, by name."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if getattr(self, f.name) is not None
+        }
+
+    def params(self, variant: str) -> ArmParams | None:
+        """``variant``'s parameters with these changes (validated), or None if there are none."""
+        changes = self.changes()
+        if not changes:
+            return None
+        return dataclasses.replace(arm_params(variant), **changes)
 
 
 @dataclass(frozen=True)
@@ -57,6 +104,11 @@ class TaskSettings:
     paper's gains at every control step; k > 1 makes one agent step k plant steps (mean
     reward), in training and evaluation alike. Env steps count agent steps."""
 
+    torque_limit: float = 60.0
+    """Actuator limit of Eq. 12 [N·m]: every joint's torque is clipped to ±torque_limit."""
+    arm: ArmSettings = field(default_factory=ArmSettings)
+    """Physical parameters replacing the variant's (your own arm); unset ones keep it."""
+
     agent_inputs: Literal["observation", "errors"] = "observation"
     """What the agent's networks (and a world model) see on the arm: SPEC's observation
     ``(q, q_d, q̇, q̇_d)``, or that with the tracking errors ``e, ė`` appended on a symmetric
@@ -70,6 +122,10 @@ class TaskSettings:
         _check(self, "reward_sigma", self.reward_sigma > 0, "> 0 rad")
         _check(self, "reward_varsigma", self.reward_varsigma > 0, "> 0 per rad")
         _check(self, "action_hold", self.action_hold >= 1, "an integer >= 1")
+        _check(
+            self, "torque_limit", math.isfinite(self.torque_limit) and self.torque_limit > 0,
+            "a finite number > 0 N·m",
+        )  # fmt: skip
         _check(
             self, "agent_inputs", self.agent_inputs in ("observation", "errors"),
             "'observation' or 'errors'",
@@ -187,6 +243,13 @@ class RunConfig:
         _check(self, "algo", self.algo in ALGORITHMS, f"one of {', '.join(ALGORITHMS)}")
         _check(self, "preset", self.preset in PRESETS, f"one of {', '.join(PRESETS)}")
         _check(self, "total_steps", self.total_steps >= 1, "an integer >= 1")
+        if self.is_arm:
+            self.task.arm.params(self.env)  # raises on a bad value, before any run folder
+        elif self.task.arm.changes():
+            raise ValueError(
+                f"task.arm={self.task.arm.changes()} sets arm parameters, but env={self.env!r} "
+                "is a Gymnasium id: they apply only to the arm variants"
+            )
 
     @property
     def is_arm(self) -> bool:

@@ -56,6 +56,9 @@ def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
     task = config.task
     return TrackingConfig(
         variant=config.env,
+        params=task.arm.params(config.env),
+        tau_min=-task.torque_limit,
+        tau_max=task.torque_limit,
         duration=task.eval_duration if evaluation else task.train_duration,
         disturbance_prob=task.disturbance_prob,
         sigma=task.reward_sigma,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 from pathlib import Path
 from typing import Any
@@ -13,6 +14,8 @@ from cmpo.control.fixed_pid import FixedGainPID
 from cmpo.control.gains import ACTION_LABELS, gains_dict, load_gains
 from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
+from cmpo.envs.dynamics import ArmParams
+from cmpo.envs.presets import BASIC
 from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, EpisodeRecord, rollout
@@ -40,7 +43,11 @@ def build_controller(
     if kind == "pid":
         return FixedGainPID(None if gains is None else load_gains(gains), config.gains)
     if kind == "smc":
-        return SlidingModeController(SlidingModeConfig(model_error=model_error), config.trajectory)
+        # Its model is the nominal basic arm, or your own arm where config sets one.
+        nominal = config.arm if config.params is not None else BASIC
+        return SlidingModeController(
+            SlidingModeConfig(model_error=model_error), config.trajectory, nominal=nominal
+        )
     if run is None:
         raise ValueError("--controller agent needs --run RUN_DIR, a folder written by `cmpo train`")
     from cmpo.evaluation.agent import load_agent_controller  # the trained-agent plug-in
@@ -92,6 +99,8 @@ def evaluate(
     metrics.update(
         controller=controller.name,
         env=config.variant,
+        arm=dataclasses.asdict(config.arm),
+        torque_limit=config.tau_max,
         seed=seed,
         duration=config.duration,
         disturbance_prob=config.disturbance_prob,
@@ -113,7 +122,22 @@ def evaluate(
 
 
 def evaluation_config(
-    env: str = "basic", duration: float = EVALUATION_DURATION, disturbance_prob: float = 0.75
+    env: str = "basic",
+    duration: float = EVALUATION_DURATION,
+    disturbance_prob: float = 0.75,
+    params: ArmParams | None = None,
+    torque_limit: float = 60.0,
 ) -> TrackingConfig:
-    """The evaluation task ("checkpoint simulation", 30 s by default) on variant ``env``."""
-    return TrackingConfig(variant=env, duration=duration, disturbance_prob=disturbance_prob)
+    """The evaluation task ("checkpoint simulation", 30 s by default) on variant ``env``.
+
+    ``params`` replaces the variant's physical parameters (your own arm); ``torque_limit`` is
+    Eq. 12's symmetric actuator limit [N·m].
+    """
+    return TrackingConfig(
+        variant=env,
+        params=params,
+        duration=duration,
+        disturbance_prob=disturbance_prob,
+        tau_min=-torque_limit,
+        tau_max=torque_limit,
+    )

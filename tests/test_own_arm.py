@@ -1,0 +1,116 @@
+"""Your own arm through the command line: --task.arm.* / --arm.* and the torque limit."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from cmpo.cli import main
+from cmpo.engine.config import ArmSettings, RunConfig, TaskSettings
+from cmpo.engine.run import arm_task, make_env, read_config
+from cmpo.envs.presets import BASIC, arm_params
+from cmpo.evaluation.evaluate import build_controller, evaluation_config
+from cmpo.evaluation.rollout import rollout
+
+TINY = ["--env", "basic", "--task.train-duration", "2", "--task.eval-duration", "5.5",
+        "--train.eval-every", "300", "--train.learning-starts", "100", "--sac.hidden-sizes",
+        "16", "16", "--sac.batch-size", "32", "--total-steps", "300",
+        "--train.no-progress"]  # fmt: skip
+
+
+def test_arm_settings_change_only_the_fields_set():
+    assert ArmSettings().params("basic") is None
+    params = ArmSettings(m2=3.0, payload=0.5).params("large-change")
+    base = arm_params("large-change")
+    assert (params.m2, params.payload) == (3.0, 0.5)
+    assert (params.m1, params.l1, params.I2) == (base.m1, base.l1, base.I2)
+
+
+def test_the_task_of_a_run_uses_its_own_arm_and_torque_limit():
+    task = TaskSettings(arm=ArmSettings(payload=1.5, l2=0.8), torque_limit=25.0)
+    config = RunConfig(env="small-change", task=task)
+    for evaluation in (False, True):
+        tracking = arm_task(config, evaluation)
+        assert tracking.arm.payload == 1.5 and tracking.arm.l2 == 0.8
+        assert tracking.arm.m1 == arm_params("small-change").m1
+        assert (tracking.tau_min, tracking.tau_max) == (-25.0, 25.0)
+    # The plant really is that arm: the env's torque stays within the limit.
+    env = make_env(config)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.ones(6, dtype=np.float32))
+    assert np.all(np.abs(info["torque"]) <= 25.0) and np.any(np.abs(info["torque"]) == 25.0)
+
+
+@pytest.mark.parametrize(
+    ("task", "message"),
+    [
+        (TaskSettings(arm=ArmSettings(m2=-1.0)), "ArmParams.m2=-1.0: expected > 0"),
+        (TaskSettings(arm=ArmSettings(I1=float("nan"))), r"ArmParams\.I1=nan"),
+    ],
+)
+def test_bad_arm_values_fail_before_a_run_starts(task, message):
+    with pytest.raises(ValueError, match=message):
+        RunConfig(task=task)
+
+
+def test_bad_torque_limit_and_arm_on_a_gymnasium_env():
+    with pytest.raises(ValueError, match=r"torque_limit=0\.0"):
+        TaskSettings(torque_limit=0.0)
+    with pytest.raises(ValueError, match="torque_limit=inf"):
+        TaskSettings(torque_limit=float("inf"))
+    with pytest.raises(ValueError, match="apply only to the arm variants"):
+        RunConfig(env="Pendulum-v1", task=TaskSettings(arm=ArmSettings(m1=2.0)))
+
+
+def test_train_evaluate_and_tune_on_your_own_arm(tmp_path, capsys):
+    run = tmp_path / "run"
+    main(["train", *TINY, "--task.arm.payload", "0.5", "--task.torque-limit", "40",
+          "--out", str(run)])  # fmt: skip
+    config = read_config(run)
+    assert config.task.arm.payload == 0.5 and config.task.torque_limit == 40.0
+    saved = json.loads((run / "config.json").read_text())["task"]
+    assert saved["arm"]["payload"] == 0.5 and saved["torque_limit"] == 40.0
+    capsys.readouterr()
+
+    # Evaluated on basic, the agent's run is named as trained on another arm...
+    main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",
+          "--out", str(tmp_path / "ev-basic")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert "another arm" in err and "payload 0.5 -> 0" in err and "torque limit 40 -> 60" in err
+    # ... and on its own arm it is not; metrics.json records the plant.
+    main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",
+          "--arm.payload", "0.5", "--torque-limit", "40",
+          "--out", str(tmp_path / "ev")])  # fmt: skip
+    assert "another arm" not in capsys.readouterr().err
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert metrics["arm"]["payload"] == 0.5 and metrics["torque_limit"] == 40.0
+    assert metrics["arm"]["m1"] == BASIC.m1
+
+    main(["tune-pid", "--arm.payload", "0.5", "--torque-limit", "40", "--population", "4",
+          "--iterations", "1", "--starts", "1", "--duration", "6",
+          "--out", str(tmp_path / "tune")])  # fmt: skip
+    gains = json.loads((tmp_path / "tune" / "gains.json").read_text())
+    assert gains["arm"]["payload"] == 0.5 and gains["torque_limit"] == 40.0
+
+
+def test_evaluate_rejects_a_bad_arm_value(tmp_path, capsys):
+    with pytest.raises(SystemExit) as err:
+        main(["evaluate", "--arm.m2", "-1", "--out", str(tmp_path / "ev")])
+    assert err.value.code == 2
+    assert "ArmParams.m2=-1.0: expected > 0" in capsys.readouterr().err
+
+
+def test_sliding_mode_models_your_own_arm():
+    # A 0.5 kg payload: the controller whose model knows it tracks far better than the one
+    # that assumes the nominal basic arm (no disturbance, the same plant; rmse after its
+    # reaching phase, which takes up to ~6 s from q(0)).
+    heavy = dataclasses.replace(BASIC, payload=0.5)
+    own = evaluation_config(duration=14.0, disturbance_prob=0.0, params=heavy)
+    knows = build_controller("smc", own)
+    assumes_basic = build_controller("smc", evaluation_config(duration=14.0))
+    rmse = {}
+    for name, controller in (("knows", knows), ("basic", assumes_basic)):
+        record = rollout(controller, own, seed=0)
+        rmse[name] = float(np.sqrt((record.error[record.t > 10.0] ** 2).mean()))
+    assert rmse["knows"] < 0.2 * rmse["basic"]
