@@ -174,10 +174,14 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=30)
     parser.add_argument("--families", nargs="+", default=list(FAMILIES), choices=list(FAMILIES))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sigma", type=float, default=0.35, help="σ of Eq. 27 (SPEC: 0.35)")
+    parser.add_argument("--varsigma", type=float, default=2.0, help="ς of Eq. 27 (SPEC: 2)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/reward_optimum.md"))
     args = parser.parse_args()
     start = time.perf_counter()
-    config = TrackingConfig(variant="basic", duration=30.0)
+    config = TrackingConfig(
+        variant="basic", duration=30.0, sigma=args.sigma, varsigma=args.varsigma
+    )
     tuned = gains_to_action(default_gains(), GainRanges()).astype(np.float64)
     starts = {"tuned PID": tuned, "box centre": np.zeros(6)}
     const = FAMILIES["constant"]
@@ -187,7 +191,8 @@ def main() -> None:
         "# Reward-maximising gain schedules on basic",
         "",
         f"Command: `benchmarks/reward_optimum.py --population {args.population} --elites "
-        f"{args.elites} --iterations {args.iterations} --seed {args.seed}`. Mean reward per "
+        f"{args.elites} --iterations {args.iterations} --seed {args.seed} --sigma {args.sigma} "
+        f"--varsigma {args.varsigma}`. Mean reward per "
         f"step (SPEC §3) on the 30 s evaluation task, maximised over the seeds {SEARCH_SEEDS}; "
         f"rmse = joint mean after 5 s. Seed {EVAL_SEED} is the engine's periodic evaluation; "
         f"held-out: seeds {HELD_OUT_SEEDS[0]}–{HELD_OUT_SEEDS[-1]} (mean).",

@@ -157,3 +157,24 @@ def test_compiled_kernel_takes_int_bounds_and_read_only_actions():
             o2, r2, *_ = ref.step(actions)
             np.testing.assert_allclose(o, o2, rtol=1e-6, atol=1e-6)
             np.testing.assert_allclose(r, r2, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("kernel", ["numpy", pytest.param("compiled", marks=needs_compiler)])
+def test_vector_env_pickles_mid_episode_and_continues_identically(kernel):
+    # A compiled kernel cannot be pickled; the env pickles its arguments and rebuilds it
+    # (what a process pool or Ray does with an env it is handed).
+    import pickle
+
+    envs = ManipulatorTrackingVectorEnv(4, kernel=kernel)
+    actions = np.random.default_rng(0).uniform(-1, 1, (4, 6))
+    envs.reset(seed=3)
+    for _ in range(5):
+        envs.step(actions)
+    clone = pickle.loads(pickle.dumps(envs))
+    assert clone.kernel == kernel and clone is not envs
+    for _ in range(20):
+        o, r, term, trunc, _ = envs.step(actions)
+        o2, r2, term2, trunc2, _ = clone.step(actions)
+        np.testing.assert_array_equal(o, o2)
+        np.testing.assert_array_equal(r, r2)
+        np.testing.assert_array_equal(term | trunc, term2 | trunc2)

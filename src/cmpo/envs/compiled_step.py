@@ -183,6 +183,7 @@ class CompiledStep:
         bounds: tuple[float, float],
     ) -> None:
         self.num_envs = num_envs
+        self._args = (num_envs, c, table, low, half_log_ratio, bounds)  # to rebuild on unpickling
         bounds = (float(bounds[0]), float(bounds[1]))
         last_step = table.shape[1] - 1
         desired = torch.from_numpy(np.array(table, dtype=np.float64))
@@ -209,6 +210,14 @@ class CompiledStep:
                 "kernel='compiled' could not build its Inductor kernel (it needs a working C++ "
                 f"compiler; kernel='numpy' needs none): {error}"
             ) from error
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle the constructor's arguments: a compiled kernel cannot be pickled."""
+        return {"args": self._args}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Rebuild the kernel (a few seconds, from Inductor's disk cache) from the arguments."""
+        self.__init__(*state["args"])  # type: ignore[misc]
 
     def __call__(
         self, x: np.ndarray, actions: np.ndarray, key: np.ndarray, step: np.ndarray
