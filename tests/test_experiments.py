@@ -759,3 +759,28 @@ def test_readme_verdict_table_is_the_committed_results():
         '`python -c "from pathlib import Path; from cmpo.experiments.report import '
         "verdict_table; print(verdict_table(Path('results'), 'results/'))\"` between the markers"
     )
+
+
+@pytest.mark.parametrize(("kind", "logy"), [("bar", False), ("bar", True), ("box", False)])
+def test_a_missing_group_is_labelled_inside_its_panel(tmp_path, monkeypatch, kind, logy):
+    # The label used to sit at y = 0 in data units: outside a panel whose values are all
+    # far from 0, or on a log axis.
+    from cmpo.experiments import figures
+
+    kept = {}
+
+    def keep(fig, axes, used, title, path):
+        fig.canvas.draw()
+        kept["ax"] = axes[0, 0]
+        return Path(path)
+
+    monkeypatch.setattr(figures, "_finish", keep)
+    groups = {"a": [900.0, 950.0, 990.0], "b": []}
+    panel = figures.BarPanel("late return", "return", groups, kind=kind, logy=logy)
+    figures.bars_figure([panel], tmp_path / "bars.png", "t")
+    ax = kept["ax"]
+    (label,) = [t for t in ax.texts if t.get_text() == "missing"]
+    box = ax.get_window_extent()
+    x, y = label.get_transform().transform(label.get_position())
+    assert box.x0 <= x <= box.x1 and box.y0 <= y <= box.y1
+    assert abs(x - ax.transData.transform((1, 900.0))[0]) < 1e-6  # at group b's position

@@ -204,8 +204,10 @@ def bars_figure(panels: Sequence[BarPanel], path: str | Path, title: str, ncols:
             ax.bar(pos, means, yerr=err, capsize=4, color="C0", alpha=0.55)
         for p, d in zip(pos, data, strict=True):
             ax.plot(p + rng.uniform(-0.12, 0.12, d.size), d, "k.", ms=5, alpha=0.8)
-            if d.size == 0:
-                ax.text(p, 0, "missing", ha="center", fontsize=7)
+            if d.size == 0:  # at the group's x, just above the axes' bottom, whatever the y range
+                ax.text(
+                    p, 0.04, "missing", ha="center", fontsize=7, transform=ax.get_xaxis_transform()
+                )
         ax.set_xticks(pos, labels, rotation=20 if len(labels) > 3 else 0, fontsize=8)
         if panel.logy:
             ax.set_yscale("log")
