@@ -784,3 +784,27 @@ def test_a_missing_group_is_labelled_inside_its_panel(tmp_path, monkeypatch, kin
     x, y = label.get_transform().transform(label.get_position())
     assert box.x0 <= x <= box.x1 and box.y0 <= y <= box.y1
     assert abs(x - ax.transData.transform((1, 900.0))[0]) < 1e-6  # at group b's position
+
+
+def test_an_experiment_on_your_own_arm_evaluates_on_it(tmp_path):
+    # Overrides of the plant reach every evaluation too (agents, PID and sliding mode
+    # alike); other overrides reach only the training runs.
+    from cmpo.cli import main
+
+    budget = Budget("quick", (("task.arm.payload", 0.5), ("task.torque_limit", 80.0),
+                              ("total_steps", 200)))  # fmt: skip
+    jobs = build_jobs(_stub_plan(), Layout(tmp_path / "out", budget))
+    trains = [j for j in jobs if j.kind == "train"]
+    evals = [j for j in jobs if j.kind == "evaluate"]
+    assert trains and evals
+    for job in trains:
+        args = " ".join(job.args)
+        assert "--task.arm.payload 0.5" in args and "--task.torque-limit 80.0" in args
+    for job in evals:
+        args = " ".join(job.args)
+        assert "--arm.payload 0.5" in args and "--torque-limit 80.0" in args
+        assert "total-steps" not in args
+    (pid,) = [j for j in evals if "--controller pid" in " ".join(j.args)]
+    main(["evaluate", *pid.args, "--out", str(tmp_path / "pid")])
+    metrics = json.loads((tmp_path / "pid" / "metrics.json").read_text())
+    assert metrics["arm"]["payload"] == 0.5 and metrics["torque_limit"] == 80.0

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from cmpo.engine.config import UNREAD_SECTIONS, to_dict
-from cmpo.experiments.spec import Layout, Plan, override_args
+from cmpo.experiments.spec import Layout, Plan, override_args, plant_args
 
 __all__ = [
     "BACKENDS",
@@ -152,7 +152,7 @@ def build_jobs(plan: Plan, layout: Layout) -> list[Job]:
             )
         )
     for ev in plan.evals:
-        args = ev.args()
+        args = ev.args() + plant_args(layout.budget.overrides)
         depends = ()
         if ev.run is not None:
             args += ["--run", str(layout.run_folder(ev.run))]

@@ -227,6 +227,26 @@ def override_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
     return args
 
 
+def plant_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
+    """``cmpo evaluate`` options for the overrides that change the plant (your own arm).
+
+    Training takes them as ``task.arm.*`` and ``task.torque_limit``; every evaluation of an
+    experiment gets them too, so that its agents, PID and sliding mode all meet the arm the
+    agents were trained on. Other overrides do not reach evaluations.
+
+    >>> plant_args([("task.arm.payload", 0.5), ("task.torque_limit", 80), ("sac.lr_actor", 1e-3)])
+    ['--arm.payload', '0.5', '--torque-limit', '80']
+    """
+    args: list[str] = []
+    for key, value in overrides:
+        key = _canonical_key(key)
+        if key.startswith("task.arm."):
+            args += ["--arm." + key.removeprefix("task.arm."), *_arg_value(value)]
+        elif key == "task.torque_limit":
+            args += ["--torque-limit", *_arg_value(value)]
+    return args
+
+
 def _format_value(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:g}"
