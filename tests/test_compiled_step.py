@@ -165,8 +165,9 @@ def test_vector_env_pickles_mid_episode_and_continues_identically(kernel):
     # (what a process pool or Ray does with an env it is handed).
     import pickle
 
-    envs = ManipulatorTrackingVectorEnv(4, kernel=kernel)
-    actions = np.random.default_rng(0).uniform(-1, 1, (4, 6))
+    config = {"tau_min": -60, "tau_max": np.int64(60), "velocity_weight": ((0.01, 0), (0, 0.01))}
+    envs = ManipulatorTrackingVectorEnv(5, kernel=kernel, **config)
+    actions = np.random.default_rng(0).uniform(-1, 1, (5, 6))
     envs.reset(seed=3)
     for _ in range(5):
         envs.step(actions)
