@@ -7,7 +7,8 @@ by the cross-entropy method, for the schedule with the highest mean reward per s
 and reports the rmse (joint mean after 5 s) that the reward's optimum tracks with:
 
 - ``constant``: one gain set for the whole run (6 numbers, the action box's coordinates);
-- ``switched``: gain set A until a time T, then B (13 numbers; T in [0, 30] s);
+- ``switched``: gain set A until a time T, then B (13 numbers; T is not clipped: T ≤ 0 is
+  the constant B);
 - ``error-scheduled``: ``a = clip(b + W·g)``, ``g`` the four ``log10(|x| + 1e-4) + 4`` of the
   tracking errors ``e₁, e₂, ė₁, ė₂`` computed from the observation (30 numbers): gains set by
   how far off the arm is, the state feedback a policy network sees.
@@ -190,7 +191,8 @@ def main() -> None:
     lines = [
         "# Reward-maximising gain schedules on basic",
         "",
-        f"Command: `benchmarks/reward_optimum.py --population {args.population} --elites "
+        f"Command: `benchmarks/reward_optimum.py --families {' '.join(args.families)} "
+        f"--out {args.out} --population {args.population} --elites "
         f"{args.elites} --iterations {args.iterations} --seed {args.seed} --sigma {args.sigma} "
         f"--varsigma {args.varsigma}`. Mean reward per "
         f"step (SPEC §3) on the 30 s evaluation task, maximised over the seeds {SEARCH_SEEDS}; "

@@ -761,10 +761,10 @@ def test_readme_verdict_table_is_the_committed_results():
     )
 
 
-@pytest.mark.parametrize(("kind", "logy"), [("bar", False), ("bar", True), ("box", False)])
+@pytest.mark.parametrize(("kind", "logy"), [("bar", True), ("box", False)])
 def test_a_missing_group_is_labelled_inside_its_panel(tmp_path, monkeypatch, kind, logy):
-    # The label used to sit at y = 0 in data units: outside a panel whose values are all
-    # far from 0, or on a log axis.
+    # The label used to sit at y = 0 in data units: outside a box plot whose values are all
+    # far from 0, or on a log axis (a linear bar panel always shows 0, so it is not a case).
     from cmpo.experiments import figures
 
     kept = {}
@@ -791,7 +791,7 @@ def test_an_experiment_on_your_own_arm_evaluates_on_it(tmp_path):
     # alike); other overrides reach only the training runs.
     from cmpo.cli import main
 
-    budget = Budget("quick", (("task.arm.payload", 0.5), ("task.torque_limit", 80.0),
+    budget = Budget("quick", (("task.arm.m2", 2.5), ("task.torque_limit", 80.0),
                               ("total_steps", 200)))  # fmt: skip
     jobs = build_jobs(_stub_plan(), Layout(tmp_path / "out", budget))
     trains = [j for j in jobs if j.kind == "train"]
@@ -799,12 +799,22 @@ def test_an_experiment_on_your_own_arm_evaluates_on_it(tmp_path):
     assert trains and evals
     for job in trains:
         args = " ".join(job.args)
-        assert "--task.arm.payload 0.5" in args and "--task.torque-limit 80.0" in args
+        assert "--task.arm.m2 2.5" in args and "--task.torque-limit 80.0" in args
     for job in evals:
         args = " ".join(job.args)
-        assert "--arm.payload 0.5" in args and "--torque-limit 80.0" in args
+        assert "--arm.m2 2.5" in args and "--torque-limit 80.0" in args
         assert "total-steps" not in args
     (pid,) = [j for j in evals if "--controller pid" in " ".join(j.args)]
     main(["evaluate", *pid.args, "--out", str(tmp_path / "pid")])
     metrics = json.loads((tmp_path / "pid" / "metrics.json").read_text())
-    assert metrics["arm"]["payload"] == 0.5 and metrics["torque_limit"] == 80.0
+    assert metrics["arm"]["m2"] == 2.5 and metrics["torque_limit"] == 80.0
+
+
+def test_arm_overrides_that_would_merge_an_experiments_variants_are_refused(tmp_path):
+    # The stub plan runs on basic and large-change, whose payloads differ (0 and 0.75).
+    budget = Budget("quick", (("task.arm.payload", 0.5),))
+    with pytest.raises(ValueError, match=r"payload=0\.5 would give basic and large-change"):
+        build_jobs(_stub_plan(), Layout(tmp_path / "out", budget))
+    # A run's own overrides may not change the plant: its evaluations would not follow.
+    with pytest.raises(ValueError, match="change the plant"):
+        RunSpec("sac", "basic", 0, (("task.arm.m1", 3.0),))

@@ -10,7 +10,7 @@ from cmpo.cli import main
 from cmpo.engine.config import ArmSettings, RunConfig, TaskSettings
 from cmpo.engine.run import arm_task, make_env, read_config
 from cmpo.envs.presets import BASIC, arm_params
-from cmpo.evaluation.evaluate import build_controller, evaluation_config
+from cmpo.evaluation.evaluate import build_controller, evaluation_config, plant_label, smc_model
 from cmpo.evaluation.rollout import rollout
 
 TINY = ["--env", "basic", "--task.train-duration", "2", "--task.eval-duration", "5.5",
@@ -54,13 +54,29 @@ def test_bad_arm_values_fail_before_a_run_starts(task, message):
         RunConfig(task=task)
 
 
+def test_the_sliding_modes_model_follows_the_plant_not_the_options():
+    # On a variant it is basic, however the variant is spelled; on your own arm it knows the
+    # parameters you changed, and only those.
+    plain = evaluation_config("large-change")
+    restated = evaluation_config("large-change", params=ArmSettings(g=9.8).params("large-change"))
+    assert smc_model(plain) == smc_model(restated) == BASIC
+    mine = evaluation_config("large-change", params=ArmSettings(m2=2.5).params("large-change"))
+    assert smc_model(mine) == dataclasses.replace(BASIC, m2=2.5)
+    assert plant_label(mine) == "large-change (m2 2.5)"
+    assert plant_label(evaluation_config(torque_limit=80.0)) == "basic (torque limit 80 N·m)"
+
+
 def test_bad_torque_limit_and_arm_on_a_gymnasium_env():
     with pytest.raises(ValueError, match=r"torque_limit=0\.0"):
         TaskSettings(torque_limit=0.0)
     with pytest.raises(ValueError, match="torque_limit=inf"):
         TaskSettings(torque_limit=float("inf"))
-    with pytest.raises(ValueError, match="apply only to the arm variants"):
-        RunConfig(env="Pendulum-v1", task=TaskSettings(arm=ArmSettings(m1=2.0)))
+    for task in (TaskSettings(arm=ArmSettings(m1=2.0)), TaskSettings(torque_limit=5.0)):
+        with pytest.raises(ValueError, match="apply only to the arm variants"):
+            RunConfig(env="Pendulum-v1", task=task)
+    for bad in (-5.0, 0.0, float("nan")):
+        with pytest.raises(ValueError, match=rf"torque_limit={bad!r}: expected a finite"):
+            evaluation_config(torque_limit=bad)
 
 
 def test_train_evaluate_and_tune_on_your_own_arm(tmp_path, capsys):
@@ -82,7 +98,9 @@ def test_train_evaluate_and_tune_on_your_own_arm(tmp_path, capsys):
     main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",
           "--arm.payload", "0.5", "--torque-limit", "40",
           "--out", str(tmp_path / "ev")])  # fmt: skip
-    assert "another arm" not in capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert "another arm" not in captured.err
+    assert "agent on basic (payload 0.5, torque limit 40 N·m)" in captured.out
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert metrics["arm"]["payload"] == 0.5 and metrics["torque_limit"] == 40.0
     assert metrics["arm"]["m1"] == BASIC.m1
@@ -94,11 +112,25 @@ def test_train_evaluate_and_tune_on_your_own_arm(tmp_path, capsys):
     assert gains["arm"]["payload"] == 0.5 and gains["torque_limit"] == 40.0
 
 
-def test_evaluate_rejects_a_bad_arm_value(tmp_path, capsys):
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--arm.m2", "-1"], "ArmParams.m2=-1.0: expected > 0"),
+        (["--torque-limit", "-5"], "torque_limit=-5.0: expected a finite number > 0"),
+    ],
+)
+def test_evaluate_rejects_a_bad_plant(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as err:
-        main(["evaluate", "--arm.m2", "-1", "--out", str(tmp_path / "ev")])
+        main(["evaluate", *argv, "--out", str(tmp_path / "ev")])
     assert err.value.code == 2
-    assert "ArmParams.m2=-1.0: expected > 0" in capsys.readouterr().err
+    assert message in capsys.readouterr().err
+
+
+def test_evaluate_records_the_sliding_modes_model(tmp_path):
+    main(["evaluate", "--controller", "smc", "--arm.payload", "0.5", "--duration", "6",
+          "--out", str(tmp_path / "smc")])  # fmt: skip
+    metrics = json.loads((tmp_path / "smc" / "metrics.json").read_text())
+    assert metrics["model"] == dataclasses.asdict(dataclasses.replace(BASIC, payload=0.5))
 
 
 def test_sliding_mode_models_your_own_arm():

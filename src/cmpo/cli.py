@@ -166,7 +166,12 @@ def run_train(args: Train, argv: list[str]) -> None:
 
 def run_evaluate(args: Evaluate) -> None:
     """Run ``cmpo evaluate``."""
-    from cmpo.evaluation.evaluate import build_controller, evaluate, evaluation_config
+    from cmpo.evaluation.evaluate import (
+        build_controller,
+        evaluate,
+        evaluation_config,
+        plant_label,
+    )
 
     config = evaluation_config(
         args.env, args.duration, args.disturbance_prob, args.arm.params(args.env), args.torque_limit
@@ -176,7 +181,7 @@ def run_evaluate(args: Evaluate) -> None:
         _note_other_task(args.run, config)
     metrics = evaluate(controller, config, args.seed, args.out)
     rmse = ", ".join(f"{1e3 * v:.3f}" for v in metrics["rmse"])
-    plant = args.env if config.params is None else f"your arm ({args.env} changed)"
+    plant = plant_label(config)
     print(f"{args.controller} on {plant}: rmse (t>=5 s) = [{rmse}] mrad; wrote {args.out}/")
 
 

@@ -64,7 +64,8 @@ class SlidingModeConfig:
 class SlidingModeController:
     """A torque controller: ``act(obs, t)`` returns the unclipped torque of SPEC §5.
 
-    Its model is the nominal ``basic`` arm under model error ε, whatever the plant is.
+    Its model is ``nominal`` (the ``basic`` arm by default) under model error ε, whatever the
+    plant is.
     """
 
     name = "smc"
@@ -80,6 +81,7 @@ class SlidingModeController:
         if self.config.phi <= 0:
             raise ValueError(f"phi={self.config.phi!r}: expected a boundary layer > 0")
         self.trajectory = trajectory or SinusoidTrajectory()
+        self.nominal = nominal
         self.model = TwoLinkArm(model_error(nominal, self.config.model_error))
         self._lam = np.asarray(self.config.lam, dtype=np.float64)
         self._k = np.asarray(self.config.k, dtype=np.float64)

@@ -40,7 +40,8 @@ class ArmSettings:
     """Your own arm: physical parameters that replace the variant's (SPEC §1's ``ArmParams``).
 
     Every field left at None keeps the ``--env`` variant's value, so ``--task.arm.payload 0.5``
-    is ``basic`` with a 0.5 kg tip mass. The resolved values are what ``config.json`` records.
+    is ``basic`` with a 0.5 kg tip mass. ``config.json`` records the fields set (None for the
+    others); ``metrics.json`` of an evaluation and ``gains.json`` record the resolved arm.
     """
 
     m1: float | None = None
@@ -245,10 +246,11 @@ class RunConfig:
         _check(self, "total_steps", self.total_steps >= 1, "an integer >= 1")
         if self.is_arm:
             self.task.arm.params(self.env)  # raises on a bad value, before any run folder
-        elif self.task.arm.changes():
+        elif self.task.arm.changes() or self.task.torque_limit != 60.0:
             raise ValueError(
-                f"task.arm={self.task.arm.changes()} sets arm parameters, but env={self.env!r} "
-                "is a Gymnasium id: they apply only to the arm variants"
+                f"task.arm={self.task.arm.changes()}, task.torque_limit="
+                f"{self.task.torque_limit!r} change the arm, but env={self.env!r} is a Gymnasium "
+                "id: they apply only to the arm variants"
             )
 
     @property

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import math
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ from cmpo.control.gains import ACTION_LABELS, gains_dict, load_gains
 from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
 from cmpo.envs.dynamics import ArmParams
-from cmpo.envs.presets import BASIC
+from cmpo.envs.presets import BASIC, arm_params
 from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, EpisodeRecord, rollout
@@ -43,16 +44,41 @@ def build_controller(
     if kind == "pid":
         return FixedGainPID(None if gains is None else load_gains(gains), config.gains)
     if kind == "smc":
-        # Its model is the nominal basic arm, or your own arm where config sets one.
-        nominal = config.arm if config.params is not None else BASIC
         return SlidingModeController(
-            SlidingModeConfig(model_error=model_error), config.trajectory, nominal=nominal
+            SlidingModeConfig(model_error=model_error), config.trajectory, nominal=smc_model(config)
         )
     if run is None:
         raise ValueError("--controller agent needs --run RUN_DIR, a folder written by `cmpo train`")
     from cmpo.evaluation.agent import load_agent_controller  # the trained-agent plug-in
 
     return load_agent_controller(Path(run))
+
+
+def arm_changes(config: TrackingConfig) -> dict[str, float]:
+    """The physical parameters in which ``config``'s plant differs from its variant's."""
+    variant = arm_params(config.variant)
+    return {
+        f.name: getattr(config.arm, f.name)
+        for f in dataclasses.fields(config.arm)
+        if getattr(config.arm, f.name) != getattr(variant, f.name)
+    }
+
+
+def smc_model(config: TrackingConfig) -> ArmParams:
+    """The sliding-mode controller's nominal model for ``config``'s plant (SPEC §5).
+
+    The ``basic`` arm, whatever the variant (the variants are what the model gets wrong),
+    with the changes that make the plant your own arm: those the model knows.
+    """
+    return dataclasses.replace(BASIC, **arm_changes(config))
+
+
+def plant_label(config: TrackingConfig) -> str:
+    """``basic``, or e.g. ``basic (payload 0.5, torque limit 80 N·m)`` for your own arm."""
+    changes = [f"{name} {value:g}" for name, value in arm_changes(config).items()]
+    if (config.tau_min, config.tau_max) != (-60.0, 60.0):
+        changes.append(f"torque limit {config.tau_max:g} N·m")
+    return config.variant + (f" ({', '.join(changes)})" if changes else "")
 
 
 def trajectory_csv(record: EpisodeRecord, with_gains: bool) -> str:
@@ -110,13 +136,14 @@ def evaluate(
         metrics["gains"] = gains_dict(controller.gains)
     if isinstance(controller, SlidingModeController):
         metrics["model_error"] = controller.config.model_error
+        metrics["model"] = dataclasses.asdict(controller.nominal)
     if run is not None:
         metrics["run"] = str(run)
     atomic_write_json(out / "metrics.json", metrics)
     atomic_write_text(out / "trajectory.csv", trajectory_csv(record, with_gains=scheduled))
     name = label or controller.name
     plot_tracking(
-        {name: record}, out / "tracking.png", title=f"{name} on {config.variant}, seed {seed}"
+        {name: record}, out / "tracking.png", title=f"{name} on {plant_label(config)}, seed {seed}"
     )
     return metrics
 
@@ -133,6 +160,8 @@ def evaluation_config(
     ``params`` replaces the variant's physical parameters (your own arm); ``torque_limit`` is
     Eq. 12's symmetric actuator limit [N·m].
     """
+    if not (math.isfinite(torque_limit) and torque_limit > 0):
+        raise ValueError(f"torque_limit={torque_limit!r}: expected a finite number > 0 N·m")
     return TrackingConfig(
         variant=env,
         params=params,

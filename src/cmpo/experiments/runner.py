@@ -35,7 +35,13 @@ from pathlib import Path
 from typing import Any, Literal
 
 from cmpo.engine.config import UNREAD_SECTIONS, to_dict
-from cmpo.experiments.spec import Layout, Plan, override_args, plant_args
+from cmpo.experiments.spec import (
+    Layout,
+    Plan,
+    check_plant_overrides,
+    override_args,
+    plant_args,
+)
 
 __all__ = [
     "BACKENDS",
@@ -131,6 +137,8 @@ class Outcome:
 # ----------------------------------------------------------------------------- planning
 def build_jobs(plan: Plan, layout: Layout) -> list[Job]:
     """The jobs of ``plan`` under ``layout``, in dependency order (runs, then evaluations)."""
+    variants = [spec.env for spec in plan.runs] + [ev.env for ev in plan.evals]
+    check_plant_overrides(layout.budget.overrides, variants)
     jobs: list[Job] = []
     for spec in plan.runs:
         folder = layout.run_folder(spec)

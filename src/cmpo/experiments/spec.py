@@ -31,7 +31,7 @@ from typing import Any, Literal
 
 from cmpo.engine.config import ALGORITHMS, PRESETS, RunConfig, preset_config
 from cmpo.envs.config import EVALUATION_DURATION
-from cmpo.envs.presets import VARIANTS
+from cmpo.envs.presets import VARIANTS, arm_params
 
 __all__ = [
     "Budget",
@@ -227,6 +227,39 @@ def override_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
     return args
 
 
+def _is_plant_key(key: str) -> bool:
+    key = _canonical_key(key)
+    return key.startswith("task.arm.") or key == "task.torque_limit"
+
+
+def check_plant_overrides(overrides: Iterable[tuple[str, Any]], variants: Iterable[str]) -> None:
+    """Refuse an arm override that would erase a difference between the plan's variants.
+
+    An override sets one value for every run and evaluation, whatever its variant: setting
+    ``payload`` for a plan with ``basic`` and ``large-change`` would make the two one arm.
+
+    >>> check_plant_overrides([("task.arm.m2", 2.0)], ["basic", "large-change"])
+    >>> check_plant_overrides(
+    ...     [("task.arm.payload", 0.5)], ["basic", "large-change"]
+    ... )  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ValueError: --override task.arm.payload=0.5 would give basic and large-change one ...
+    """
+    names = sorted(set(variants))
+    for key, value in overrides:
+        key = _canonical_key(key)
+        if not key.startswith("task.arm."):
+            continue
+        name = key.removeprefix("task.arm.")
+        values = [getattr(arm_params(v), name) for v in names]
+        if len(set(values)) > 1:
+            raise ValueError(
+                f"--override {key}={value!r} would give {' and '.join(names)} one {name} "
+                f"(now {', '.join(f'{v:g}' for v in values)}): set only parameters that the "
+                "experiment's variants share"
+            )
+
+
 def plant_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
     """``cmpo evaluate`` options for the overrides that change the plant (your own arm).
 
@@ -357,6 +390,12 @@ class RunSpec:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed={self.seed!r}: expected an integer >= 0")
         object.__setattr__(self, "overrides", normalize_overrides(self.overrides))
+        plant = [key for key, _ in self.overrides if _is_plant_key(key)]
+        if plant:
+            raise ValueError(
+                f"run {self.algo}-{self.env}-s{self.seed}: overrides {plant} change the plant; "
+                "only an experiment's budget (--override) may, so that its evaluations match"
+            )
 
     @property
     def name(self) -> str:
