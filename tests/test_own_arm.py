@@ -7,11 +7,13 @@ import numpy as np
 import pytest
 
 from cmpo.cli import main
+from cmpo.control.gains import GainRanges
 from cmpo.engine.config import ArmSettings, RunConfig, TaskSettings
 from cmpo.engine.run import arm_task, make_env, read_config
 from cmpo.envs.presets import BASIC, arm_params
 from cmpo.evaluation.evaluate import build_controller, evaluation_config, plant_label, smc_model
 from cmpo.evaluation.rollout import rollout
+from cmpo.experiments.spec import Budget, plant_args
 
 TINY = ["--env", "basic", "--task.train-duration", "2", "--task.eval-duration", "5.5",
         "--train.eval-every", "300", "--train.learning-starts", "100", "--sac.hidden-sizes",
@@ -146,3 +148,42 @@ def test_sliding_mode_models_your_own_arm():
         record = rollout(controller, own, seed=0)
         rmse[name] = float(np.sqrt((record.error[record.t > 10.0] ** 2).mean()))
     assert rmse["knows"] < 0.2 * rmse["basic"]
+
+
+def test_your_own_gain_box_from_training_to_evaluation(tmp_path, capsys):
+    box = ["--task.gain-ranges.kp", "10", "6000", "5", "3000"]
+    run = tmp_path / "run"
+    main(["train", *TINY, *box, "--out", str(run)])
+    config = read_config(run)
+    wide = GainRanges(kp=((10.0, 6000.0), (5.0, 3000.0)))
+    assert config.task.gain_ranges == wide and arm_task(config).gains == wide
+    # An agent acts in its run's box, given or not; another box is refused.
+    for extra in ([], ["--gain-ranges.kp", "10", "6000", "5", "3000"]):
+        out = tmp_path / f"ev{len(extra)}"
+        main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",
+              *extra, "--out", str(out)])  # fmt: skip
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["gain_ranges"]["kp"] == [[10.0, 6000.0], [5.0, 3000.0]]
+    assert "own gain box" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--controller", "agent", "--run", str(run), "--gain-ranges.kp",
+              "10", "4000", "5", "2000", "--out", str(tmp_path / "bad")])  # fmt: skip
+    assert "differs from the box" in capsys.readouterr().err
+    # The PID is tuned inside the box it is given (the default box's tuned Kp are 3000 and
+    # 1500), and gains.json says which.
+    main(["tune-pid", "--gain-ranges.kp", "10", "100", "5", "50", "--population", "4",
+          "--iterations", "1", "--starts", "1", "--duration", "6",
+          "--out", str(tmp_path / "tune")])  # fmt: skip
+    gains = json.loads((tmp_path / "tune" / "gains.json").read_text())
+    assert gains["gain_ranges"]["kp"] == [[10.0, 100.0], [5.0, 50.0]]
+    assert gains["Kp"][0] <= 100.0 and gains["Kp"][1] <= 50.0
+
+
+def test_a_gain_box_override_in_the_flat_command_line_form():
+    (pair,) = Budget("quick", (("task.gain_ranges.kp", (10, 6000, 5, 3000)),)).overrides
+    assert pair == ("task.gain_ranges.kp", ((10.0, 6000.0), (5.0, 3000.0)))
+    assert plant_args([pair]) == ["--gain-ranges.kp", "10.0", "6000.0", "5.0", "3000.0"]
+    with pytest.raises(ValueError, match="expected 2 values"):
+        Budget("quick", (("task.gain_ranges.kp", (10, 6000, 5)),))
+    with pytest.raises(ValueError, match="apply only to the arm variants"):
+        RunConfig(env="Pendulum-v1", task=TaskSettings(gain_ranges=GainRanges(kp=((1, 2), (1, 2)))))

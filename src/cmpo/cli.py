@@ -11,6 +11,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from cmpo.control.gains import GainRanges
 from cmpo.engine.config import ArmSettings, RunConfig, preset_config
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
 from cmpo.envs.presets import VARIANTS
@@ -45,6 +46,9 @@ class Evaluate:
     """Actuator limit of Eq. 12 [N·m] of the plant."""
     arm: ArmSettings = field(default_factory=ArmSettings)
     """Your own arm: physical parameters replacing --env's (unset ones keep it)."""
+    gain_ranges: GainRanges = field(default_factory=GainRanges)
+    """The gain box (SPEC §2). An agent always acts in its run's box (this must be left at the
+    default or equal it); a PID's gains must lie inside it."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +73,8 @@ class TunePid:
     """Actuator limit of Eq. 12 [N·m] of the plant."""
     arm: ArmSettings = field(default_factory=ArmSettings)
     """Your own arm: physical parameters replacing --env's (unset ones keep it)."""
+    gain_ranges: GainRanges = field(default_factory=GainRanges)
+    """The gain box (SPEC §2) the search stays in."""
 
 
 ExperimentName = Literal[
@@ -173,8 +179,16 @@ def run_evaluate(args: Evaluate) -> None:
         plant_label,
     )
 
+    ranges = args.gain_ranges
+    if args.controller == "agent" and args.run is not None:
+        ranges = _agent_gain_ranges(args.run, ranges)
     config = evaluation_config(
-        args.env, args.duration, args.disturbance_prob, args.arm.params(args.env), args.torque_limit
+        args.env,
+        args.duration,
+        args.disturbance_prob,
+        args.arm.params(args.env),
+        args.torque_limit,
+        ranges,
     )
     controller = build_controller(args.controller, config, args.run, args.gains, args.model_error)
     if args.run is not None:
@@ -183,6 +197,19 @@ def run_evaluate(args: Evaluate) -> None:
     rmse = ", ".join(f"{1e3 * v:.3f}" for v in metrics["rmse"])
     plant = plant_label(config)
     print(f"{args.controller} on {plant}: rmse (t>=5 s) = [{rmse}] mrad; wrote {args.out}/")
+
+
+def _agent_gain_ranges(run: Path, given: GainRanges) -> GainRanges:
+    """The gain box an agent acts in: its run's (``given`` must be the default or equal it)."""
+    from cmpo.engine.run import read_config
+
+    own = read_config(run).task.gain_ranges
+    if given not in (own, GainRanges()):
+        raise ValueError(
+            f"--gain-ranges {given} differs from the box {own} that {run} was trained in: an "
+            "agent's actions mean gains only in its own box; drop --gain-ranges.*"
+        )
+    return own
 
 
 def _note_other_task(run: Path, config: TrackingConfig) -> None:
@@ -220,7 +247,11 @@ def run_tune_pid(args: TunePid) -> None:
         seed=args.seed,
     )
     config = evaluation_config(
-        args.env, args.duration, params=args.arm.params(args.env), torque_limit=args.torque_limit
+        args.env,
+        args.duration,
+        params=args.arm.params(args.env),
+        torque_limit=args.torque_limit,
+        gain_ranges=args.gain_ranges,
     )
     result = tune_pid(config, tune, progress=lambda msg: print(msg, file=sys.stderr))
     result = {
@@ -228,6 +259,7 @@ def run_tune_pid(args: TunePid) -> None:
         "env": args.env,
         "arm": dataclasses.asdict(config.arm),
         "torque_limit": args.torque_limit,
+        "gain_ranges": dataclasses.asdict(config.gains),
         "command": "cmpo " + " ".join(sys.argv[1:]),
     }
     path = atomic_write_json(args.out / "gains.json", result)

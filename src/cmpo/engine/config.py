@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from cmpo.agents.sac import SACConfig
+from cmpo.control.gains import GainRanges
 from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
 from cmpo.envs.dynamics import ArmParams
 from cmpo.envs.presets import arm_params
@@ -109,6 +110,8 @@ class TaskSettings:
     """Actuator limit of Eq. 12 [N·m]: every joint's torque is clipped to ±torque_limit."""
     arm: ArmSettings = field(default_factory=ArmSettings)
     """Physical parameters replacing the variant's (your own arm); unset ones keep it."""
+    gain_ranges: GainRanges = field(default_factory=GainRanges)
+    """The gain box of the action (SPEC §2): per gain, joint 1's then joint 2's (low, high)."""
 
     agent_inputs: Literal["observation", "errors"] = "observation"
     """What the agent's networks (and a world model) see on the arm: SPEC's observation
@@ -246,11 +249,16 @@ class RunConfig:
         _check(self, "total_steps", self.total_steps >= 1, "an integer >= 1")
         if self.is_arm:
             self.task.arm.params(self.env)  # raises on a bad value, before any run folder
-        elif self.task.arm.changes() or self.task.torque_limit != 60.0:
+        elif (
+            self.task.arm.changes()
+            or self.task.torque_limit != 60.0
+            or self.task.gain_ranges != GainRanges()
+        ):
             raise ValueError(
                 f"task.arm={self.task.arm.changes()}, task.torque_limit="
-                f"{self.task.torque_limit!r} change the arm, but env={self.env!r} is a Gymnasium "
-                "id: they apply only to the arm variants"
+                f"{self.task.torque_limit!r}, task.gain_ranges={self.task.gain_ranges} change "
+                f"the arm task, but env={self.env!r} is a Gymnasium id: they apply only to the "
+                "arm variants"
             )
 
     @property
@@ -334,7 +342,15 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
         inner = [a for a in typing.get_args(hint) if a is not type(None)]
         return _coerce(inner[0], value, where)
     if origin is tuple and isinstance(value, list):
-        return tuple(value)
+        # JSON has no tuples: rebuild nested ones (e.g. the gain box's (low, high) pairs).
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            args = (args[0],) * len(value)
+        if len(args) != len(value):
+            return tuple(value)  # the dataclass's own check names the bad length
+        return tuple(
+            _coerce(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))
+        )
     if hint is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     return value

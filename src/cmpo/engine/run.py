@@ -59,6 +59,7 @@ def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
         params=task.arm.params(config.env),
         tau_min=-task.torque_limit,
         tau_max=task.torque_limit,
+        gains=task.gain_ranges,
         duration=task.eval_duration if evaluation else task.train_duration,
         disturbance_prob=task.disturbance_prob,
         sigma=task.reward_sigma,

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from cmpo.control.fixed_pid import FixedGainPID
-from cmpo.control.gains import ACTION_LABELS, gains_dict, load_gains
+from cmpo.control.gains import ACTION_LABELS, GainRanges, gains_dict, load_gains
 from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
 from cmpo.envs.dynamics import ArmParams
@@ -78,6 +78,8 @@ def plant_label(config: TrackingConfig) -> str:
     changes = [f"{name} {value:g}" for name, value in arm_changes(config).items()]
     if (config.tau_min, config.tau_max) != (-60.0, 60.0):
         changes.append(f"torque limit {config.tau_max:g} N·m")
+    if config.gains != GainRanges():
+        changes.append("own gain box")
     return config.variant + (f" ({', '.join(changes)})" if changes else "")
 
 
@@ -127,6 +129,7 @@ def evaluate(
         env=config.variant,
         arm=dataclasses.asdict(config.arm),
         torque_limit=config.tau_max,
+        gain_ranges=dataclasses.asdict(config.gains),
         seed=seed,
         duration=config.duration,
         disturbance_prob=config.disturbance_prob,
@@ -154,11 +157,12 @@ def evaluation_config(
     disturbance_prob: float = 0.75,
     params: ArmParams | None = None,
     torque_limit: float = 60.0,
+    gain_ranges: GainRanges | None = None,
 ) -> TrackingConfig:
     """The evaluation task ("checkpoint simulation", 30 s by default) on variant ``env``.
 
     ``params`` replaces the variant's physical parameters (your own arm); ``torque_limit`` is
-    Eq. 12's symmetric actuator limit [N·m].
+    Eq. 12's symmetric actuator limit [N·m]; ``gain_ranges`` the gain box (SPEC §2's default).
     """
     if not (math.isfinite(torque_limit) and torque_limit > 0):
         raise ValueError(f"torque_limit={torque_limit!r}: expected a finite number > 0 N·m")
@@ -169,4 +173,5 @@ def evaluation_config(
         disturbance_prob=disturbance_prob,
         tau_min=-torque_limit,
         tau_max=torque_limit,
+        gains=gain_ranges if gain_ranges is not None else GainRanges(),
     )

@@ -89,8 +89,20 @@ def _coerce(hint: Any, value: Any, key: str) -> Any:
         if not isinstance(value, tuple | list):
             value = (value,)
         args = typing.get_args(hint)
-        item = args[0] if args else Any
-        return tuple(_coerce(item, v, key) for v in value)
+        if not args or (len(args) == 2 and args[1] is Ellipsis):
+            item = args[0] if args else Any
+            return tuple(_coerce(item, v, key) for v in value)
+        if len(value) != len(args):  # nested pairs given flat, as on the command line
+            maybe = [_flat_size(a) for a in args]
+            sizes = [n for n in maybe if n is not None]
+            if len(sizes) != len(args) or sum(sizes) != len(value):
+                raise ValueError(f"override {key}={value!r}: expected {len(args)} values")
+            starts = [sum(sizes[:i]) for i in range(len(sizes))]
+            value = [
+                value[i] if n == 1 else tuple(value[i : i + n])
+                for i, n in zip(starts, sizes, strict=True)
+            ]
+        return tuple(_coerce(a, v, key) for a, v in zip(args, value, strict=True))
     if hint is bool:
         if not isinstance(value, bool):
             raise ValueError(f"override {key}={value!r}: expected True or False")
@@ -108,6 +120,18 @@ def _coerce(hint: Any, value: Any, key: str) -> Any:
             raise ValueError(f"override {key}={value!r}: expected a string")
         return value
     return value
+
+
+def _flat_size(hint: Any) -> int | None:
+    """Numbers in a fixed-length (nested) tuple type; 1 for a scalar; None if unbounded."""
+    if typing.get_origin(hint) is not tuple:
+        return 1
+    args = typing.get_args(hint)
+    if not args or (len(args) == 2 and args[1] is Ellipsis):
+        return None
+    sizes = [_flat_size(a) for a in args]
+    known = [n for n in sizes if n is not None]
+    return sum(known) if len(known) == len(sizes) else None
 
 
 def config_value(config: RunConfig, key: str) -> Any:
@@ -229,7 +253,7 @@ def override_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
 
 def _is_plant_key(key: str) -> bool:
     key = _canonical_key(key)
-    return key.startswith("task.arm.") or key == "task.torque_limit"
+    return key.startswith(("task.arm.", "task.gain_ranges")) or key == "task.torque_limit"
 
 
 def check_plant_overrides(overrides: Iterable[tuple[str, Any]], variants: Iterable[str]) -> None:
@@ -263,9 +287,9 @@ def check_plant_overrides(overrides: Iterable[tuple[str, Any]], variants: Iterab
 def plant_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
     """``cmpo evaluate`` options for the overrides that change the plant (your own arm).
 
-    Training takes them as ``task.arm.*`` and ``task.torque_limit``; every evaluation of an
-    experiment gets them too, so that its agents, PID and sliding mode all meet the arm the
-    agents were trained on. Other overrides do not reach evaluations.
+    Training takes them as ``task.arm.*``, ``task.torque_limit`` and ``task.gain_ranges.*``;
+    every evaluation of an experiment gets them too, so that its agents, PID and sliding mode
+    all meet the arm the agents were trained on. Other overrides do not reach evaluations.
 
     >>> plant_args([("task.arm.payload", 0.5), ("task.torque_limit", 80), ("sac.lr_actor", 1e-3)])
     ['--arm.payload', '0.5', '--torque-limit', '80']
@@ -277,6 +301,8 @@ def plant_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
             args += ["--arm." + key.removeprefix("task.arm."), *_arg_value(value)]
         elif key == "task.torque_limit":
             args += ["--torque-limit", *_arg_value(value)]
+        elif key.startswith("task.gain_ranges."):
+            args += ["--gain-ranges." + key.removeprefix("task.gain_ranges."), *_arg_value(value)]
     return args
 
 
