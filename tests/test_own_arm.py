@@ -8,7 +8,7 @@ import pytest
 
 from cmpo.cli import main
 from cmpo.control.gains import GainRanges
-from cmpo.engine.config import ArmSettings, RunConfig, TaskSettings
+from cmpo.engine.config import ArmSettings, RunConfig, TaskSettings, to_dict
 from cmpo.engine.run import arm_task, make_env, read_config
 from cmpo.envs.presets import BASIC, arm_params
 from cmpo.evaluation.evaluate import build_controller, evaluation_config, plant_label, smc_model
@@ -183,7 +183,45 @@ def test_a_gain_box_override_in_the_flat_command_line_form():
     (pair,) = Budget("quick", (("task.gain_ranges.kp", (10, 6000, 5, 3000)),)).overrides
     assert pair == ("task.gain_ranges.kp", ((10.0, 6000.0), (5.0, 3000.0)))
     assert plant_args([pair]) == ["--gain-ranges.kp", "10.0", "6000.0", "5.0", "3000.0"]
-    with pytest.raises(ValueError, match="expected 2 values"):
+    with pytest.raises(ValueError, match=r"kp=\(10, 6000, 5\): expected 2 groups"):
         Budget("quick", (("task.gain_ranges.kp", (10, 6000, 5)),))
     with pytest.raises(ValueError, match="apply only to the arm variants"):
         RunConfig(env="Pendulum-v1", task=TaskSettings(gain_ranges=GainRanges(kp=((1, 2), (1, 2)))))
+
+
+def test_an_agent_acts_only_in_its_own_gain_box(tmp_path, capsys):
+    run = tmp_path / "run"
+    main(["train", *TINY, "--out", str(run)])  # SPEC's box
+    other = GainRanges(kp=((10.0, 6000.0), (5.0, 3000.0)))
+    # Through Python too, not only through the CLI.
+    with pytest.raises(ValueError, match="differs from the box"):
+        build_controller("agent", evaluation_config(gain_ranges=other), run)
+    assert build_controller("agent", evaluation_config(), run).name == "agent"
+    # Fine-tuning in another box is refused before any folder is made.
+    with pytest.raises(SystemExit):
+        main(["train", *TINY, "--init-from", str(run), "--task.gain-ranges.kp", "10", "6000",
+              "5", "3000", "--out", str(tmp_path / "ft")])  # fmt: skip
+    assert "its agent acts in the gain box" in capsys.readouterr().err
+    assert not (tmp_path / "ft").exists()
+
+
+@pytest.mark.parametrize(
+    "kp", [[[1, 2], [3, 4], [5, 6]], [[1, 2]], [1, 2], "abc", [[1, 2, 3], [4, 5, 6]]]
+)
+def test_a_malformed_gain_box_in_config_json_is_named(tmp_path, kp):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    data = to_dict(RunConfig())
+    data["task"]["gain_ranges"]["kp"] = kp
+    (folder / "config.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"kp"):
+        read_config(folder)
+
+
+def test_gain_box_overrides_name_what_was_given():
+    with pytest.raises(ValueError, match=r"kp=\(10, 6000\): expected 2 groups of values, or 4"):
+        Budget("quick", (("task.gain_ranges.kp", (10, 6000)),))
+    with pytest.raises(ValueError, match="sets a whole section"):
+        Budget("quick", (("task.gain_ranges", "abc"),))
+    with pytest.raises(ValueError, match="sets a whole section"):
+        Budget("quick", (("task.arm", "abc"),))

@@ -200,16 +200,13 @@ def run_evaluate(args: Evaluate) -> None:
 
 
 def _agent_gain_ranges(run: Path, given: GainRanges) -> GainRanges:
-    """The gain box an agent acts in: its run's (``given`` must be the default or equal it)."""
+    """The gain box an agent acts in: its run's where ``given`` is the default.
+
+    Else ``given``, which the agent's loader refuses unless it is the run's.
+    """
     from cmpo.engine.run import read_config
 
-    own = read_config(run).task.gain_ranges
-    if given not in (own, GainRanges()):
-        raise ValueError(
-            f"--gain-ranges {given} differs from the box {own} that {run} was trained in: an "
-            "agent's actions mean gains only in its own box; drop --gain-ranges.*"
-        )
-    return own
+    return read_config(run).task.gain_ranges if given == GainRanges() else given
 
 
 def _note_other_task(run: Path, config: TrackingConfig) -> None:

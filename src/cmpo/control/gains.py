@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,8 +39,18 @@ class GainRanges:
 
     def __post_init__(self) -> None:
         for name in ("kp", "ki", "kd"):
-            for joint, (lo, hi) in enumerate(getattr(self, name), start=1):
-                if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+            value = getattr(self, name)
+            pairs = isinstance(value, tuple | list) and len(value) == 2
+            if not (pairs and all(isinstance(r, tuple | list) and len(r) == 2 for r in value)):
+                raise ValueError(
+                    f"gain range {name}={value!r}: expected ((low, high) of joint 1, "
+                    "(low, high) of joint 2)"
+                )
+            for joint, (lo, hi) in enumerate(value, start=1):
+                real = all(
+                    isinstance(v, numbers.Real) and not isinstance(v, bool) for v in (lo, hi)
+                )
+                if not (real and math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
                     raise ValueError(
                         f"gain range {name} joint {joint} = ({lo!r}, {hi!r}): "
                         "expected finite 0 < low < high"

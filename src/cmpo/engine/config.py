@@ -347,7 +347,7 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
         if len(args) == 2 and args[1] is Ellipsis:
             args = (args[0],) * len(value)
         if len(args) != len(value):
-            return tuple(value)  # the dataclass's own check names the bad length
+            raise ValueError(f"{where}={value!r}: expected {len(args)} items")
         return tuple(
             _coerce(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))
         )

@@ -251,7 +251,13 @@ class Run:
         if config.seed is None:  # resolve a random seed once; config.json records it
             config = _replace(config, seed=secrets.randbelow(2**31))
         if config.init_from is not None:
-            read_config(Path(config.init_from))  # fail now, not after the folder exists
+            source = read_config(Path(config.init_from))  # fail now, not after the folder exists
+            if source.task.gain_ranges != config.task.gain_ranges:
+                raise RunError(
+                    f"--init-from {config.init_from}: its agent acts in the gain box "
+                    f"{source.task.gain_ranges}, this run's is {config.task.gain_ranges}; an "
+                    "agent's actions mean gains only in its own box"
+                )
         folder.mkdir(parents=True, exist_ok=True)
         atomic_write_json(folder / "config.json", to_dict(config))
         return cls(folder, config, None)

@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cmpo.agents.sac import SAC
+from cmpo.control.gains import GainRanges
 from cmpo.evaluation.rollout import Controller
 
 
@@ -29,13 +30,22 @@ class AgentController:
         return self.agent.act(np.asarray(obs, dtype=np.float32), deterministic=True)
 
 
-def load_agent_controller(run: Path) -> Controller:
-    """The trained agent of run folder ``run`` (its ``agent.pt`` or latest checkpoint)."""
+def load_agent_controller(run: Path, gains: GainRanges | None = None) -> Controller:
+    """The trained agent of run folder ``run`` (its ``agent.pt`` or latest checkpoint).
+
+    ``gains`` is the gain box of the task it will act in: it must be the run's own, since an
+    agent's actions mean gains only in the box it was trained in.
+    """
     from cmpo.engine.run import RunError, arm_controller, load_agent
 
     config, agent = load_agent(run)
     if not config.is_arm:
         raise RunError(
             f"run {str(run)!r} was trained on {config.env!r}, not on the arm: it sets no gains"
+        )
+    if gains is not None and gains != config.task.gain_ranges:
+        raise RunError(
+            f"the task's gain box {gains} differs from the box {config.task.gain_ranges} that "
+            f"{run} was trained in: an agent's actions mean gains only in its own box"
         )
     return arm_controller(AgentController(agent, run), config)

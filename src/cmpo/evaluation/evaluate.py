@@ -51,7 +51,7 @@ def build_controller(
         raise ValueError("--controller agent needs --run RUN_DIR, a folder written by `cmpo train`")
     from cmpo.evaluation.agent import load_agent_controller  # the trained-agent plug-in
 
-    return load_agent_controller(Path(run))
+    return load_agent_controller(Path(run), config.gains)
 
 
 def arm_changes(config: TrackingConfig) -> dict[str, float]:

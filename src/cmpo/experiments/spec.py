@@ -92,17 +92,25 @@ def _coerce(hint: Any, value: Any, key: str) -> Any:
         if not args or (len(args) == 2 and args[1] is Ellipsis):
             item = args[0] if args else Any
             return tuple(_coerce(item, v, key) for v in value)
+        maybe = [_flat_size(a) for a in args]
+        sizes = [n for n in maybe if n is not None]
+        flat = sum(sizes) if len(sizes) == len(args) else None
+        shape = f"{len(args)} values"
+        if flat is not None and flat != len(args):
+            shape = f"{len(args)} groups of values, or {flat} numbers"
+        given = value
         if len(value) != len(args):  # nested pairs given flat, as on the command line
-            maybe = [_flat_size(a) for a in args]
-            sizes = [n for n in maybe if n is not None]
-            if len(sizes) != len(args) or sum(sizes) != len(value):
-                raise ValueError(f"override {key}={value!r}: expected {len(args)} values")
+            if flat != len(value):
+                raise ValueError(f"override {key}={given!r}: expected {shape}")
             starts = [sum(sizes[:i]) for i in range(len(sizes))]
             value = [
                 value[i] if n == 1 else tuple(value[i : i + n])
                 for i, n in zip(starts, sizes, strict=True)
             ]
-        return tuple(_coerce(a, v, key) for a, v in zip(args, value, strict=True))
+        try:
+            return tuple(_coerce(a, v, key) for a, v in zip(args, value, strict=True))
+        except ValueError as err:
+            raise ValueError(f"override {key}={given!r}: expected {shape} ({err})") from None
     if hint is bool:
         if not isinstance(value, bool):
             raise ValueError(f"override {key}={value!r}: expected True or False")
@@ -149,6 +157,11 @@ def config_value(config: RunConfig, key: str) -> Any:
 
 def _set(obj: Any, path: list[str], value: Any, key: str) -> Any:
     hint = _field_hint(obj, path[0], key)
+    if len(path) == 1 and dataclasses.is_dataclass(hint):
+        first = dataclasses.fields(hint)[0].name
+        raise ValueError(
+            f"override {key!r} sets a whole section: set its fields, e.g. {key}.{first}=..."
+        )
     if len(path) == 1:
         return dataclasses.replace(obj, **{path[0]: _coerce(hint, value, key)})
     inner = getattr(obj, path[0])
