@@ -177,13 +177,22 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sigma", type=float, default=0.35, help="σ of Eq. 27 (SPEC: 0.35)")
     parser.add_argument("--varsigma", type=float, default=2.0, help="ς of Eq. 27 (SPEC: 2)")
+    parser.add_argument(
+        "--box-scale", type=float, default=1.0, help="Kp's and Ki's upper bounds × this (SPEC: 1)"
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/reward_optimum.md"))
     args = parser.parse_args()
     start = time.perf_counter()
-    config = TrackingConfig(
-        variant="basic", duration=30.0, sigma=args.sigma, varsigma=args.varsigma
+    spec = GainRanges()
+    box = GainRanges(
+        kp=tuple((lo, hi * args.box_scale) for lo, hi in spec.kp),  # type: ignore[arg-type]
+        ki=tuple((lo, hi * args.box_scale) for lo, hi in spec.ki),  # type: ignore[arg-type]
+        kd=spec.kd,
     )
-    tuned = gains_to_action(default_gains(), GainRanges()).astype(np.float64)
+    config = TrackingConfig(
+        variant="basic", duration=30.0, sigma=args.sigma, varsigma=args.varsigma, gains=box
+    )
+    tuned = gains_to_action(default_gains(), box).astype(np.float64)
     starts = {"tuned PID": tuned, "box centre": np.zeros(6)}
     const = FAMILIES["constant"]
     pid_rmse, pid_reward, _ = score(const, tuned, config, EVAL_SEED)
@@ -194,7 +203,7 @@ def main() -> None:
         f"Command: `benchmarks/reward_optimum.py --families {' '.join(args.families)} "
         f"--out {args.out} --population {args.population} --elites "
         f"{args.elites} --iterations {args.iterations} --seed {args.seed} --sigma {args.sigma} "
-        f"--varsigma {args.varsigma}`. Mean reward per "
+        f"--varsigma {args.varsigma} --box-scale {args.box_scale}`. Mean reward per "
         f"step (SPEC §3) on the 30 s evaluation task, maximised over the seeds {SEARCH_SEEDS}; "
         f"rmse = joint mean after 5 s. Seed {EVAL_SEED} is the engine's periodic evaluation; "
         f"held-out: seeds {HELD_OUT_SEEDS[0]}–{HELD_OUT_SEEDS[-1]} (mean).",
