@@ -177,6 +177,12 @@ def test_your_own_gain_box_from_training_to_evaluation(tmp_path, capsys):
     gains = json.loads((tmp_path / "tune" / "gains.json").read_text())
     assert gains["gain_ranges"]["kp"] == [[10.0, 100.0], [5.0, 50.0]]
     assert gains["Kp"][0] <= 100.0 and gains["Kp"][1] <= 50.0
+    # Evaluating those gains takes the box they were tuned in from gains.json.
+    main(["evaluate", "--controller", "pid", "--gains", str(tmp_path / "tune" / "gains.json"),
+          "--duration", "6", "--out", str(tmp_path / "pid")])  # fmt: skip
+    metrics = json.loads((tmp_path / "pid" / "metrics.json").read_text())
+    assert metrics["gain_ranges"]["kp"] == [[10.0, 100.0], [5.0, 50.0]]
+    assert metrics["gains"]["Kp"] == gains["Kp"]
 
 
 def test_a_gain_box_override_in_the_flat_command_line_form():

@@ -48,7 +48,8 @@ class Evaluate:
     """Your own arm: physical parameters replacing --env's (unset ones keep it)."""
     gain_ranges: GainRanges = field(default_factory=GainRanges)
     """The gain box (SPEC §2). An agent always acts in its run's box (this must be left at the
-    default or equal it); a PID's gains must lie inside it."""
+    default or equal it); a PID's gains must lie inside it (default: the box its gains.json
+    was tuned in)."""
 
 
 @dataclass(frozen=True)
@@ -182,6 +183,8 @@ def run_evaluate(args: Evaluate) -> None:
     ranges = args.gain_ranges
     if args.controller == "agent" and args.run is not None:
         ranges = _agent_gain_ranges(args.run, ranges)
+    if args.controller == "pid" and args.gains is not None and ranges == GainRanges():
+        ranges = _tuned_gain_ranges(args.gains)
     config = evaluation_config(
         args.env,
         args.duration,
@@ -207,6 +210,20 @@ def _agent_gain_ranges(run: Path, given: GainRanges) -> GainRanges:
     from cmpo.engine.run import read_config
 
     return read_config(run).task.gain_ranges if given == GainRanges() else given
+
+
+def _tuned_gain_ranges(path: Path) -> GainRanges:
+    """The box a ``gains.json`` of ``cmpo tune-pid`` was tuned in (SPEC's if it names none)."""
+    import json
+
+    from cmpo.engine.config import from_dict
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return GainRanges()  # load_gains reports the file's problem
+    box = data.get("gain_ranges") if isinstance(data, dict) else None
+    return GainRanges() if box is None else from_dict(GainRanges, box, f"{path}: gain_ranges")
 
 
 def _note_other_task(run: Path, config: TrackingConfig) -> None:
