@@ -96,6 +96,7 @@ def test_tune_pid_writes_gains_json(tmp_path):
     ("argv", "message"),
     [
         (["evaluate", "--controller", "agent"], "needs --run"),
+        (["evaluate", "--controller", "smc", "--run", "/some/run"], "--run applies only"),
         (["evaluate", "--model-error", "0.1"], "only to the model-based controller"),
         (["evaluate", "--duration", "2"], "transient"),
         (["evaluate", "--duration", "-1"], "duration=-1.0"),

@@ -41,6 +41,8 @@ def build_controller(
         )
     if gains is not None and kind != "pid":
         raise ValueError(f"--gains applies only to the controller 'pid', not {kind!r}")
+    if run is not None and kind != "agent":
+        raise ValueError(f"--run applies only to the controller 'agent', not {kind!r}")
     if kind == "pid":
         return FixedGainPID(None if gains is None else load_gains(gains), config.gains)
     if kind == "smc":
