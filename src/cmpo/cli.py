@@ -229,12 +229,12 @@ def _tuned_gain_ranges(path: Path) -> GainRanges:
 def _note_other_task(run: Path, config: TrackingConfig) -> None:
     """Say so on stderr when an agent is evaluated on another arm than it was trained on."""
     from cmpo.engine.run import arm_task, read_config
+    from cmpo.evaluation.evaluate import arm_differences
 
     trained = arm_task(read_config(run), evaluation=True)
     differ = [
-        f"{f.name} {getattr(trained.arm, f.name):g} -> {getattr(config.arm, f.name):g}"
-        for f in dataclasses.fields(config.arm)
-        if getattr(trained.arm, f.name) != getattr(config.arm, f.name)
+        f"{name} {old:g} -> {new:g}"
+        for name, (old, new) in arm_differences(trained.arm, config.arm).items()
     ]
     if trained.tau_max != config.tau_max:
         differ.append(f"torque limit {trained.tau_max:g} -> {config.tau_max:g} N·m")

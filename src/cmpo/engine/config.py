@@ -251,7 +251,7 @@ class RunConfig:
             self.task.arm.params(self.env)  # raises on a bad value, before any run folder
         elif (
             self.task.arm.changes()
-            or self.task.torque_limit != 60.0
+            or self.task.torque_limit != TaskSettings().torque_limit
             or self.task.gain_ranges != GainRanges()
         ):
             raise ValueError(

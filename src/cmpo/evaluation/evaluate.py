@@ -56,14 +56,23 @@ def build_controller(
     return load_agent_controller(Path(run), config.gains)
 
 
+SPEC_TASK = TrackingConfig()
+"""SPEC's task: what :func:`plant_label` names changes against."""
+
+
+def arm_differences(a: ArmParams, b: ArmParams) -> dict[str, tuple[float, float]]:
+    """``{name: (a's value, b's value)}`` of the physical parameters in which two arms differ."""
+    return {
+        f.name: (getattr(a, f.name), getattr(b, f.name))
+        for f in dataclasses.fields(a)
+        if getattr(a, f.name) != getattr(b, f.name)
+    }
+
+
 def arm_changes(config: TrackingConfig) -> dict[str, float]:
     """The physical parameters in which ``config``'s plant differs from its variant's."""
-    variant = arm_params(config.variant)
-    return {
-        f.name: getattr(config.arm, f.name)
-        for f in dataclasses.fields(config.arm)
-        if getattr(config.arm, f.name) != getattr(variant, f.name)
-    }
+    differ = arm_differences(arm_params(config.variant), config.arm)
+    return {name: new for name, (_, new) in differ.items()}
 
 
 def smc_model(config: TrackingConfig) -> ArmParams:
@@ -78,7 +87,7 @@ def smc_model(config: TrackingConfig) -> ArmParams:
 def plant_label(config: TrackingConfig) -> str:
     """``basic``, or e.g. ``basic (payload 0.5, torque limit 80 N·m)`` for your own arm."""
     changes = [f"{name} {value:g}" for name, value in arm_changes(config).items()]
-    if (config.tau_min, config.tau_max) != (-60.0, 60.0):
+    if (config.tau_min, config.tau_max) != (SPEC_TASK.tau_min, SPEC_TASK.tau_max):
         changes.append(f"torque limit {config.tau_max:g} N·m")
     if config.gains != GainRanges():
         changes.append("own gain box")
