@@ -89,7 +89,7 @@ def plant_label(config: TrackingConfig) -> str:
     changes = [f"{name} {value:g}" for name, value in arm_changes(config).items()]
     if (config.tau_min, config.tau_max) != (SPEC_TASK.tau_min, SPEC_TASK.tau_max):
         changes.append(f"torque limit {config.tau_max:g} N·m")
-    if config.gains != GainRanges():
+    if config.gains != SPEC_TASK.gains:
         changes.append("own gain box")
     return config.variant + (f" ({', '.join(changes)})" if changes else "")
 

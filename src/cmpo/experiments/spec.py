@@ -264,9 +264,24 @@ def override_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
     return args
 
 
-def _is_plant_key(key: str) -> bool:
+#: Training options that change the plant, and the ``cmpo evaluate`` option of each (a
+#: trailing dot: a prefix whose sub-field names carry over).
+PLANT_OPTIONS = {
+    "task.arm.": "--arm.",
+    "task.torque_limit": "--torque-limit",
+    "task.gain_ranges.": "--gain-ranges.",
+}
+
+
+def _plant_option(key: str) -> str | None:
+    """The ``cmpo evaluate`` option of a plant override ``key``; None for any other key."""
     key = _canonical_key(key)
-    return key.startswith(("task.arm.", "task.gain_ranges")) or key == "task.torque_limit"
+    for train, option in PLANT_OPTIONS.items():
+        if train.endswith(".") and key.startswith(train):
+            return option + key.removeprefix(train)
+        if key == train:
+            return option
+    return None
 
 
 def check_plant_overrides(overrides: Iterable[tuple[str, Any]], variants: Iterable[str]) -> None:
@@ -309,13 +324,9 @@ def plant_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
     """
     args: list[str] = []
     for key, value in overrides:
-        key = _canonical_key(key)
-        if key.startswith("task.arm."):
-            args += ["--arm." + key.removeprefix("task.arm."), *_arg_value(value)]
-        elif key == "task.torque_limit":
-            args += ["--torque-limit", *_arg_value(value)]
-        elif key.startswith("task.gain_ranges."):
-            args += ["--gain-ranges." + key.removeprefix("task.gain_ranges."), *_arg_value(value)]
+        option = _plant_option(key)
+        if option is not None:
+            args += [option, *_arg_value(value)]
     return args
 
 
@@ -429,7 +440,7 @@ class RunSpec:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed={self.seed!r}: expected an integer >= 0")
         object.__setattr__(self, "overrides", normalize_overrides(self.overrides))
-        plant = [key for key, _ in self.overrides if _is_plant_key(key)]
+        plant = [key for key, _ in self.overrides if _plant_option(key) is not None]
         if plant:
             raise ValueError(
                 f"run {self.algo}-{self.env}-s{self.seed}: overrides {plant} change the plant; "
