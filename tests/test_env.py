@@ -5,6 +5,7 @@ import math
 
 import gymnasium as gym
 import numpy as np
+import torch
 import pytest
 from gymnasium.utils.env_checker import check_env
 
@@ -164,6 +165,10 @@ def test_divergence_terminates_with_finite_observation():
     assert term and not trunc and info["diverged"]
     assert r == env.config.reward_lower_bound == -1.0
     assert env.observation_space.contains(obs)
+    # The world model's termination function flags the observed divergence too.
+    from cmpo.models.termination import arm_termination
+
+    assert arm_termination(torch.as_tensor(obs)[None], env.config.velocity_limit).item()
 
 
 @pytest.mark.parametrize(

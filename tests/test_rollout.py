@@ -56,3 +56,42 @@ def test_rollout_length_schedule_and_termination_functions():
     assert rollout_length(10, (20, 20, 1, 4)) == 1 and rollout_length(30, (20, 20, 1, 4)) == 4
     x = torch.tensor([[0.0] * 8, [float("inf")] + [0.0] * 7])
     assert no_termination(x).tolist() == [False, True]
+
+
+def test_arm_termination_flags_a_real_divergence_at_the_clipped_limit():
+    # The env clips observed velocities to the limit: a real divergence shows |q̇| = 50 exactly.
+    at_limit = torch.tensor([[0.0] * 4 + [50.0, 0.0] + [0.0] * 2, [0.0] * 4 + [49.9, 0.0, 0, 0]])
+    assert arm_termination(at_limit).tolist() == [True, False]
+
+
+def test_world_model_stores_a_predicted_divergence_like_a_real_one(tmp_path):
+    from dataclasses import replace
+
+    from cmpo.engine.config import RunConfig, preset_config
+    from cmpo.engine.run import Run
+    from cmpo.models.world import WorldModel
+    from cmpo.replay import ReplayBuffer
+
+    def stored_rewards(folder, config: RunConfig) -> np.ndarray:
+        run = Run.start(folder, config)
+        env = run.make_env()
+        world = WorldModel(run, env)
+        world.env = ModelEnv(FakeModel(), arm_termination, generator=torch.Generator())
+        real = ReplayBuffer(10, (8,), (6,))
+        obs = np.zeros((4, 8), dtype=np.float32)
+        obs[1, 1] = 1.0  # FakeModel's prediction turns NaN there: a terminal model step
+        real.add(obs, np.zeros((4, 6)), np.zeros(4), obs, np.zeros(4), np.zeros(4))
+        world.rollout(run, real, lambda o: np.zeros((len(o), 6), dtype=np.float32))
+        data = world.buffer.data()
+        return data["reward"][data["terminated"].astype(bool)], data["reward"][
+            ~data["terminated"].astype(bool)
+        ]
+
+    quick = preset_config("quick")
+    config = replace(quick, mbpo=replace(quick.mbpo, rollout_batch_size=8))
+    term, alive = stored_rewards(tmp_path / "a", config)
+    # Absorbing (the default): r_min/(1−γ) = −100, as `learning_reward` stores a real divergence.
+    assert len(term) > 0 and np.allclose(term, -100.0) and np.allclose(alive, 1.0, atol=0.1)
+    config = replace(config, train=replace(config.train, divergence="terminal"))
+    term, alive = stored_rewards(tmp_path / "t", config)
+    assert len(term) > 0 and np.allclose(term, 0.0) and np.allclose(alive, 1.0, atol=0.1)

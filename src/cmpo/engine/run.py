@@ -333,14 +333,27 @@ class Run:
         (−1 once instead of ≈ −1/(1−γ)); ``absorbing`` stores r_min/(1−γ) instead, the value
         of staying at the lower bound forever.
         """
+        value = self.divergence_value(env, gamma)
+        if value is not None and info.get("diverged", False):
+            return value
+        return reward
+
+    def divergence_value(self, env: gym.Env[Any, Any], gamma: float) -> float | None:
+        """The reward stored for a diverged step under ``absorbing``: r_min/(1−γ).
+
+        None where the env's own reward is stored: ``train.divergence="terminal"``, a
+        Gymnasium env (no divergence), or γ = 1. The world model's rollouts store it for
+        the divergences they predict too (:class:`~cmpo.models.world.WorldModel`), so that
+        model data does not make diverging attractive either.
+        """
         base = env.unwrapped
         if (
             self.config.train.divergence == "absorbing"
-            and info.get("diverged", False)
             and isinstance(base, ManipulatorTrackingEnv)
+            and gamma < 1
         ):
-            return base.config.reward_lower_bound / (1.0 - gamma) if gamma < 1 else reward
-        return reward
+            return base.config.reward_lower_bound / (1.0 - gamma)
+        return None
 
     def random_action(self, env: gym.Env[Any, Any]) -> np.ndarray:
         """A uniformly random action from the run's generator (before learning starts)."""

@@ -5,8 +5,9 @@ gains' effect live at the mrad scale of ``e = q_d − q``, which an MLP fed ``q`
 order 1 must resolve as a 10⁻³ difference of two inputs. ``TrackingErrors`` appends the errors
 on a symmetric log scale, ``sign(x)·log(1 + |x|/x₀)``: 1 mrad → 0.69, 10 mrad → 2.4, 1 rad →
 6.9, so that both the mrad regime and a start-up error of a radian stay of order 1
-(docs/spec-notes.md §58). They are a function of the observation, so the task
-(and its Markov state) is unchanged; the env, its reward and its evaluation are SPEC's.
+(docs/spec-notes.md §58). They are a function of the observation, so they add no
+information and leave the task unchanged (the PID's integral, part of the plant's state, stays
+hidden either way); the env, its reward and its evaluation are SPEC's.
 """
 
 from __future__ import annotations

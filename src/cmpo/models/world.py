@@ -109,6 +109,8 @@ class WorldModel:
             self.settings.model_noise,
             self.rollout_generator,
         )
+        # A predicted divergence is stored like a real one (docs/spec-notes.md §21 and §24).
+        self.divergence_value = run.divergence_value(env, cfg.sac.gamma)
 
     def due(self, run: Run) -> bool:
         """Whether the model is retrained at this env step (every ``model_train_freq``)."""
@@ -133,10 +135,13 @@ class WorldModel:
         start_obs = real.sample(m.rollout_batch_size, run.rng).obs.numpy()
         start = time.perf_counter()
         rollouts = branched_rollout(self.env, policy, start_obs, k)
+        reward = rollouts.reward
+        if self.divergence_value is not None:
+            reward = np.where(rollouts.terminated, self.divergence_value, reward)
         self.buffer.add(
             rollouts.obs,
             rollouts.action,
-            rollouts.reward,
+            reward,
             rollouts.next_obs,
             rollouts.terminated,
             np.zeros(len(rollouts), dtype=bool),
