@@ -5,8 +5,8 @@ import math
 
 import gymnasium as gym
 import numpy as np
-import torch
 import pytest
+import torch
 from gymnasium.utils.env_checker import check_env
 
 import cmpo  # noqa: F401  (registers the env)
@@ -17,6 +17,7 @@ from cmpo.envs.config import TrackingConfig
 from cmpo.envs.reward import tracking_reward
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.envs.vector_env import ManipulatorTrackingVectorEnv
+from cmpo.models.termination import arm_termination
 
 
 def run(env, actions, seed):
@@ -166,8 +167,6 @@ def test_divergence_terminates_with_finite_observation():
     assert r == env.config.reward_lower_bound == -1.0
     assert env.observation_space.contains(obs)
     # The world model's termination function flags the observed divergence too.
-    from cmpo.models.termination import arm_termination
-
     assert arm_termination(torch.as_tensor(obs)[None], env.config.velocity_limit).item()
 
 
