@@ -72,7 +72,7 @@ def test_world_model_stores_a_predicted_divergence_like_a_real_one(tmp_path):
     from cmpo.models.world import WorldModel
     from cmpo.replay import ReplayBuffer
 
-    def stored_rewards(folder, config: RunConfig) -> np.ndarray:
+    def stored_rewards(folder, config: RunConfig) -> tuple[np.ndarray, np.ndarray]:
         run = Run.start(folder, config)
         env = run.make_env()
         world = WorldModel(run, env)
