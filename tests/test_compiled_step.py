@@ -179,3 +179,28 @@ def test_vector_env_pickles_mid_episode_and_continues_identically(kernel):
         np.testing.assert_array_equal(o, o2)
         np.testing.assert_array_equal(r, r2)
         np.testing.assert_array_equal(term | trunc, term2 | trunc2)
+
+
+@needs_compiler
+def test_compiled_kernel_observes_the_integral_as_the_numpy_kernel():
+    rng = np.random.default_rng(2)
+    actions = rng.uniform(-0.5, 0.5, (40, 5, 6)).astype(np.float32)
+    runs = {
+        kernel: _run(
+            gym.make_vec(
+                ENV_ID,
+                num_envs=5,
+                vectorization_mode="vector_entry_point",
+                kernel=kernel,
+                duration=0.3,
+                observe_integral=True,
+            ),
+            actions,
+            0,
+        )
+        for kernel in ("numpy", "compiled")
+    }
+    for ref, got in zip(runs["numpy"][1:], runs["compiled"][1:], strict=True):
+        assert got[0].shape == (5, 10)
+        np.testing.assert_allclose(got[0], ref[0], rtol=1e-6, atol=1e-7)
+    assert np.any(runs["compiled"][-1][0][:, 8:] != 0)

@@ -117,6 +117,11 @@ class TaskSettings:
     """What the agent's networks (and a world model) see on the arm: SPEC's observation
     ``(q, q_d, q̇, q̇_d)``, or that with the tracking errors ``e, ė`` appended on a symmetric
     log scale (a function of the observation; the task is unchanged)."""
+    observe_integral: bool = False
+    """Append the PID's integral ``(I1, I2)`` to the arm's observation (off: SPEC §2's 8
+    entries). It is plant state that the observation leaves out, so with it on the agent
+    sees what its ``Ki`` multiplies (docs/spec-notes.md §68); with ``agent_inputs="errors"``
+    the agent gets it on a symmetric log scale."""
 
     def __post_init__(self) -> None:
         _check(self, "disturbance_prob", 0.0 <= self.disturbance_prob <= 1.0, "in [0, 1]")
@@ -134,6 +139,7 @@ class TaskSettings:
             self, "agent_inputs", self.agent_inputs in ("observation", "errors"),
             "'observation' or 'errors'",
         )  # fmt: skip
+        _check(self, "observe_integral", isinstance(self.observe_integral, bool), "true or false")
 
 
 @dataclass(frozen=True)

@@ -186,17 +186,25 @@ def log_scaled_gains(a: Any, low: Any, half_log_ratio: Any, ops: Ops) -> Any:
     return low * ops.exp((ops.minimum(ops.maximum(a, -1.0), 1.0) + 1.0) * half_log_ratio)
 
 
-def observation_rows(
-    s: LoopState, desired: tuple[Any, Any, Any, Any], bounds: tuple[float, float], ops: Ops
-) -> tuple[Any, ...]:
-    """The observation's 8 entries (SPEC §1's order), angles and velocities clipped to ``bounds``.
+def observation_bounds(config: TrackingConfig) -> tuple[float, ...]:
+    """Clip bounds of the observation: ``(position, velocity)``, and the integral's if observed."""
+    bounds = (config.position_bound, config.velocity_limit)
+    return (*bounds, config.integral_bound) if config.observe_integral else bounds
 
-    ``desired`` is ``(q_d1, q_d2, q̇_d1, q̇_d2)`` at the state's step. (The single env builds
-    the same vector from Python floats inline: it is its hot path.)
+
+def observation_rows(
+    s: LoopState, desired: tuple[Any, Any, Any, Any], bounds: tuple[float, ...], ops: Ops
+) -> tuple[Any, ...]:
+    """The observation's entries (SPEC §1's order), each clipped to its ``bounds``.
+
+    ``bounds`` is :func:`observation_bounds`: with a third entry, the PID's integral
+    ``(I1, I2)`` follows the 8 entries of SPEC §2. ``desired`` is ``(q_d1, q_d2, q̇_d1, q̇_d2)``
+    at the state's step. (The single env builds the same vector from Python floats inline: it
+    is its hot path.)
     """
-    p, v = bounds
+    p, v = bounds[:2]
     qd_1, qd_2, vd_1, vd_2 = desired
-    return (
+    rows = (
         ops.minimum(ops.maximum(s.q1, -p), p),
         ops.minimum(ops.maximum(s.q2, -p), p),
         qd_1,
@@ -206,6 +214,14 @@ def observation_rows(
         vd_1,
         vd_2,
     )
+    if len(bounds) == 2:
+        return rows
+    i = bounds[2]
+    integral = (
+        ops.minimum(ops.maximum(s.integral1, -i), i),
+        ops.minimum(ops.maximum(s.integral2, -i), i),
+    )
+    return (*rows, *integral)
 
 
 def pid_command(

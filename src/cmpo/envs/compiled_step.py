@@ -108,14 +108,15 @@ class KernelOutput(NamedTuple):
     gains: np.ndarray
     """``(N, 6)`` gains of the clipped actions."""
     observation: np.ndarray
-    """``(N, 8)`` float32 observation of the next state (SPEC §1's order and clipping)."""
+    """``(N, 8)`` float32 observation of the next state (SPEC §1's order and clipping; ``(N, 10)``
+    with the integral when ``bounds`` has its bound, :func:`observation_bounds`)."""
     max_abs_action: float
     """Largest ``|a|`` over all arms (NaN if any is NaN), for the caller's validity check."""
 
 
 def _step(
     c: LoopConstants,
-    bounds: tuple[float, float],
+    bounds: tuple[float, ...],
     last_step: int,
     x: torch.Tensor,
     actions: torch.Tensor,
@@ -165,12 +166,12 @@ class CompiledStep:
 
     ``table`` is the ``(4, steps + 1)`` desired trajectory; ``low`` and ``half_log_ratio`` the
     gain ranges' ``lo`` and ``log(hi/lo)/2`` as ``(6, 1)`` columns; ``bounds`` the
-    observation's position and velocity clip bounds. Construction traces :func:`_step` into
-    an FX graph (``make_fx``) and compiles it with Inductor (``torch._inductor.compile``, the
-    entry point for graphs captured without Dynamo): the kernel then runs with no guard
-    evaluation per call, ~140 µs less per step at N = 4096 than through ``torch.compile``.
-    Raises ``RuntimeError`` naming what is missing if Inductor cannot build it (it needs a
-    C++ compiler).
+    observation's clip bounds (:func:`~cmpo.envs.closed_loop.observation_bounds`). Construction
+    traces :func:`_step` into an FX graph (``make_fx``) and compiles it with Inductor
+    (``torch._inductor.compile``, the entry point for graphs captured without Dynamo): the
+    kernel then runs with no guard evaluation per call, ~140 µs less per step at N = 4096 than
+    through ``torch.compile``. Raises ``RuntimeError`` naming what is missing if Inductor
+    cannot build it (it needs a C++ compiler).
     """
 
     def __init__(
@@ -180,11 +181,11 @@ class CompiledStep:
         table: np.ndarray,
         low: np.ndarray,
         half_log_ratio: np.ndarray,
-        bounds: tuple[float, float],
+        bounds: tuple[float, ...],
     ) -> None:
         self.num_envs = num_envs
         self._args = (num_envs, c, table, low, half_log_ratio, bounds)  # to rebuild on unpickling
-        bounds = (float(bounds[0]), float(bounds[1]))
+        bounds = tuple(float(b) for b in bounds)
         last_step = table.shape[1] - 1
         desired = torch.from_numpy(np.array(table, dtype=np.float64))
         gains = (

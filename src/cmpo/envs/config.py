@@ -43,6 +43,8 @@ class TrackingConfig:
         velocity_weight: Matrix ``A`` of Eq. 27's velocity term.
         velocity_limit: ``|q̇|`` above which the state counts as diverged [rad/s].
         position_bound: Bound of the angles in the observation box [rad].
+        observe_integral: Append the PID's integral ``(I1, I2)`` [rad·s] to the observation
+            (10 entries instead of SPEC §2's 8; off by default, docs/spec-notes.md §68).
     """
 
     variant: str = "basic"
@@ -65,6 +67,7 @@ class TrackingConfig:
     velocity_weight: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (0.0, 0.0))
     velocity_limit: float = 50.0
     position_bound: float = 32.0
+    observe_integral: bool = False
 
     def __post_init__(self) -> None:
         if self.params is None:
@@ -85,6 +88,8 @@ class TrackingConfig:
             )
         if not (isinstance(self.disturbance_prob, int | float) and 0 <= self.disturbance_prob <= 1):
             raise ValueError(f"disturbance_prob={self.disturbance_prob!r}: expected in [0, 1]")
+        if not isinstance(self.observe_integral, bool):
+            raise ValueError(f"observe_integral={self.observe_integral!r}: expected True or False")
         if self.integral not in ("trapezoid", "literal"):
             raise ValueError(f"integral={self.integral!r}: expected 'trapezoid' or 'literal'")
         if not 0 <= self.delta <= 1:
@@ -111,6 +116,16 @@ class TrackingConfig:
     def episode_steps(self) -> int:
         """Number of steps of one episode, ``round(duration / dt)``."""
         return max(1, round(self.duration / self.dt))
+
+    @property
+    def integral_bound(self) -> float:
+        """Bound of the observed integral [rad·s]: ``100 s · position_bound``.
+
+        The same for training and evaluation episodes (one observation box for both); an
+        error at the angle bound for 100 s does not occur before the velocity limit ends the
+        episode, and the observation clips to it all the same.
+        """
+        return 100.0 * self.position_bound
 
     @property
     def reward_lower_bound(self) -> float:

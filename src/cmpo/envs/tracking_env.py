@@ -16,6 +16,8 @@ from cmpo.envs.closed_loop import (
     StepOutput,
     desired_table,
     log_scaled_gains,
+    observation_bounds,
+    observation_rows,
     pid_command,
     plant_step,
 )
@@ -42,9 +44,10 @@ def make_config(config: TrackingConfig | None, overrides: dict[str, Any]) -> Tra
 
 
 def observation_space(config: TrackingConfig) -> spaces.Box:
-    """Finite float32 box of ``s = (q, q_d, q̇, q̇_d)`` (Section 6.2)."""
+    """Finite float32 box of ``s = (q, q_d, q̇, q̇_d)`` (Section 6.2), then ``I`` if observed."""
     p, v = config.position_bound, config.velocity_limit
-    high = np.array([p, p, p, p, v, v, v, v], dtype=np.float32)
+    integral = [config.integral_bound] * 2 if config.observe_integral else []
+    high = np.array([p, p, p, p, v, v, v, v, *integral], dtype=np.float32)
     return spaces.Box(-high, high, dtype=np.float32)
 
 
@@ -89,6 +92,8 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Observation Space
     ``Box(float32, (8,))``: ``(q1, q2, q_d1, q_d2, q̇1, q̇2, q̇_d1, q̇_d2)`` with angles in
     ±``position_bound`` rad and velocities in ±``velocity_limit`` rad/s (clipped to the box).
+    With ``observe_integral=True``, ``Box(float32, (10,))``: the PID's integral ``(I1, I2)``
+    [rad·s] follows (the plant's full state but for ``e_{k−1}``; not SPEC's observation).
 
     ## Rewards
     ``r = mean_j tanh(ς(σ − |e_j|)/2) − ėᵀAė`` with ``e = q_d − q`` after the step, σ = 0.35,
@@ -139,6 +144,7 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             tuple(float(v) for v in ranges.low),
             tuple(float(v) for v in 0.5 * np.log(ranges.high / ranges.low)),
         )
+        self._bounds = observation_bounds(self.config)
         self._state: LoopState | None = None
         self._done = True
 
@@ -238,6 +244,9 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         return obs, float(out.reward), terminated, truncated, info
 
     def _observation(self, s: LoopState) -> np.ndarray:
+        if self.config.observe_integral:
+            rows = observation_rows(s, self._desired[s.step], self._bounds, SCALAR_OPS)
+            return np.array(rows, dtype=np.float32)
         p, v = self.config.position_bound, self.config.velocity_limit
         qd_1, qd_2, vd_1, vd_2 = self._desired[s.step]
         return np.array(

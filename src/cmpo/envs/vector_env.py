@@ -27,6 +27,7 @@ from cmpo.envs.closed_loop import (
     LoopState,
     desired_table,
     log_scaled_gains,
+    observation_bounds,
     observation_rows,
     pid_command,
     plant_step,
@@ -101,7 +102,7 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         if kernel == "compiled":
             from cmpo.envs.compiled_step import CompiledStep  # imports torch
 
-            bounds = (self.config.position_bound, self.config.velocity_limit)
+            bounds = observation_bounds(self.config)
             self._compiled = CompiledStep(
                 num_envs, self._c, self._table, self._gain_lo, self._half_log_ratio, bounds
             )
@@ -266,9 +267,10 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
     def _observations(self) -> np.ndarray:
         s = self._state
         assert s is not None
-        bounds = (self.config.position_bound, self.config.velocity_limit)
+        bounds = observation_bounds(self.config)
         rows = observation_rows(s, tuple(self._table[:, s.step]), bounds, NUMPY_OPS)
-        obs = np.empty((8, self.num_envs), dtype=np.float32)  # rows first: contiguous writes
+        # Rows first: contiguous writes.
+        obs = np.empty((len(rows), self.num_envs), dtype=np.float32)
         for row, x in enumerate(rows):
             obs[row] = x
         return np.ascontiguousarray(obs.T)

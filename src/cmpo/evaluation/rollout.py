@@ -17,6 +17,8 @@ class Controller(Protocol):
 
     ``mode == "gains"``: ``act`` returns an action in ``[−1, 1]⁶`` (PID gains, like the agent);
     ``mode == "torque"``: ``act`` returns a torque command (a model-based controller).
+    A controller with ``observes_integral = True`` gets the env's 10-entry observation with the
+    PID's integral (``TrackingConfig.observe_integral``); any other gets SPEC's 8 entries.
     """
 
     name: str
@@ -41,6 +43,7 @@ class ControllerWrapper:
         self.name = controller.name
         self.mode = controller.mode
         self.run = getattr(controller, "run", None)  # a trained agent's run folder, if any
+        self.observes_integral = observes_integral(controller)
 
     def reset(self) -> None:
         """Reset the inner controller."""
@@ -49,6 +52,23 @@ class ControllerWrapper:
     def act(self, obs: NDArray[np.floating], t: float) -> NDArray[np.floating]:
         """The inner controller's action."""
         return self.controller.act(obs, t)
+
+
+class ObservesIntegral(ControllerWrapper):
+    """A controller that reads the PID's integral in its observation.
+
+    A policy trained with ``task.observe_integral``: :func:`rollout` runs it on an env that
+    observes the integral.
+    """
+
+    def __init__(self, controller: Controller) -> None:
+        super().__init__(controller)
+        self.observes_integral = True
+
+
+def observes_integral(controller: Controller) -> bool:
+    """Whether ``controller`` reads the 10-entry observation with the PID's integral."""
+    return bool(getattr(controller, "observes_integral", False))
 
 
 @dataclass(frozen=True)
@@ -85,7 +105,14 @@ class EpisodeRecord:
 
 
 def rollout(controller: Controller, config: TrackingConfig, seed: int) -> EpisodeRecord:
-    """Run ``controller`` for one episode of ``config`` with disturbance seed ``seed``."""
+    """Run ``controller`` for one episode of ``config`` with disturbance seed ``seed``.
+
+    The env observes the PID's integral exactly when the controller reads it
+    (:func:`observes_integral`); the plant, and so the record, is the same either way.
+    """
+    wanted = observes_integral(controller)
+    if config.observe_integral != wanted:
+        config = config.replace(observe_integral=wanted)
     env = ManipulatorTrackingEnv(config)
     obs, _ = env.reset(seed=seed)
     controller.reset()
