@@ -35,6 +35,7 @@ import torch
 from _offpolicy_loop import machine_report
 from torch import Tensor, nn
 
+from cmpo.cli import configure_torch
 from cmpo.models import EnsembleConfig, GaussianEnsemble, gaussian_nll, soft_clamp_logvar
 
 B, IN, OUT, HIDDEN, BATCH, N_INFER, CHUNK = 7, 14, 9, (200, 200, 200, 200), 256, 100_000, 1024
@@ -114,7 +115,7 @@ def main() -> None:
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         parser.error(f"--device {args.device}: this torch build sees no CUDA device")
-    torch.set_num_threads(1)
+    configure_torch()  # one thread and flushed subnormals, as `cmpo train` runs
     load_at_start = os.getloadavg()
     torch.manual_seed(0)
 

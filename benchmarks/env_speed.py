@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 import cmpo  # noqa: F401  (registers the env)
+from cmpo.cli import configure_torch
 from cmpo.envs import ENV_ID
 
 
@@ -86,7 +87,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20000, help="single-env steps per timing")
     parser.add_argument("--rounds", type=int, default=5, help="alternating timing rounds")
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    configure_torch()  # one thread and flushed subnormals, as `cmpo train` runs
     print(
         f"machine: {platform.processor() or platform.machine()}, numpy {np.__version__}, "
         f"gymnasium {gym.__version__}, torch {torch.__version__}\n"

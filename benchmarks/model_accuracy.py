@@ -61,6 +61,7 @@ import torch
 from _offpolicy_loop import machine_report
 
 from cmpo.agents.sac import SAC, SACConfig
+from cmpo.cli import configure_torch
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.models import EnsembleConfig, GaussianEnsemble, ModelTrainer, TrainerConfig, TrainReport
@@ -469,7 +470,7 @@ def main() -> None:
     parser.add_argument("--rollout-rounds", type=int, default=3)
     parser.add_argument("--no-plot", action="store_true")
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    configure_torch()  # one thread and flushed subnormals, as `cmpo train` runs
     load_at_start = os.getloadavg()
     t_start = time.perf_counter()
 

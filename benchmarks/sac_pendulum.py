@@ -19,10 +19,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 from _offpolicy_loop import evaluate, machine_report, train
 
 from cmpo.agents.sac import SACConfig
+from cmpo.cli import configure_torch
 
 ENV_ID = "Pendulum-v1"
 TARGET = -200.0
@@ -39,7 +39,7 @@ def main() -> None:
         "--out", type=Path, default=Path(__file__).parent / "results" / "sac_pendulum.md"
     )
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    configure_torch()  # one thread and flushed subnormals, as `cmpo train` runs
     load_at_start = os.getloadavg()
 
     rows = [

@@ -44,6 +44,7 @@ from cmpo.agents.sac import (
     squashed_gaussian_log_prob,
     temperature_loss,
 )
+from cmpo.cli import configure_torch
 from cmpo.replay import Batch, ReplayBuffer
 
 
@@ -76,7 +77,7 @@ def main() -> None:
     parser.add_argument("--mode", default="default", help="torch.compile mode")
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    configure_torch()  # one thread and flushed subnormals, as `cmpo train` runs
     box_obs = Box(-10.0, 10.0, (3,), np.float32)
     box_act = Box(-2.0, 2.0, (1,), np.float32)
     agent = SAC(box_obs, box_act, SACConfig(hidden_sizes=(256, 256)), seed=0)
