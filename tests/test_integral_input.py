@@ -1,4 +1,4 @@
-"""The PID's integral as an agent input (``task.observe_integral``, docs/spec-notes.md §68)."""
+"""The PID's integral as an agent input and its bumpless form (docs/spec-notes.md §68, §69)."""
 
 import json
 
@@ -8,13 +8,14 @@ import pytest
 from test_engine import TINY_CMPO, train
 
 from cmpo.cli import main
+from cmpo.control.pid import bumpless_integral
 from cmpo.engine.config import RunConfig, TaskSettings
 from cmpo.engine.run import arm_controller, make_env, trained_agent_state
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.errors import TrackingErrors, with_errors
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.envs.vector_env import ManipulatorTrackingVectorEnv
-from cmpo.evaluation.rollout import ObservesIntegral, observes_integral, rollout
+from cmpo.evaluation.rollout import LoopOptions, loop_options, rollout
 
 # Mid-box gains: the torque saturates at the start (anti-windup freezes), then stays inside.
 ACTION = np.array([0.2, 0.1, 0.3, -0.2, 0.0, 0.1], dtype=np.float32)
@@ -107,8 +108,8 @@ class _Recorder:
 def test_rollout_observes_the_integral_only_for_a_controller_that_reads_it():
     config = TrackingConfig(duration=6.0)
     plain, reader = _Recorder(), _Recorder()
-    wrapped = ObservesIntegral(reader)
-    assert observes_integral(wrapped) and not observes_integral(plain)
+    wrapped = LoopOptions(reader, observe_integral=True)
+    assert loop_options(wrapped) == {"observe_integral": True} and loop_options(plain) == {}
     a = rollout(plain, config, seed=3)
     b = rollout(wrapped, config.replace(observe_integral=False), seed=3)
     c = rollout(_Recorder(), config.replace(observe_integral=True), seed=3)
@@ -120,8 +121,13 @@ def test_rollout_observes_the_integral_only_for_a_controller_that_reads_it():
     run_config = RunConfig(
         task=TaskSettings(observe_integral=True, agent_inputs="errors", action_hold=2)
     )
-    assert observes_integral(arm_controller(_Recorder(), run_config))
-    assert not observes_integral(arm_controller(_Recorder(), RunConfig()))
+    assert loop_options(arm_controller(_Recorder(), run_config)) == {
+        "integral": "trapezoid",
+        "observe_integral": True,
+    }
+    assert loop_options(arm_controller(_Recorder(), RunConfig())) == {}
+    with pytest.raises(ValueError, match="loop option"):
+        LoopOptions(plain, duration=3.0)
 
 
 @pytest.mark.parametrize("algo", ["sac", "cmpo"])
@@ -142,3 +148,52 @@ def test_run_with_the_integral_trains_and_evaluates(tmp_path, algo):
           "--out", str(tmp_path / "ev")])  # fmt: skip
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert metrics["controller"] == "agent" and np.isfinite(metrics["rmse"]).all()
+
+
+def test_bumpless_integral_hand_computed():
+    # T = 0.5 + Ki·dt·(δ e_prev + (1 − δ) e) = 0.5 + 200·0.01·(0.25·0.1 + 0.75·0.3) = 1.0
+    assert bumpless_integral(0.5, 200.0, 0.1, 0.3, 0.01, 0.25) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="integral='ki-inside'"):
+        TrackingConfig(integral="ki-inside")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="pid_integral="):
+        TaskSettings(pid_integral="literal")  # type: ignore[arg-type]
+
+
+def test_bumpless_equals_spec_integral_for_constant_gains_and_never_jumps():
+    config = TrackingConfig(duration=30.0, observe_integral=True)
+    spec = ManipulatorTrackingEnv(config)
+    bumpless = ManipulatorTrackingEnv(config.replace(integral="bumpless"))
+    spec.reset(seed=2)
+    bumpless.reset(seed=2)
+    ki = spec._gain_range[0][2:4] * np.exp((ACTION[2:4] + 1.0) * spec._gain_range[1][2:4])
+    for _ in range(2999):  # constant gains: the same loop; the state holds Ki·I
+        a, ra, _, _, ia = spec.step(ACTION)
+        b, rb, _, _, ib = bumpless.step(ACTION)
+        np.testing.assert_allclose(b[:8], a[:8], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(b[8:], ki * a[8:], rtol=1e-4, atol=1e-6)
+        assert rb == pytest.approx(ra, abs=1e-6)
+    assert np.all(np.abs(b[8:]) > 1.0)  # a real integral torque [N·m] at the end
+    # Raise Ki to the top of the box: SPEC's Ki·I jumps by (Ki_new − Ki)·I, the bumpless
+    # torque moves by Ki_new·dt·e only.
+    high = ACTION.copy()
+    high[2:4] = 1.0
+    tau_spec = spec.step(high)[4]["torque_unclipped"] - ia["torque_unclipped"]
+    tau_bumpless = bumpless.step(high)[4]["torque_unclipped"] - ib["torque_unclipped"]
+    assert np.all(np.abs(tau_spec) > 10 * np.abs(tau_bumpless))
+    assert np.all(np.abs(tau_bumpless) < 5.0)
+
+
+def test_bumpless_run_evaluates_with_its_own_integral(tmp_path):
+    run = tmp_path / "run"
+    train(run, "--total-steps", "150", "--task.pid-integral", "bumpless",
+          "--task.observe-integral", "--train.no-progress")  # fmt: skip
+    config = json.loads((run / "config.json").read_text())["task"]
+    assert config["pid_integral"] == "bumpless"
+    from cmpo.evaluation.agent import load_agent_controller
+
+    controller = load_agent_controller(run)
+    assert loop_options(controller) == {"integral": "bumpless", "observe_integral": True}
+    main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",
+          "--out", str(tmp_path / "ev")])  # fmt: skip
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert np.isfinite(metrics["rmse"]).all()

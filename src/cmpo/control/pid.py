@@ -20,6 +20,20 @@ def trapezoid_integral(integral: Any, e_prev: Any, e: Any, dt: float, delta: flo
     return integral + dt * (delta * e_prev + (1.0 - delta) * e)
 
 
+def bumpless_integral(torque: Any, ki: Any, e_prev: Any, e: Any, dt: float, delta: float) -> Any:
+    """Integral torque ``T_t = T_{t-1} + Ki_t·dt·(δ e_{t-1} + (1 − δ) e_t)`` (a reading of Eq. 29).
+
+    The gain inside the integral: for constant ``Ki``, ``T_t = Ki·I_t`` of
+    :func:`trapezoid_integral`, so a fixed-gain PID is unchanged; when ``Ki`` is scheduled, a
+    new gain changes how fast ``T`` moves but never makes the torque jump, as ``Ki·I`` does
+    (bumpless gain scheduling; docs/spec-notes.md §69).
+
+    >>> bumpless_integral(1.0, 2.0, 2.0, 4.0, 0.1, 0.5)
+    1.6
+    """
+    return torque + ki * dt * (delta * e_prev + (1.0 - delta) * e)
+
+
 def literal_integral_term(e_prev: Any, e: Any, delta: float) -> Any:
     """The "integral" of Eq. 29 as printed: ``δ e(t−1) + (1 − δ) e(t)`` (no memory).
 

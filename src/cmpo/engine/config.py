@@ -117,11 +117,17 @@ class TaskSettings:
     """What the agent's networks (and a world model) see on the arm: SPEC's observation
     ``(q, q_d, q̇, q̇_d)``, or that with the tracking errors ``e, ė`` appended on a symmetric
     log scale (a function of the observation; the task is unchanged)."""
+    pid_integral: Literal["trapezoid", "bumpless"] = "trapezoid"
+    """The PID's integral term on the arm: SPEC §2's ``Ki·I`` with ``I = ∫e`` (``trapezoid``),
+    or ``bumpless``, the integral of ``Ki·e``, so that a scheduled ``Ki`` changes how fast the
+    integral torque moves but never makes it jump (the same torque for constant gains;
+    docs/spec-notes.md §69)."""
     observe_integral: bool = False
     """Append the PID's integral ``(I1, I2)`` to the arm's observation (off: SPEC §2's 8
-    entries). It is plant state that the observation leaves out, so with it on the agent
-    sees what its ``Ki`` multiplies (docs/spec-notes.md §68); with ``agent_inputs="errors"``
-    the agent gets it on a symmetric log scale."""
+    entries; with ``pid_integral="bumpless"`` the integral torque ``∫Ki·e`` [N·m]). It is
+    plant state that the observation leaves out, so with it on the agent sees what its ``Ki``
+    multiplies (docs/spec-notes.md §68); with ``agent_inputs="errors"`` the agent gets it on a
+    symmetric log scale."""
 
     def __post_init__(self) -> None:
         _check(self, "disturbance_prob", 0.0 <= self.disturbance_prob <= 1.0, "in [0, 1]")
@@ -140,6 +146,10 @@ class TaskSettings:
             "'observation' or 'errors'",
         )  # fmt: skip
         _check(self, "observe_integral", isinstance(self.observe_integral, bool), "true or false")
+        _check(
+            self, "pid_integral", self.pid_integral in ("trapezoid", "bumpless"),
+            "'trapezoid' or 'bumpless'",
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)

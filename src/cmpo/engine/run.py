@@ -39,7 +39,7 @@ from cmpo.envs.errors import ErrorsController, TrackingErrors
 from cmpo.envs.hold import ActionHold, HeldController
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.evaluation.metrics import flat_metrics, record_metrics
-from cmpo.evaluation.rollout import ObservesIntegral, rollout
+from cmpo.evaluation.rollout import LoopOptions, rollout
 from cmpo.io import atomic_write, atomic_write_json, atomic_write_text
 from cmpo.provenance import code_version
 from cmpo.replay import ReplayBuffer
@@ -65,6 +65,7 @@ def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
         sigma=task.reward_sigma,
         varsigma=task.reward_varsigma,
         observe_integral=task.observe_integral,
+        integral=task.pid_integral,
     )
 
 
@@ -109,13 +110,15 @@ def make_env(config: RunConfig, evaluation: bool = False) -> gym.Env[Any, Any]:
 def arm_controller(controller: Any, config: RunConfig) -> Any:
     """An agent's evaluation controller on the plain arm, as the run trained it.
 
-    Adds the integral input (``task.observe_integral``: :func:`rollout` then observes it), the
+    Adds the PID's integral form and its observation (``task.pid_integral``,
+    ``task.observe_integral``: :func:`rollout` then runs the loop with them), the
     tracking-error inputs (``task.agent_inputs``) and the gain hold (``task.action_hold``)
     that the training env had.
     """
     task = config.task
-    if task.observe_integral:
-        controller = ObservesIntegral(controller)
+    options = {"integral": task.pid_integral, "observe_integral": task.observe_integral}
+    if options != {"integral": "trapezoid", "observe_integral": False}:
+        controller = LoopOptions(controller, **options)
     if task.agent_inputs == "errors":
         controller = ErrorsController(controller)
     return controller if task.action_hold == 1 else HeldController(controller, task.action_hold)

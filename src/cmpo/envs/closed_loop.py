@@ -20,6 +20,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from cmpo.control.pid import (
+    bumpless_integral,
     integration_frozen,
     literal_integral_term,
     pid_torque,
@@ -134,6 +135,7 @@ class LoopConstants:
     bound: float
     delta: float
     literal: bool
+    bumpless: bool
     anti_windup: bool
     sigma: float
     varsigma: float
@@ -158,6 +160,7 @@ class LoopConstants:
             bound=float(config.disturbance_bound),
             delta=float(config.delta),
             literal=config.integral == "literal",
+            bumpless=config.integral == "bumpless",
             anti_windup=bool(config.anti_windup),
             sigma=float(config.sigma),
             varsigma=float(config.varsigma),
@@ -229,6 +232,9 @@ def pid_command(
 ) -> tuple[Any, ...]:
     """Unclipped PID torque of Eq. 29 and the updated integral, with anti-windup (SPEC §2).
 
+    The integral state is ``I`` (``Ki·I`` enters the torque), or the integral torque ``∫Ki·e``
+    for the ``bumpless`` form (docs/spec-notes.md §69).
+
     Returns ``(tau_u1, tau_u2, integral1, integral2, frozen1, frozen2)``.
     """
     kp1, kp2, ki1, ki2, kd1, kd2 = gains
@@ -240,8 +246,14 @@ def pid_command(
         # The printed formula has no integral state to wind up; keep the state unchanged.
         never = ops.absolute(s.e1) < 0  # all False, shaped like the errors
         return tau1, tau2, s.integral1, s.integral2, never, never
-    i1 = trapezoid_integral(s.integral1, s.e_prev1, s.e1, c.dt, c.delta)
-    i2 = trapezoid_integral(s.integral2, s.e_prev2, s.e2, c.dt, c.delta)
+    if c.bumpless:
+        # The state holds the integral torque ∫Ki·e: it enters with unit gain.
+        i1 = bumpless_integral(s.integral1, ki1, s.e_prev1, s.e1, c.dt, c.delta)
+        i2 = bumpless_integral(s.integral2, ki2, s.e_prev2, s.e2, c.dt, c.delta)
+        ki1 = ki2 = 1.0
+    else:
+        i1 = trapezoid_integral(s.integral1, s.e_prev1, s.e1, c.dt, c.delta)
+        i2 = trapezoid_integral(s.integral2, s.e_prev2, s.e2, c.dt, c.delta)
     tau1 = pid_torque(kp1, ki1, kd1, s.e1, i1, s.ed1)
     tau2 = pid_torque(kp2, ki2, kd2, s.e2, i2, s.ed2)
     if not c.anti_windup:

@@ -35,7 +35,9 @@ class TrackingConfig:
         qd0: Initial joint velocities [rad/s].
         trajectory: Desired trajectory.
         gains: Ranges of the log-scaled gain action.
-        integral: ``trapezoid`` (SPEC §2's reading of Eq. 29) or ``literal`` (as printed).
+        integral: ``trapezoid`` (SPEC §2's reading of Eq. 29), ``literal`` (as printed) or
+            ``bumpless`` (the integral of ``Ki·e``: the same for constant gains, no torque jump
+            when ``Ki`` changes; docs/spec-notes.md §69).
         delta: Weight δ of the previous error in Eq. 29.
         anti_windup: Conditional integration (freeze a saturating joint's integral).
         sigma: Reward threshold σ of Eq. 27 [rad].
@@ -59,7 +61,7 @@ class TrackingConfig:
     qd0: tuple[float, float] = (0.0, 0.0)
     trajectory: SinusoidTrajectory = field(default_factory=SinusoidTrajectory)
     gains: GainRanges = field(default_factory=GainRanges)
-    integral: Literal["trapezoid", "literal"] = "trapezoid"
+    integral: Literal["trapezoid", "literal", "bumpless"] = "trapezoid"
     delta: float = 0.5
     anti_windup: bool = True
     sigma: float = 0.35
@@ -90,8 +92,10 @@ class TrackingConfig:
             raise ValueError(f"disturbance_prob={self.disturbance_prob!r}: expected in [0, 1]")
         if not isinstance(self.observe_integral, bool):
             raise ValueError(f"observe_integral={self.observe_integral!r}: expected True or False")
-        if self.integral not in ("trapezoid", "literal"):
-            raise ValueError(f"integral={self.integral!r}: expected 'trapezoid' or 'literal'")
+        if self.integral not in ("trapezoid", "literal", "bumpless"):
+            raise ValueError(
+                f"integral={self.integral!r}: expected 'trapezoid', 'literal' or 'bumpless'"
+            )
         if not 0 <= self.delta <= 1:
             raise ValueError(f"delta={self.delta!r}: expected in [0, 1]")
         for name in ("q0", "qd0"):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,8 +17,9 @@ class Controller(Protocol):
 
     ``mode == "gains"``: ``act`` returns an action in ``[−1, 1]⁶`` (PID gains, like the agent);
     ``mode == "torque"``: ``act`` returns a torque command (a model-based controller).
-    A controller with ``observes_integral = True`` gets the env's 10-entry observation with the
-    PID's integral (``TrackingConfig.observe_integral``); any other gets SPEC's 8 entries.
+    A controller may carry ``loop_options``: the :class:`TrackingConfig` fields of the loop it
+    was trained in that :func:`rollout` must keep (the PID's integral form, whether the
+    integral is observed); any other gets SPEC's 8-entry observation.
     """
 
     name: str
@@ -43,7 +44,7 @@ class ControllerWrapper:
         self.name = controller.name
         self.mode = controller.mode
         self.run = getattr(controller, "run", None)  # a trained agent's run folder, if any
-        self.observes_integral = observes_integral(controller)
+        self.loop_options = loop_options(controller)
 
     def reset(self) -> None:
         """Reset the inner controller."""
@@ -54,21 +55,27 @@ class ControllerWrapper:
         return self.controller.act(obs, t)
 
 
-class ObservesIntegral(ControllerWrapper):
-    """A controller that reads the PID's integral in its observation.
+class LoopOptions(ControllerWrapper):
+    """A controller trained in a loop other than SPEC's: it carries that loop's fields.
 
-    A policy trained with ``task.observe_integral``: :func:`rollout` runs it on an env that
-    observes the integral.
+    ``options`` are :class:`TrackingConfig` fields that belong to the controller rather than to
+    the plant (the PID's ``integral`` form, ``observe_integral``); :func:`rollout` runs the
+    controller with them, on whatever plant it is given.
     """
 
-    def __init__(self, controller: Controller) -> None:
+    LOOP_FIELDS = ("integral", "observe_integral")
+
+    def __init__(self, controller: Controller, **options: Any) -> None:
         super().__init__(controller)
-        self.observes_integral = True
+        unknown = sorted(set(options) - set(self.LOOP_FIELDS))
+        if unknown:
+            raise ValueError(f"loop option(s) {unknown}: expected some of {self.LOOP_FIELDS}")
+        self.loop_options = {**self.loop_options, **options}
 
 
-def observes_integral(controller: Controller) -> bool:
-    """Whether ``controller`` reads the 10-entry observation with the PID's integral."""
-    return bool(getattr(controller, "observes_integral", False))
+def loop_options(controller: Controller) -> dict[str, Any]:
+    """The loop fields ``controller`` needs (:class:`LoopOptions`); ``{}`` for most."""
+    return dict(getattr(controller, "loop_options", {}))
 
 
 @dataclass(frozen=True)
@@ -107,12 +114,12 @@ class EpisodeRecord:
 def rollout(controller: Controller, config: TrackingConfig, seed: int) -> EpisodeRecord:
     """Run ``controller`` for one episode of ``config`` with disturbance seed ``seed``.
 
-    The env observes the PID's integral exactly when the controller reads it
-    (:func:`observes_integral`); the plant, and so the record, is the same either way.
+    The controller's :func:`loop_options` replace the config's (the env observes the PID's
+    integral exactly when the controller asks for it); the plant is the config's.
     """
-    wanted = observes_integral(controller)
-    if config.observe_integral != wanted:
-        config = config.replace(observe_integral=wanted)
+    wanted = {"observe_integral": False, **loop_options(controller)}
+    if any(getattr(config, k) != v for k, v in wanted.items()):
+        config = config.replace(**wanted)
     env = ManipulatorTrackingEnv(config)
     obs, _ = env.reset(seed=seed)
     controller.reset()

@@ -1,0 +1,102 @@
+"""Held-out evaluation of trained agents: SPEC's task on disturbance seeds training never saw.
+
+Each run folder's final agent (and the shipped tuned PID, for reference) runs the 30 s
+evaluation of ``cmpo evaluate`` on ``basic`` with seeds 20 000…20 004 by default. The return is
+scored with SPEC's reward whatever reward the run trained on, so that runs with another reward
+shape compare. One table row per run: rmse per joint (mean over seeds), the range of the mean
+rmse over seeds, the mean return, and the mean Kp and Ki the controller applied after 5 s.
+
+``.venv/bin/python benchmarks/heldout.py runs/int/sac-* [--seeds 20000 20001 …] [--out F.md]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cmpo.cli import configure_torch
+from cmpo.engine.config import preset_config, to_dict
+from cmpo.engine.run import read_config
+from cmpo.evaluation.evaluate import build_controller, evaluation_config
+from cmpo.evaluation.metrics import record_metrics
+from cmpo.evaluation.rollout import rollout
+from cmpo.experiments.runner import config_differences
+
+SEEDS = (20_000, 20_001, 20_002, 20_003, 20_004)
+
+
+def scores(controller: object, seeds: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``([seeds, 2] rmse per joint [rad], [seeds] return, [6] mean gains after 5 s)``."""
+    config = evaluation_config("basic")
+    rmse, returns, gains = [], [], []
+    for seed in seeds:
+        record = rollout(controller, config, seed)  # type: ignore[arg-type]
+        metrics = record_metrics(record, config.dt)
+        rmse.append(np.asarray(metrics["rmse"], dtype=float))
+        returns.append(float(metrics["return"]))
+        gains.append(record.gains[record.t > 5.0].mean(axis=0))
+    return np.array(rmse), np.array(returns), np.mean(gains, axis=0)
+
+
+def label(folder: Path) -> str:
+    """The run's algorithm and its options as differences from its preset."""
+    config = to_dict(read_config(folder))
+    base = to_dict(preset_config(config["preset"]))
+    base["algo"] = config["algo"]
+    options = [
+        f"{key}={value}"
+        for key, value, _ in config_differences(config, base)
+        if key not in ("seed", "algo")
+    ]
+    return f"{config['algo']} seed {config['seed']}: " + (", ".join(options) or "defaults")
+
+
+def row(name: str, rmse: np.ndarray, returns: np.ndarray, gains: np.ndarray) -> str:
+    """One markdown row (mrad)."""
+    per_joint = 1e3 * rmse.mean(axis=0)
+    mean = 1e3 * rmse.mean(axis=1)
+    kp, ki = f"{gains[0]:.0f} / {gains[1]:.0f}", f"{gains[2]:.0f} / {gains[3]:.0f}"
+    return (
+        f"| {name} | {per_joint[0]:.2f} / {per_joint[1]:.2f} | {mean.min():.2f}–{mean.max():.2f} "
+        f"| {mean.mean():.2f} | {returns.mean():.1f} | {kp} | {ki} |"
+    )
+
+
+def main() -> None:
+    """Evaluate every folder and print (optionally write) the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    configure_torch()
+    start = time.perf_counter()
+    lines = [
+        f"Held-out evaluation on `basic`, 30 s, seeds {', '.join(map(str, args.seeds))}; "
+        "return in SPEC's reward.",
+        "",
+        "| controller | rmse joint 1 / joint 2 [mrad] | mean rmse over seeds, range [mrad] "
+        "| mean rmse [mrad] | mean return | Kp1 / Kp2 after 5 s | Ki1 / Ki2 after 5 s |",
+        "|---|---|---|---:|---:|---|---|",
+    ]
+    pid = build_controller("pid", evaluation_config("basic"))
+    lines.append(row("tuned PID (shipped gains)", *scores(pid, args.seeds)))
+    for folder in sorted(args.folders):
+        if not (folder / "summary.json").is_file():
+            print(f"{folder}: unfinished, skipped")
+            continue
+        agent = build_controller("agent", evaluation_config("basic"), run=folder)
+        lines.append(row(f"{label(folder)} (`{folder.name}`)", *scores(agent, args.seeds)))
+        print(lines[-1], flush=True)
+    lines += ["", f"{time.perf_counter() - start:.0f} s for {len(lines) - 5} controllers."]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
