@@ -170,9 +170,9 @@ def test_bumpless_equals_spec_integral_for_constant_gains_and_never_jumps():
         a, ra, _, _, ia = spec.step(ACTION)
         b, rb, _, _, ib = bumpless.step(ACTION)
         np.testing.assert_allclose(b[:8], a[:8], rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(b[8:], ki * a[8:], rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(60.0 * b[8:], ki * a[8:], rtol=1e-4, atol=1e-6)  # T/τ_max
         assert rb == pytest.approx(ra, abs=1e-6)
-    assert np.all(np.abs(b[8:]) > 1.0)  # a real integral torque [N·m] at the end
+    assert np.all(np.abs(60.0 * b[8:]) > 1.0)  # a real integral torque [N·m] at the end
     # Raise Ki to the top of the box: SPEC's Ki·I jumps by (Ki_new − Ki)·I, the bumpless
     # torque moves by Ki_new·dt·e only.
     high = ACTION.copy()

@@ -190,9 +190,15 @@ def log_scaled_gains(a: Any, low: Any, half_log_ratio: Any, ops: Ops) -> Any:
 
 
 def observation_bounds(config: TrackingConfig) -> tuple[float, ...]:
-    """Clip bounds of the observation: ``(position, velocity)``, and the integral's if observed."""
+    """Clip bounds of the observation: ``(position, velocity)``, then the integral's.
+
+    With the integral observed, its bound and its unit (:attr:`TrackingConfig.integral_scale`)
+    follow.
+    """
     bounds = (config.position_bound, config.velocity_limit)
-    return (*bounds, config.integral_bound) if config.observe_integral else bounds
+    if not config.observe_integral:
+        return bounds
+    return (*bounds, config.integral_bound, config.integral_scale)
 
 
 def observation_rows(
@@ -200,10 +206,10 @@ def observation_rows(
 ) -> tuple[Any, ...]:
     """The observation's entries (SPEC §1's order), each clipped to its ``bounds``.
 
-    ``bounds`` is :func:`observation_bounds`: with a third entry, the PID's integral
-    ``(I1, I2)`` follows the 8 entries of SPEC §2. ``desired`` is ``(q_d1, q_d2, q̇_d1, q̇_d2)``
-    at the state's step. (The single env builds the same vector from Python floats inline: it
-    is its hot path.)
+    ``bounds`` is :func:`observation_bounds`: with a third and fourth entry, the PID's
+    integral ``(I1, I2)`` in its unit follows the 8 entries of SPEC §2. ``desired`` is
+    ``(q_d1, q_d2, q̇_d1, q̇_d2)`` at the state's step. (The single env builds the same
+    vector from Python floats inline: it is its hot path.)
     """
     p, v = bounds[:2]
     qd_1, qd_2, vd_1, vd_2 = desired
@@ -219,10 +225,10 @@ def observation_rows(
     )
     if len(bounds) == 2:
         return rows
-    i = bounds[2]
+    i, unit = bounds[2], bounds[3]
     integral = (
-        ops.minimum(ops.maximum(s.integral1, -i), i),
-        ops.minimum(ops.maximum(s.integral2, -i), i),
+        ops.minimum(ops.maximum(s.integral1 / unit, -i), i),
+        ops.minimum(ops.maximum(s.integral2 / unit, -i), i),
     )
     return (*rows, *integral)
 

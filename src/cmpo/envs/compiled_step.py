@@ -109,7 +109,7 @@ class KernelOutput(NamedTuple):
     """``(N, 6)`` gains of the clipped actions."""
     observation: np.ndarray
     """``(N, 8)`` float32 observation of the next state (SPEC §1's order and clipping; ``(N, 10)``
-    with the integral when ``bounds`` has its bound, :func:`observation_bounds`)."""
+    with the integral when ``bounds`` has its bound and unit, :func:`observation_bounds`)."""
     max_abs_action: float
     """Largest ``|a|`` over all arms (NaN if any is NaN), for the caller's validity check."""
 

@@ -46,7 +46,8 @@ class TrackingConfig:
         velocity_limit: ``|q̇|`` above which the state counts as diverged [rad/s].
         position_bound: Bound of the angles in the observation box [rad].
         observe_integral: Append the PID's integral ``(I1, I2)`` [rad·s] to the observation
-            (10 entries instead of SPEC §2's 8; off by default, docs/spec-notes.md §68).
+            (10 entries instead of SPEC §2's 8; off by default, docs/spec-notes.md §68); the
+            bumpless integral torque is observed divided by ``tau_max``.
     """
 
     variant: str = "basic"
@@ -120,6 +121,15 @@ class TrackingConfig:
     def episode_steps(self) -> int:
         """Number of steps of one episode, ``round(duration / dt)``."""
         return max(1, round(self.duration / self.dt))
+
+    @property
+    def integral_scale(self) -> float:
+        """Unit of the observed integral: 1 rad·s for ``I``, ``τ_max`` for the bumpless torque.
+
+        The bumpless integral torque is observed as a share of the actuator limit, an input of
+        order 1.
+        """
+        return self.tau_max if self.integral == "bumpless" else 1.0
 
     @property
     def integral_bound(self) -> float:
