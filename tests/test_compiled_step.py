@@ -182,7 +182,8 @@ def test_vector_env_pickles_mid_episode_and_continues_identically(kernel):
 
 
 @needs_compiler
-def test_compiled_kernel_observes_the_integral_as_the_numpy_kernel():
+@pytest.mark.parametrize("integral", ["trapezoid", "bumpless"])
+def test_compiled_kernel_observes_the_integral_as_the_numpy_kernel(integral):
     rng = np.random.default_rng(2)
     actions = rng.uniform(-0.5, 0.5, (40, 5, 6)).astype(np.float32)
     runs = {
@@ -194,6 +195,7 @@ def test_compiled_kernel_observes_the_integral_as_the_numpy_kernel():
                 kernel=kernel,
                 duration=0.3,
                 observe_integral=True,
+                integral=integral,
             ),
             actions,
             0,

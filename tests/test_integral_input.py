@@ -197,3 +197,51 @@ def test_bumpless_run_evaluates_with_its_own_integral(tmp_path):
           "--out", str(tmp_path / "ev")])  # fmt: skip
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert np.isfinite(metrics["rmse"]).all()
+
+
+class _KiScheduler(_Recorder):
+    """Raises Ki after 2 s: the two integral forms then give different loops."""
+
+    def act(self, obs, t):
+        a = ACTION.copy()
+        a[2:4] = 0.8 if t >= 2.0 else -0.5
+        return a
+
+
+def test_rollout_runs_a_controller_in_its_own_integral_form():
+    config = TrackingConfig(duration=6.0)
+    spec = rollout(_KiScheduler(), config, seed=5)
+    own = rollout(LoopOptions(_KiScheduler(), integral="bumpless"), config, seed=5)
+    env = ManipulatorTrackingEnv(config.replace(integral="bumpless"))
+    obs, _ = env.reset(seed=5)
+    controller, errors, t = _KiScheduler(), [], 0.0
+    while True:
+        obs, _, terminated, truncated, info = env.step(controller.act(obs, t))
+        t = info["t"]
+        errors.append(info["error"])
+        if terminated or truncated:
+            break
+    np.testing.assert_array_equal(own.error, np.array(errors))
+    assert np.abs(own.error - spec.error).max() > 1e-3  # the forms differ once Ki moves
+
+
+def test_bumpless_observation_unit_is_the_same_on_any_plant_and_literal_is_refused():
+    for tau_max in (60.0, 80.0):
+        config = TrackingConfig(integral="bumpless", observe_integral=True, tau_max=tau_max)
+        assert config.integral_scale == 60.0
+    assert TrackingConfig(observe_integral=True).integral_scale == 1.0
+    with pytest.raises(ValueError, match="integral='literal'"):
+        TrackingConfig(integral="literal", observe_integral=True)
+
+
+def test_init_from_refuses_another_integral_form_or_observation(tmp_path, capsys):
+    source = tmp_path / "source"
+    train(source, "--total-steps", "60", "--train.no-progress")
+    for option, name in [
+        (["--task.pid-integral", "bumpless"], "task.pid_integral='trapezoid'"),
+        (["--task.observe-integral"], "task.observe_integral=False"),
+    ]:
+        with pytest.raises(SystemExit) as err:
+            train(tmp_path / "target", "--init-from", str(source), *option)
+        assert err.value.code == 2 and name in capsys.readouterr().err
+        assert not (tmp_path / "target").exists()

@@ -124,7 +124,7 @@ class TaskSettings:
     docs/spec-notes.md §69)."""
     observe_integral: bool = False
     """Append the PID's integral ``(I1, I2)`` to the arm's observation (off: SPEC §2's 8
-    entries; with ``pid_integral="bumpless"`` the integral torque ``∫Ki·e`` over ``τ_max``). It is
+    entries; with ``pid_integral="bumpless"`` the integral torque ``∫Ki·e`` over 60 N·m). It is
     plant state that the observation leaves out, so with it on the agent sees what its ``Ki``
     multiplies (docs/spec-notes.md §68); with ``agent_inputs="errors"`` the agent gets it on a
     symmetric log scale."""

@@ -265,6 +265,14 @@ class Run:
                     f"{source.task.gain_ranges}, this run's is {config.task.gain_ranges}; an "
                     "agent's actions mean gains only in its own box"
                 )
+            for name in ("pid_integral", "observe_integral"):
+                theirs, ours = getattr(source.task, name), getattr(config.task, name)
+                if theirs != ours:
+                    raise RunError(
+                        f"--init-from {config.init_from}: its agent was trained with "
+                        f"task.{name}={theirs!r}, this run has {ours!r}; its policy means the "
+                        "same only in the loop it learned (docs/spec-notes.md §68, §69)"
+                    )
         folder.mkdir(parents=True, exist_ok=True)
         atomic_write_json(folder / "config.json", to_dict(config))
         return cls(folder, config, None)

@@ -14,6 +14,8 @@ from cmpo.envs.trajectory import SinusoidTrajectory
 
 TRAINING_DURATION = 50.0
 """Seconds of one training episode (5000 steps, Section 7.1)."""
+BUMPLESS_TORQUE_UNIT = 60.0
+"""Unit [N·m] of the observed bumpless integral torque: SPEC §1's actuator limit."""
 EVALUATION_DURATION = 30.0
 """Seconds of the evaluation "checkpoint simulation" (3000 steps, Section 7.1)."""
 
@@ -47,7 +49,7 @@ class TrackingConfig:
         position_bound: Bound of the angles in the observation box [rad].
         observe_integral: Append the PID's integral ``(I1, I2)`` [rad·s] to the observation
             (10 entries instead of SPEC §2's 8; off by default, docs/spec-notes.md §68); the
-            bumpless integral torque is observed divided by ``tau_max``.
+            bumpless integral torque is observed in units of 60 N·m.
     """
 
     variant: str = "basic"
@@ -93,6 +95,11 @@ class TrackingConfig:
             raise ValueError(f"disturbance_prob={self.disturbance_prob!r}: expected in [0, 1]")
         if not isinstance(self.observe_integral, bool):
             raise ValueError(f"observe_integral={self.observe_integral!r}: expected True or False")
+        if self.observe_integral and self.integral == "literal":
+            raise ValueError(
+                "observe_integral=True with integral='literal': the printed formula keeps no "
+                "integral to observe (expected 'trapezoid' or 'bumpless')"
+            )
         if self.integral not in ("trapezoid", "literal", "bumpless"):
             raise ValueError(
                 f"integral={self.integral!r}: expected 'trapezoid', 'literal' or 'bumpless'"
@@ -124,16 +131,17 @@ class TrackingConfig:
 
     @property
     def integral_scale(self) -> float:
-        """Unit of the observed integral: 1 rad·s for ``I``, ``τ_max`` for the bumpless torque.
+        """Unit of the observed integral: 1 rad·s for ``I``, 60 N·m for the bumpless torque.
 
-        The bumpless integral torque is observed as a share of the actuator limit, an input of
-        order 1.
+        The bumpless integral torque is observed as a share of SPEC's actuator limit, an input
+        of order 1. The unit is a constant, not this plant's ``tau_max``: an agent's input
+        must mean the same on any plant it is evaluated on.
         """
-        return self.tau_max if self.integral == "bumpless" else 1.0
+        return BUMPLESS_TORQUE_UNIT if self.integral == "bumpless" else 1.0
 
     @property
     def integral_bound(self) -> float:
-        """Bound of the observed integral [rad·s]: ``100 s · position_bound``.
+        """Bound of the observed integral (in :attr:`integral_scale`): ``100 · position_bound``.
 
         The same for training and evaluation episodes (one observation box for both); an
         error at the angle bound for 100 s does not occur before the velocity limit ends the

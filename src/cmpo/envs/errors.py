@@ -27,6 +27,7 @@ from cmpo.evaluation.rollout import ControllerWrapper
 ERROR_SCALE = 1e-3
 RATE_SCALE = 1e-2
 #: Scale I₀ of the observed integral [rad·s]: the PID's I at its tuned Ki (~3000) is ~1e-2.
+#: (The bumpless integral torque is observed in units of 60 N·m: there I₀ is 0.06 N·m.)
 INTEGRAL_SCALE = 1e-3
 
 

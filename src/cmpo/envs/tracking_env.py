@@ -93,7 +93,8 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     ``Box(float32, (8,))``: ``(q1, q2, q_d1, q_d2, q̇1, q̇2, q̇_d1, q̇_d2)`` with angles in
     ±``position_bound`` rad and velocities in ±``velocity_limit`` rad/s (clipped to the box).
     With ``observe_integral=True``, ``Box(float32, (10,))``: the PID's integral ``(I1, I2)``
-    [rad·s] follows (the plant's full state but for ``e_{k−1}``; not SPEC's observation).
+    [rad·s] follows, or with ``integral="bumpless"`` the integral torque in units of 60 N·m
+    (the plant's full state but for ``e_{k−1}``; not SPEC's observation).
 
     ## Rewards
     ``r = mean_j tanh(ς(σ − |e_j|)/2) − ėᵀAė`` with ``e = q_d − q`` after the step, σ = 0.35,

@@ -19,7 +19,7 @@ from cmpo.envs.dynamics import ArmParams
 from cmpo.envs.presets import BASIC, arm_params
 from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
-from cmpo.evaluation.rollout import Controller, EpisodeRecord, rollout
+from cmpo.evaluation.rollout import Controller, EpisodeRecord, loop_options, rollout
 from cmpo.io import atomic_write_json, atomic_write_text
 
 CONTROLLERS = ("pid", "smc", "agent")
@@ -153,6 +153,8 @@ def evaluate(
         metrics["model"] = dataclasses.asdict(controller.nominal)
     if run is not None:
         metrics["run"] = str(run)
+    if loop_options(controller):
+        metrics["loop"] = loop_options(controller)  # the controller's own integral form
     atomic_write_json(out / "metrics.json", metrics)
     atomic_write_text(out / "trajectory.csv", trajectory_csv(record, with_gains=scheduled))
     name = label or controller.name
