@@ -16,14 +16,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from sac_variants import run_label
 
 from cmpo.cli import configure_torch
-from cmpo.engine.config import preset_config, to_dict
-from cmpo.engine.run import read_config
 from cmpo.evaluation.evaluate import build_controller, evaluation_config
 from cmpo.evaluation.metrics import record_metrics
 from cmpo.evaluation.rollout import rollout
-from cmpo.experiments.runner import config_differences
 
 SEEDS = (20_000, 20_001, 20_002, 20_003, 20_004)
 
@@ -42,16 +40,10 @@ def scores(controller: object, seeds: list[int]) -> tuple[np.ndarray, np.ndarray
 
 
 def label(folder: Path) -> str:
-    """The run's algorithm and its options as differences from its preset."""
-    config = to_dict(read_config(folder))
-    base = to_dict(preset_config(config["preset"]))
-    base["algo"] = config["algo"]
-    options = [
-        f"{key}={value}"
-        for key, value, _ in config_differences(config, base)
-        if key not in ("seed", "algo")
-    ]
-    return f"{config['algo']} seed {config['seed']}: " + (", ".join(options) or "defaults")
+    """The run's algorithm, seed and options as differences from its preset."""
+    options, seed = run_label(folder)
+    algo, _, rest = options.partition(": ")
+    return f"{algo} seed {seed}: {rest}"
 
 
 def row(name: str, rmse: np.ndarray, returns: np.ndarray, gains: np.ndarray) -> str:

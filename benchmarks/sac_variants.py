@@ -20,10 +20,8 @@ from cmpo.engine.run import read_config
 from cmpo.experiments.runner import config_differences
 
 
-def row(folder: Path) -> tuple[str, str, str, str, str, str] | None:
-    """(options, seed, curve, final, wall, folder) of a run folder; None without eval.csv."""
-    if not (folder / "eval.csv").is_file():
-        return None
+def run_label(folder: Path) -> tuple[str, str]:
+    """``("algo: options", seed)`` of a run folder, its options as differences from its preset."""
     config = to_dict(read_config(folder))  # missing (newer) fields get their defaults
     base = to_dict(preset_config(config["preset"]))
     base["algo"] = config["algo"]  # compare the sections this algorithm reads
@@ -32,16 +30,25 @@ def row(folder: Path) -> tuple[str, str, str, str, str, str] | None:
         for key, value, _ in config_differences(config, base)
         if key not in ("seed", "algo")
     ]
+    return f"{config['algo']}: " + (", ".join(options) if options else "defaults"), str(
+        config["seed"]
+    )
+
+
+def row(folder: Path) -> tuple[str, str, str, str, str, str] | None:
+    """(options, seed, curve, final, wall, folder) of a run folder; None without eval.csv."""
+    if not (folder / "eval.csv").is_file():
+        return None
+    label, seed = run_label(folder)
     with open(folder / "eval.csv") as f:
         evals = list(csv.DictReader(f))
     curve = [1e3 * (float(r["rmse_1"]) + float(r["rmse_2"])) / 2 for r in evals]
     summary = folder / "summary.json"
     done = summary.is_file()
     wall = f"{json.loads(summary.read_text())['wall_time_s']:.0f} s" if done else "unfinished"
-    label = f"{config['algo']}: " + (", ".join(options) if options else "defaults")
     final = f"{curve[-1]:.1f}" if done else f"({curve[-1]:.1f})"
     curve_text = ", ".join(f"{c:.0f}" for c in curve)
-    return label, str(config["seed"]), curve_text, final, wall, f"`{folder.name}`"
+    return label, seed, curve_text, final, wall, f"`{folder.name}`"
 
 
 def main() -> None:
