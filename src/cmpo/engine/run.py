@@ -32,7 +32,7 @@ from cmpo.engine.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from cmpo.engine.config import RunConfig, from_dict, to_dict
+from cmpo.engine.config import RunConfig, TaskSettings, from_dict, to_dict
 from cmpo.engine.logger import Logger
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.errors import ErrorsController, TrackingErrors
@@ -116,9 +116,11 @@ def arm_controller(controller: Any, config: RunConfig) -> Any:
     that the training env had.
     """
     task = config.task
-    options = {"integral": task.pid_integral, "observe_integral": task.observe_integral}
-    if options != {"integral": "trapezoid", "observe_integral": False}:
-        controller = LoopOptions(controller, **options)
+    spec = TaskSettings()
+    if (task.pid_integral, task.observe_integral) != (spec.pid_integral, spec.observe_integral):
+        controller = LoopOptions(
+            controller, integral=task.pid_integral, observe_integral=task.observe_integral
+        )
     if task.agent_inputs == "errors":
         controller = ErrorsController(controller)
     return controller if task.action_hold == 1 else HeldController(controller, task.action_hold)
