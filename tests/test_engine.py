@@ -274,6 +274,30 @@ def test_config_round_trip_and_presets():
         from_dict(RunConfig, {"algo": "sac", "colour": 1})
 
 
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("total_steps", "20000", r"config.total_steps='20000': expected an integer"),
+        ("train.divergence", "absorb", r"config.train.divergence='absorb': expected one of"),
+        ("task.observe_integral", 1, r"config.task.observe_integral=1: expected True or False"),
+        ("sac.lr_actor", True, r"config.sac.lr_actor=True: expected a number"),
+        ("task.gain_ranges.kp", [[10, 3000]], r"kp=\[\[10, 3000\]\]: expected 2 groups"),
+    ],
+)
+def test_a_saved_config_with_a_wrong_type_is_refused_naming_the_field(field, value, message):
+    """config.json is checked by the same coercer as overrides (never loaded half-typed)."""
+    saved = json.loads(json.dumps(to_dict(preset_config("quick"))))
+    # Ints for floats and lists for tuples are what JSON gives: those load as the dataclass.
+    assert from_dict(RunConfig, saved) == preset_config("quick")
+    *path, name = field.split(".")
+    section = saved
+    for key in path:
+        section = section[key]
+    section[name] = value
+    with pytest.raises(ValueError, match=message):
+        from_dict(RunConfig, saved)
+
+
 def test_logger_csv_truncate_and_tensorboard(tmp_path):
     log = Logger(tmp_path)
     for step in (10, 20, 30):

@@ -344,29 +344,91 @@ def from_dict(cls: type[Any], data: Any, where: str = "config") -> Any:
         raise ValueError(f"{where}: unknown field(s) {unknown}; expected {sorted(names)}")
     kwargs = {}
     for name, value in data.items():
-        kwargs[name] = _coerce(hints[name], value, f"{where}.{name}")
+        kwargs[name] = coerce(hints[name], value, f"{where}.{name}")
     return cls(**kwargs)
 
 
-def _coerce(hint: Any, value: Any, where: str) -> Any:
+def coerce(hint: Any, value: Any, where: str) -> Any:
+    """``value`` as the type ``hint`` of the field named by ``where``, or a clear ValueError.
+
+    The one coercer of config values, for a saved ``config.json`` (:func:`from_dict`) and for
+    overrides (``cmpo.experiments.spec``): nested dataclasses from objects, ints for floats,
+    lists for tuples (nested pairs also given flat, as on the command line: ``(10, 3000, 5,
+    1500)`` for ``((10, 3000), (5, 1500))``), Literal choices checked, and no bool taken for a
+    number or a number for a bool.
+
+    >>> coerce(tuple[tuple[float, float], tuple[float, float]], [10, 3000, 5, 1500], "kp")
+    ((10.0, 3000.0), (5.0, 1500.0))
+    """
     if dataclasses.is_dataclass(hint) and isinstance(hint, type):
         return from_dict(hint, value, where)
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
-        if value is None:
+        if value is None and type(None) in typing.get_args(hint):
             return None
         inner = [a for a in typing.get_args(hint) if a is not type(None)]
-        return _coerce(inner[0], value, where)
-    if origin is tuple and isinstance(value, list):
-        # JSON has no tuples: rebuild nested ones (e.g. the gain box's (low, high) pairs).
-        args = typing.get_args(hint)
-        if len(args) == 2 and args[1] is Ellipsis:
-            args = (args[0],) * len(value)
-        if len(args) != len(value):
-            raise ValueError(f"{where}={value!r}: expected {len(args)} items")
-        return tuple(
-            _coerce(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))
-        )
-    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return coerce(inner[0], value, where)
+    if origin is Literal:
+        choices = typing.get_args(hint)
+        if value not in choices:
+            raise ValueError(f"{where}={value!r}: expected one of {list(choices)}")
+        return value
+    if origin is tuple:
+        return _coerce_tuple(hint, value, where)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where}={value!r}: expected True or False")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where}={value!r}: expected an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{where}={value!r}: expected a number")
         return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where}={value!r}: expected a string")
+        return value
     return value
+
+
+def _coerce_tuple(hint: Any, value: Any, where: str) -> tuple[Any, ...]:
+    if not isinstance(value, tuple | list):
+        value = (value,)
+    args = typing.get_args(hint)
+    if not args or (len(args) == 2 and args[1] is Ellipsis):
+        item = args[0] if args else Any
+        return tuple(coerce(item, v, where) for v in value)
+    maybe = [_flat_size(a) for a in args]
+    sizes = [n for n in maybe if n is not None]
+    flat = sum(sizes) if len(sizes) == len(args) else None
+    shape = f"{len(args)} values"
+    if flat is not None and flat != len(args):
+        shape = f"{len(args)} groups of values, or {flat} numbers"
+    given = value
+    if len(value) != len(args):  # nested pairs given flat, as on the command line
+        if flat != len(value):
+            raise ValueError(f"{where}={given!r}: expected {shape}")
+        starts = [sum(sizes[:i]) for i in range(len(sizes))]
+        value = [
+            value[i] if n == 1 else tuple(value[i : i + n])
+            for i, n in zip(starts, sizes, strict=True)
+        ]
+    try:
+        return tuple(coerce(a, v, where) for a, v in zip(args, value, strict=True))
+    except ValueError as err:
+        raise ValueError(f"{where}={given!r}: expected {shape} ({err})") from None
+
+
+def _flat_size(hint: Any) -> int | None:
+    """Numbers in a fixed-length (nested) tuple type; 1 for a scalar; None if unbounded."""
+    if typing.get_origin(hint) is not tuple:
+        return 1
+    args = typing.get_args(hint)
+    if not args or (len(args) == 2 and args[1] is Ellipsis):
+        return None
+    sizes = [_flat_size(a) for a in args]
+    known = [n for n in sizes if n is not None]
+    return sum(known) if len(known) == len(sizes) else None

@@ -22,14 +22,13 @@ import hashlib
 import json
 import math
 import re
-import types
 import typing
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
-from cmpo.engine.config import ALGORITHMS, PRESETS, RunConfig, preset_config
+from cmpo.engine.config import ALGORITHMS, PRESETS, RunConfig, coerce, preset_config
 from cmpo.envs.config import EVALUATION_DURATION
 from cmpo.envs.presets import VARIANTS, arm_params
 
@@ -72,76 +71,6 @@ def _field_hint(obj: Any, name: str, key: str) -> Any:
     return typing.get_type_hints(type(obj))[name]
 
 
-def _coerce(hint: Any, value: Any, key: str) -> Any:
-    """``value`` as the type ``hint`` of field ``key`` (ints for floats, lists for tuples)."""
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in typing.get_args(hint):
-            return None
-        inner = [a for a in typing.get_args(hint) if a is not type(None)]
-        return _coerce(inner[0], value, key)
-    if origin is Literal:
-        choices = typing.get_args(hint)
-        if value not in choices:
-            raise ValueError(f"override {key}={value!r}: expected one of {list(choices)}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, tuple | list):
-            value = (value,)
-        args = typing.get_args(hint)
-        if not args or (len(args) == 2 and args[1] is Ellipsis):
-            item = args[0] if args else Any
-            return tuple(_coerce(item, v, key) for v in value)
-        maybe = [_flat_size(a) for a in args]
-        sizes = [n for n in maybe if n is not None]
-        flat = sum(sizes) if len(sizes) == len(args) else None
-        shape = f"{len(args)} values"
-        if flat is not None and flat != len(args):
-            shape = f"{len(args)} groups of values, or {flat} numbers"
-        given = value
-        if len(value) != len(args):  # nested pairs given flat, as on the command line
-            if flat != len(value):
-                raise ValueError(f"override {key}={given!r}: expected {shape}")
-            starts = [sum(sizes[:i]) for i in range(len(sizes))]
-            value = [
-                value[i] if n == 1 else tuple(value[i : i + n])
-                for i, n in zip(starts, sizes, strict=True)
-            ]
-        try:
-            return tuple(_coerce(a, v, key) for a, v in zip(args, value, strict=True))
-        except ValueError as err:
-            raise ValueError(f"override {key}={given!r}: expected {shape} ({err})") from None
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"override {key}={value!r}: expected True or False")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"override {key}={value!r}: expected an integer")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"override {key}={value!r}: expected a number")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise ValueError(f"override {key}={value!r}: expected a string")
-        return value
-    return value
-
-
-def _flat_size(hint: Any) -> int | None:
-    """Numbers in a fixed-length (nested) tuple type; 1 for a scalar; None if unbounded."""
-    if typing.get_origin(hint) is not tuple:
-        return 1
-    args = typing.get_args(hint)
-    if not args or (len(args) == 2 and args[1] is Ellipsis):
-        return None
-    sizes = [_flat_size(a) for a in args]
-    known = [n for n in sizes if n is not None]
-    return sum(known) if len(known) == len(sizes) else None
-
-
 def config_value(config: RunConfig, key: str) -> Any:
     """The value of the dotted field ``key`` (e.g. ``"sac.lr_actor"``) of ``config``.
 
@@ -163,7 +92,7 @@ def _set(obj: Any, path: list[str], value: Any, key: str) -> Any:
             f"override {key!r} sets a whole section: set its fields, e.g. {key}.{first}=..."
         )
     if len(path) == 1:
-        return dataclasses.replace(obj, **{path[0]: _coerce(hint, value, key)})
+        return dataclasses.replace(obj, **{path[0]: coerce(hint, value, f"override {key}")})
     inner = getattr(obj, path[0])
     if not dataclasses.is_dataclass(inner):
         raise ValueError(f"unknown override {key!r}: {path[0]!r} has no sub-fields")
