@@ -77,14 +77,36 @@ def main() -> None:
     parser.add_argument("--sac", type=Path, default=Path("runs/bench-sac-arm/sac-absorbing"))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--results", type=Path, default=Path("benchmarks/results"))
+    parser.add_argument(
+        "--run", action="append", default=[], metavar="ALGO=TEMPLATE",
+        help="run folders of one algorithm, '{seed}' standing for the seed (e.g. "
+        "cmpo=runs/int/cmpo-xi95-s{seed}); given, these replace --root and --sac",
+    )  # fmt: skip
+    parser.add_argument(
+        "--name", default="algos_basic",
+        help="stem of the table and the curves' figure (and of the η/ξ figure's suffix)",
+    )  # fmt: skip
     args = parser.parse_args()
 
-    folders: dict[str, dict[int, Path]] = {
-        "sac": {s: args.sac / f"seed{s}" for s in args.seeds},
-        "mbpo": {s: args.root / f"mbpo-s{s}" for s in args.seeds},
-        "ampo": {s: args.root / f"ampo-s{s}" for s in args.seeds},
-        "cmpo": {s: args.root / f"cmpo-s{s}" for s in args.seeds},
+    templates = {
+        "sac": str(args.sac / "seed{seed}"),
+        "mbpo": str(args.root / "mbpo-s{seed}"),
+        "ampo": str(args.root / "ampo-s{seed}"),
+        "cmpo": str(args.root / "cmpo-s{seed}"),
     }
+    if args.run:
+        templates = dict(item.split("=", 1) for item in args.run)
+        unknown = sorted(set(templates) - set(COLORS))
+        if unknown or any("{seed}" not in t for t in templates.values()):
+            parser.error(f"--run {args.run}: expected ALGO=TEMPLATE, ALGO one of "
+                         f"{', '.join(COLORS)}, TEMPLATE containing {{seed}}")  # fmt: skip
+    folders: dict[str, dict[int, Path]] = {
+        algo: {s: Path(t.format(seed=s)) for s in args.seeds} for algo, t in templates.items()
+    }
+    folders.setdefault("sac", {})
+    folders.setdefault("cmpo", {})
+    folders.setdefault("ampo", {})
+    suffix = "" if args.name == "algos_basic" else f"_{args.name}"
     pid = pid_rmse()
     sac_curves = [eval_curve(f)[1] for f in folders["sac"].values() if (f / "eval.csv").exists()]
     # SAC degrades on this task, so its best level is the meaningful bar besides its final one
@@ -134,7 +156,7 @@ def main() -> None:
     fig.suptitle("basic, quick preset: one line per seed", fontsize=10)
     fig.tight_layout()
     args.results.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.results / "algos_basic.png", dpi=110)
+    fig.savefig(args.results / f"{args.name}.png", dpi=110)
 
     fig, (ax_eta, ax_xi, ax_fwd, ax_ri) = plt.subplots(1, 4, figsize=(16, 3.8))
     for seed, folder in folders["cmpo"].items():
@@ -164,7 +186,7 @@ def main() -> None:
         ax.legend(fontsize=6)
     ax_fwd.set_yscale("log")
     fig.tight_layout()
-    fig.savefig(args.results / "cmpo_eta_xi.png", dpi=110)
+    fig.savefig(args.results / f"cmpo_eta_xi{suffix}.png", dpi=110)
 
     lines += [
         "",
@@ -186,19 +208,27 @@ def main() -> None:
             auc.append(area_under_curve(steps, g))
             wall.append(json.loads((folder / "summary.json").read_text())["wall_time_s"] / 60)
         cells = []
-        for values in (rmse, ret, auc, wall):
+        for values, digits in ((rmse, 2 if max(rmse) < 20 else 0), (ret, 0), (auc, 0), (wall, 1)):
             x = summarize(values)
-            cells.append(f"{x.mean:.0f} [{x.ci_low:.0f}, {x.ci_high:.0f}] ({x.iqm:.0f})")
+            cells.append(
+                f"{x.mean:.{digits}f} [{x.ci_low:.{digits}f}, {x.ci_high:.{digits}f}] "
+                f"({x.iqm:.{digits}f})"
+            )
         lines.append(f"| {algo} | {len(done)} | " + " | ".join(cells) + " |")
-    lines += [
-        "",
-        "AMPO's adaptation phases (adapt.csv): critic estimates of W1 between real and model "
-        "features, hold-out MSE of the elites around each phase, time spent adapting.",
-        "",
-        "| seed | phases | mean distance before | mean distance after | phases with after < "
-        "before | mean hold-out MSE change | adaptation time [s] (share of the run) |",
-        "|---|---|---|---|---|---|---|",
-    ]
+    ampo_runs = any(read(f / "adapt.csv") for f in folders["ampo"].values())
+    lines += (
+        []
+        if not ampo_runs
+        else [
+            "",
+            "AMPO's adaptation phases (adapt.csv): critic estimates of W1 between real and model "
+            "features, hold-out MSE of the elites around each phase, time spent adapting.",
+            "",
+            "| seed | phases | mean distance before | mean distance after | phases with after < "
+            "before | mean hold-out MSE change | adaptation time [s] (share of the run) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+    )
     for seed, folder in folders["ampo"].items():
         rows = read(folder / "adapt.csv")
         if not rows:
@@ -240,10 +270,11 @@ def main() -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(args.results / "ampo_adapt.png", dpi=110)
+    if ampo_runs:
+        fig.savefig(args.results / f"ampo_adapt{suffix}.png", dpi=110)
 
     text = "\n".join(lines)
-    (args.results / "algos_basic.md").write_text(text + "\n")
+    (args.results / f"{args.name}.md").write_text(text + "\n")
     print(text)
 
 
