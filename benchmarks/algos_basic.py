@@ -86,6 +86,7 @@ def main() -> None:
         "--name", default="algos_basic",
         help="stem of the table and the curves' figure (and of the η/ξ figure's suffix)",
     )  # fmt: skip
+    parser.add_argument("--title", default="basic, quick preset: one line per seed")
     args = parser.parse_args()
 
     templates = {
@@ -153,7 +154,7 @@ def main() -> None:
     ax_ret.set_ylabel("eval return (30 s, Eq. 27)")
     ax_rmse.legend(fontsize=8)
     ax_ret.legend(fontsize=8)
-    fig.suptitle("basic, quick preset: one line per seed", fontsize=10)
+    fig.suptitle(args.title, fontsize=10)
     fig.tight_layout()
     args.results.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.results / f"{args.name}.png", dpi=110)

@@ -35,7 +35,8 @@ def scores(controller: object, seeds: list[int]) -> tuple[np.ndarray, np.ndarray
         metrics = record_metrics(record, config.dt)
         rmse.append(np.asarray(metrics["rmse"], dtype=float))
         returns.append(float(metrics["return"]))
-        gains.append(record.gains[record.t > 5.0].mean(axis=0))
+        after = record.gains[record.t > 5.0]  # empty if the arm diverged before 5 s
+        gains.append(after.mean(axis=0) if len(after) else np.full(6, np.nan))
     return np.array(rmse), np.array(returns), np.mean(gains, axis=0)
 
 
@@ -50,7 +51,10 @@ def row(name: str, rmse: np.ndarray, returns: np.ndarray, gains: np.ndarray) -> 
     """One markdown row (mrad)."""
     per_joint = 1e3 * rmse.mean(axis=0)
     mean = 1e3 * rmse.mean(axis=1)
-    kp, ki = f"{gains[0]:.0f} / {gains[1]:.0f}", f"{gains[2]:.0f} / {gains[3]:.0f}"
+    if np.isnan(gains).any():  # some seed diverged before 5 s
+        kp = ki = "— (diverged before 5 s)"
+    else:
+        kp, ki = f"{gains[0]:.0f} / {gains[1]:.0f}", f"{gains[2]:.0f} / {gains[3]:.0f}"
     return (
         f"| {name} | {per_joint[0]:.2f} / {per_joint[1]:.2f} | {mean.min():.2f}–{mean.max():.2f} "
         f"| {mean.mean():.2f} | {returns.mean():.1f} | {kp} | {ki} |"
