@@ -101,6 +101,11 @@ class TaskSettings:
     reward_varsigma: float = 2.0
     """ς of the arm's reward (Eq. 27, SPEC §3): its steepness; slope at zero error ≈
     (ς/2)·sech²(ςσ/2) per rad."""
+    reward_tail: float = 0.0
+    """Weight in [0, 1] of a gentle second position term of the arm's reward, with SPEC's
+    σ = 0.35 and ς = 2 (0: SPEC's reward). A steep reward (large ς) is flat beyond a few σ;
+    the tail keeps a slope there, so that recovering from a large error pays
+    (docs/spec-notes.md §70)."""
     action_hold: int = 1
     """Plant steps (10 ms each) that one chosen gain set is held for on the arm: 1 is the
     paper's gains at every control step; k > 1 makes one agent step k plant steps (mean
@@ -136,6 +141,7 @@ class TaskSettings:
         _check(self, "eval_episodes", self.eval_episodes >= 1, ">= 1")
         _check(self, "reward_sigma", self.reward_sigma > 0, "> 0 rad")
         _check(self, "reward_varsigma", self.reward_varsigma > 0, "> 0 per rad")
+        _check(self, "reward_tail", 0.0 <= self.reward_tail <= 1.0, "in [0, 1]")
         _check(self, "action_hold", self.action_hold >= 1, "an integer >= 1")
         _check(
             self, "torque_limit", math.isfinite(self.torque_limit) and self.torque_limit > 0,

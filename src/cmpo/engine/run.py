@@ -64,6 +64,7 @@ def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
         disturbance_prob=task.disturbance_prob,
         sigma=task.reward_sigma,
         varsigma=task.reward_varsigma,
+        reward_tail=task.reward_tail,
         observe_integral=task.observe_integral,
         integral=task.pid_integral,
     )

@@ -139,6 +139,7 @@ class LoopConstants:
     anti_windup: bool
     sigma: float
     varsigma: float
+    reward_tail: float
     velocity_weight: tuple[tuple[float, float], tuple[float, float]]
     velocity_limit: float
     reward_lower_bound: float
@@ -164,6 +165,7 @@ class LoopConstants:
             anti_windup=bool(config.anti_windup),
             sigma=float(config.sigma),
             varsigma=float(config.varsigma),
+            reward_tail=float(config.reward_tail),
             velocity_weight=((float(a11), float(a12)), (float(a21), float(a22))),
             velocity_limit=float(config.velocity_limit),
             reward_lower_bound=float(config.reward_lower_bound),
@@ -310,8 +312,9 @@ def plant_step(
     fast = (ops.absolute(qd1) > c.velocity_limit) | (ops.absolute(qd2) > c.velocity_limit)
     diverged = ops.logical_not(finite) | fast
     reward = tracking_reward(
-        e1, e2, ed1, ed2, c.sigma, c.varsigma, c.velocity_weight, ops.tanh, ops.absolute
-    )
+        e1, e2, ed1, ed2, c.sigma, c.varsigma, c.velocity_weight, ops.tanh, ops.absolute,
+        c.reward_tail,
+    )  # fmt: skip
     reward = ops.where(diverged, c.reward_lower_bound, ops.maximum(reward, c.reward_lower_bound))
     state = LoopState(q1, q2, qd1, qd2, i1, i2, s.e1, s.e2, e1, e2, ed1, ed2, s.step + 1, s.key)
     out = StepOutput(reward, diverged, tau_u1, tau_u2, tau1, tau2, d1, d2, frozen1, frozen2)

@@ -44,6 +44,9 @@ class TrackingConfig:
         anti_windup: Conditional integration (freeze a saturating joint's integral).
         sigma: Reward threshold σ of Eq. 27 [rad].
         varsigma: Reward sensitivity ς of Eq. 27 [1/rad].
+        reward_tail: Weight ``w`` in [0, 1] of a gentle second position term with SPEC's
+            σ = 0.35, ς = 2 (:func:`cmpo.envs.reward.tracking_reward`'s ``tail``; 0, SPEC's
+            reward, by default; docs/spec-notes.md §70).
         velocity_weight: Matrix ``A`` of Eq. 27's velocity term.
         velocity_limit: ``|q̇|`` above which the state counts as diverged [rad/s].
         position_bound: Bound of the angles in the observation box [rad].
@@ -69,6 +72,7 @@ class TrackingConfig:
     anti_windup: bool = True
     sigma: float = 0.35
     varsigma: float = 2.0
+    reward_tail: float = 0.0
     velocity_weight: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (0.0, 0.0))
     velocity_limit: float = 50.0
     position_bound: float = 32.0
@@ -104,6 +108,9 @@ class TrackingConfig:
             raise ValueError(
                 f"integral={self.integral!r}: expected 'trapezoid', 'literal' or 'bumpless'"
             )
+        tail = self.reward_tail
+        if isinstance(tail, bool) or not (isinstance(tail, int | float) and 0 <= tail <= 1):
+            raise ValueError(f"reward_tail={tail!r}: expected a number in [0, 1]")
         if not 0 <= self.delta <= 1:
             raise ValueError(f"delta={self.delta!r}: expected in [0, 1]")
         for name in ("q0", "qd0"):

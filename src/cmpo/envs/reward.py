@@ -6,6 +6,9 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+#: σ and ς of the gentle term of ``tail`` (SPEC §3's defaults).
+TAIL_SIGMA, TAIL_VARSIGMA = 0.35, 2.0
+
 
 def tracking_reward(
     e1: Any,
@@ -17,6 +20,7 @@ def tracking_reward(
     velocity_weight: tuple[tuple[float, float], tuple[float, float]],
     tanh: Callable[[Any], Any] = math.tanh,
     absolute: Callable[[Any], Any] = abs,
+    tail: float = 0.0,
 ) -> Any:
     """Extrinsic reward ``r^e = mean_j tanh(ς(σ − |e_j|)/2) − ėᵀAė`` (Eq. 27, SPEC §3).
 
@@ -24,14 +28,27 @@ def tracking_reward(
     SPEC §3 takes the bounded logistic form that the text describes (σ is the error at which
     the reward changes sign). Range ``(−1, tanh(ςσ/2)]`` when ``A = 0``.
 
+    With ``tail = w > 0`` (off-SPEC, docs/spec-notes.md §70) the position term is
+    ``(1 − w)·`` that of ``(σ, ς)`` ``+ w·`` that of SPEC's own ``(σ, ς) = (0.35, 2)``: a steep
+    reward keeps a slope at errors where it is flat by itself (``ς = 100`` is flat beyond
+    ~0.1 rad), so that recovering from a large error still pays. Same range.
+
     >>> round(tracking_reward(0.0, 0.35, 0.0, 0.0, 0.35, 2.0, ((0, 0), (0, 0))), 6)
     0.168188
+    >>> round(tracking_reward(0.5, 0.5, 0.0, 0.0, 0.02, 100.0, ((0, 0), (0, 0)), tail=0.1), 6)
+    -0.914889
     """
     (a11, a12), (a21, a22) = velocity_weight
     position = 0.5 * (
         tanh(0.5 * varsigma * (sigma - absolute(e1)))
         + tanh(0.5 * varsigma * (sigma - absolute(e2)))
     )
+    if tail:
+        gentle = 0.5 * (
+            tanh(0.5 * TAIL_VARSIGMA * (TAIL_SIGMA - absolute(e1)))
+            + tanh(0.5 * TAIL_VARSIGMA * (TAIL_SIGMA - absolute(e2)))
+        )
+        position = (1.0 - tail) * position + tail * gentle
     if a11 == a12 == a21 == a22 == 0.0:
         return position
     return position - (ed1 * (a11 * ed1 + a12 * ed2) + ed2 * (a21 * ed1 + a22 * ed2))
