@@ -31,7 +31,7 @@ def tracking_reward(
     With ``tail = w > 0`` (off-SPEC, docs/spec-notes.md §70) the position term is
     ``(1 − w)·`` that of ``(σ, ς)`` ``+ w·`` that of SPEC's own ``(σ, ς) = (0.35, 2)``: a steep
     reward keeps a slope at errors where it is flat by itself (``ς = 100`` is flat beyond
-    ~0.1 rad), so that recovering from a large error still pays. Same range.
+    ~0.1 rad), so that recovering from a large error still pays. The lower bound, −1, is kept.
 
     >>> round(tracking_reward(0.0, 0.35, 0.0, 0.0, 0.35, 2.0, ((0, 0), (0, 0))), 6)
     0.168188
