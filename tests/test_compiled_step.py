@@ -206,3 +206,18 @@ def test_compiled_kernel_observes_the_integral_as_the_numpy_kernel(integral):
         assert got[0].shape == (5, 10)
         np.testing.assert_allclose(got[0], ref[0], rtol=1e-6, atol=1e-7)
     assert np.any(runs["compiled"][-1][0][:, 8:] != 0)
+
+
+@needs_compiler
+def test_compiled_kernel_gives_the_tailed_reward_of_the_numpy_kernel():
+    actions = np.random.default_rng(1).uniform(-0.5, 0.5, (30, 4, 6)).astype(np.float32)
+    rewards = {}
+    for kernel in ("numpy", "compiled"):
+        env = gym.make_vec(
+            ENV_ID, num_envs=4, vectorization_mode="vector_entry_point", kernel=kernel,
+            duration=0.3, sigma=0.02, varsigma=100.0, reward_tail=0.2,
+        )  # fmt: skip
+        env.reset(seed=5)
+        rewards[kernel] = np.array([env.step(a)[1] for a in actions])
+    np.testing.assert_allclose(rewards["compiled"], rewards["numpy"], rtol=1e-6, atol=1e-7)
+    assert np.ptp(rewards["numpy"]) > 0

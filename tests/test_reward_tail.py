@@ -1,4 +1,7 @@
-"""The reward's gentle tail (``task.reward_tail``, docs/spec-notes.md §70)."""
+"""The reward's gentle tail (``task.reward_tail``, docs/spec-notes.md §70).
+
+The compiled kernel's tailed reward is checked in test_compiled_step.py.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +10,6 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-from test_compiled_step import needs_compiler
 
 from cmpo.engine.config import RunConfig, TaskSettings
 from cmpo.engine.run import arm_task
@@ -76,18 +78,3 @@ def test_task_setting_reaches_the_env_and_changes_only_the_reward():
     e = out[0.0][2]
     expected = 0.9 * out[0.0][1] + 0.1 * 0.5 * np.tanh(0.35 - np.abs(e)).sum(axis=1)
     np.testing.assert_allclose(out[0.1][1], expected, rtol=1e-10, atol=1e-12)
-
-
-@needs_compiler
-def test_compiled_kernel_gives_the_tailed_reward_of_the_numpy_kernel():
-    actions = np.random.default_rng(1).uniform(-0.5, 0.5, (30, 4, 6)).astype(np.float32)
-    rewards = {}
-    for kernel in ("numpy", "compiled"):
-        env = gym.make_vec(
-            ENV_ID, num_envs=4, vectorization_mode="vector_entry_point", kernel=kernel,
-            duration=0.3, sigma=0.02, varsigma=100.0, reward_tail=0.2,
-        )  # fmt: skip
-        env.reset(seed=5)
-        rewards[kernel] = np.array([env.step(a)[1] for a in actions])
-    np.testing.assert_allclose(rewards["compiled"], rewards["numpy"], rtol=1e-6, atol=1e-7)
-    assert np.ptp(rewards["numpy"]) > 0
