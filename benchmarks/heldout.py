@@ -42,9 +42,8 @@ def scores(controller: object, seeds: list[int]) -> tuple[np.ndarray, np.ndarray
 
 def label(folder: Path) -> str:
     """The run's algorithm, seed and options as differences from its preset."""
-    options, seed = run_label(folder)
-    algo, _, rest = options.partition(": ")
-    return f"{algo} seed {seed}: {rest}"
+    algo, options, seed = run_label(folder)
+    return f"{algo} seed {seed}: {options}"
 
 
 def row(name: str, rmse: np.ndarray, returns: np.ndarray, gains: np.ndarray) -> str:

@@ -20,8 +20,8 @@ from cmpo.engine.run import read_config
 from cmpo.experiments.runner import config_differences
 
 
-def run_label(folder: Path) -> tuple[str, str]:
-    """``("algo: options", seed)`` of a run folder, its options as differences from its preset."""
+def run_label(folder: Path) -> tuple[str, str, str]:
+    """``(algo, options, seed)`` of a run folder, its options as differences from its preset."""
     config = to_dict(read_config(folder))  # missing (newer) fields get their defaults
     base = to_dict(preset_config(config["preset"]))
     base["algo"] = config["algo"]  # compare the sections this algorithm reads
@@ -30,16 +30,15 @@ def run_label(folder: Path) -> tuple[str, str]:
         for key, value, _ in config_differences(config, base)
         if key not in ("seed", "algo")
     ]
-    return f"{config['algo']}: " + (", ".join(options) if options else "defaults"), str(
-        config["seed"]
-    )
+    return config["algo"], ", ".join(options) or "defaults", str(config["seed"])
 
 
 def row(folder: Path) -> tuple[str, str, str, str, str, str] | None:
     """(options, seed, curve, final, wall, folder) of a run folder; None without eval.csv."""
     if not (folder / "eval.csv").is_file():
         return None
-    label, seed = run_label(folder)
+    algo, options, seed = run_label(folder)
+    label = f"{algo}: {options}"
     with open(folder / "eval.csv") as f:
         evals = list(csv.DictReader(f))
     curve = [1e3 * (float(r["rmse_1"]) + float(r["rmse_2"])) / 2 for r in evals]

@@ -39,16 +39,25 @@ def tracking_reward(
     -0.914889
     """
     (a11, a12), (a21, a22) = velocity_weight
-    position = 0.5 * (
-        tanh(0.5 * varsigma * (sigma - absolute(e1)))
-        + tanh(0.5 * varsigma * (sigma - absolute(e2)))
-    )
+    position = _position_term(e1, e2, sigma, varsigma, tanh, absolute)
     if tail:
-        gentle = 0.5 * (
-            tanh(0.5 * TAIL_VARSIGMA * (TAIL_SIGMA - absolute(e1)))
-            + tanh(0.5 * TAIL_VARSIGMA * (TAIL_SIGMA - absolute(e2)))
-        )
+        gentle = _position_term(e1, e2, TAIL_SIGMA, TAIL_VARSIGMA, tanh, absolute)
         position = (1.0 - tail) * position + tail * gentle
     if a11 == a12 == a21 == a22 == 0.0:
         return position
     return position - (ed1 * (a11 * ed1 + a12 * ed2) + ed2 * (a21 * ed1 + a22 * ed2))
+
+
+def _position_term(
+    e1: Any,
+    e2: Any,
+    sigma: float,
+    varsigma: float,
+    tanh: Callable[[Any], Any],
+    absolute: Callable[[Any], Any],
+) -> Any:
+    """Eq. 27's position term, ``mean_j tanh(ς(σ − |e_j|)/2)``."""
+    return 0.5 * (
+        tanh(0.5 * varsigma * (sigma - absolute(e1)))
+        + tanh(0.5 * varsigma * (sigma - absolute(e2)))
+    )
