@@ -6,12 +6,16 @@ scored with SPEC's reward whatever reward the run trained on, so that runs with 
 shape compare. One table row per run: rmse per joint (mean over seeds), the range of the mean
 rmse over seeds, the mean return, and the mean Kp and Ki the controller applied after 5 s.
 
-``.venv/bin/python benchmarks/heldout.py runs/int/sac-* [--seeds 20000 20001 …] [--out F.md]``
+With ``--best`` each run's ``best/`` policy (the periodic evaluation with the highest return,
+``train.keep_best``) is evaluated instead of its final agent.
+
+``.venv/bin/python benchmarks/heldout.py runs/int/sac-* [--best] [--seeds 20000 …] [--out F.md]``
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -66,12 +70,14 @@ def main() -> None:
     parser.add_argument("folders", nargs="+", type=Path)
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--best", action="store_true", help="evaluate each run's best/ policy")
     args = parser.parse_args()
     configure_torch()
     start = time.perf_counter()
     lines = [
         f"Held-out evaluation on `basic`, 30 s, seeds {', '.join(map(str, args.seeds))}; "
-        "return in SPEC's reward.",
+        "return in SPEC's reward"
+        + ("; each run's best/ policy (highest periodic-evaluation return)." if args.best else "."),
         "",
         "| controller | rmse joint 1 / joint 2 [mrad] | mean rmse over seeds, range [mrad] "
         "| mean rmse [mrad] | mean return | Kp1 / Kp2 after 5 s | Ki1 / Ki2 after 5 s |",
@@ -83,8 +89,17 @@ def main() -> None:
         if not (folder / "summary.json").is_file():
             print(f"{folder}: unfinished, skipped")
             continue
-        agent = build_controller("agent", evaluation_config("basic"), run=folder)
-        lines.append(row(f"{label(folder)} (`{folder.name}`)", *scores(agent, args.seeds)))
+        name = f"{label(folder)} (`{folder.name}`)"
+        source = folder
+        if args.best:
+            if not (folder / "best" / "best.json").is_file():
+                print(f"{folder}: no best/ policy (trained without train.keep_best), skipped")
+                continue
+            source = folder / "best"
+            kept = json.loads((source / "best.json").read_text())["env_steps"]
+            name += f", best eval at {kept} steps"
+        agent = build_controller("agent", evaluation_config("basic"), run=source)
+        lines.append(row(name, *scores(agent, args.seeds)))
         print(lines[-1], flush=True)
     lines += ["", f"{time.perf_counter() - start:.0f} s for {len(lines) - 5} controllers."]
     text = "\n".join(lines) + "\n"

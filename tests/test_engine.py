@@ -140,10 +140,14 @@ def test_sigkill_mid_episode_then_resume_matches_uninterrupted(tmp_path, algo):
         assert (killed / "curiosity.csv").read_text() == (
             tmp_path / "full" / "curiosity.csv"
         ).read_text()
-    full = torch.load(tmp_path / "full" / "agent.pt", weights_only=True)
-    resumed = torch.load(killed / "agent.pt", weights_only=True)
-    for key, tensor in full["actor"].items():
-        assert torch.equal(tensor, resumed["actor"][key])
+    for name in ("agent.pt", "best/agent.pt"):  # the best evaluation's policy resumes too
+        full = torch.load(tmp_path / "full" / name, weights_only=True)
+        resumed = torch.load(killed / name, weights_only=True)
+        for key, tensor in full["actor"].items():
+            assert torch.equal(tensor, resumed["actor"][key]), name
+    assert (killed / "best" / "best.json").read_text() == (
+        tmp_path / "full" / "best" / "best.json"
+    ).read_text()
 
 
 def test_init_from_starts_with_the_trained_networks(tmp_path):

@@ -63,7 +63,6 @@ def train(run: Run) -> None:
     if run.checkpoint is not None:
         curiosity.load_state_dict(run.checkpoint.tensors["curiosity"])
         memo.load_state_dict(run.checkpoint.tensors.get("shaping_memo"))
-    policy = lambda o: agent.act(o, deterministic=True)  # noqa: E731
     episode, stats = EpisodeLog(), CuriosityMeans()
 
     obs = run.reset_env(env)
@@ -103,7 +102,7 @@ def train(run: Run) -> None:
                     episode.add_losses(agent.update(batch))
 
             # -- periodic "checkpoint simulation" with the deterministic policy
-            evaluate_if_due(run, policy, eval_env, episode)
+            evaluate_if_due(run, agent, eval_env, episode)
 
             # -- episode end ("until environment DONE"): log, checkpoint, reset
             if terminated or truncated:
@@ -121,7 +120,7 @@ def train(run: Run) -> None:
             else:
                 obs = next_obs
 
-    run.finish(agent.state_dict(), policy, eval_env, {"eta": curiosity.eta, "xi": curiosity.xi})
+    run.finish(agent, eval_env, {"eta": curiosity.eta, "xi": curiosity.xi})
 
 
 def curious_batch(

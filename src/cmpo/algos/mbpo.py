@@ -41,7 +41,6 @@ def train(run: Run, attach: Callable[[Run, WorldModel], Attachment] | None = Non
     real = run.real_buffer(env)
     world = WorldModel(run, env)
     part = attach(run, world) if attach is not None else None
-    policy = lambda o: agent.act(o, deterministic=True)  # noqa: E731
     n_real = round(m.real_ratio * cfg.sac.batch_size)
 
     obs = run.reset_env(env)
@@ -63,7 +62,7 @@ def train(run: Run, attach: Callable[[Run, WorldModel], Attachment] | None = Non
                     episode.add_losses(agent.update(world.mixed_batch(run, real, n_real)))
 
             # -- periodic "checkpoint simulation" with the deterministic policy
-            evaluate_if_due(run, policy, eval_env, episode)
+            evaluate_if_due(run, agent, eval_env, episode)
 
             # -- episode end: log the row, checkpoint, reset
             if terminated or truncated:
@@ -78,4 +77,4 @@ def train(run: Run, attach: Callable[[Run, WorldModel], Attachment] | None = Non
             else:
                 obs = next_obs
 
-    run.finish(agent.state_dict(), policy, eval_env)
+    run.finish(agent, eval_env)

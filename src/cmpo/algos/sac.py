@@ -16,7 +16,6 @@ def train(run: Run) -> None:
     env, eval_env = run.make_env(), run.make_env(evaluation=True)
     agent = run.make_agent(env)
     buffer = run.real_buffer(env)
-    policy = lambda o: agent.act(o, deterministic=True)  # noqa: E731
 
     obs = run.reset_env(env)
     episode = EpisodeLog()
@@ -31,7 +30,7 @@ def train(run: Run) -> None:
                     episode.add_losses(agent.update(buffer.sample(cfg.sac.batch_size, run.rng)))
 
             # -- periodic "checkpoint simulation" with the deterministic policy
-            evaluate_if_due(run, policy, eval_env, episode)
+            evaluate_if_due(run, agent, eval_env, episode)
 
             # -- episode end: log the row, checkpoint, reset
             if terminated or truncated:
@@ -40,4 +39,4 @@ def train(run: Run) -> None:
             else:
                 obs = next_obs
 
-    run.finish(agent.state_dict(), policy, eval_env)
+    run.finish(agent, eval_env)

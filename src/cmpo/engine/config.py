@@ -174,6 +174,10 @@ class TrainSettings:
     """Episodes between checkpoints (checkpoints are written at episode ends)."""
     keep_checkpoints: int = 2
     """Checkpoints kept on disk (the newest ones)."""
+    keep_best: bool = True
+    """Keep the policy of the periodic evaluation with the highest return in ``RUN_DIR/best/``,
+    a folder ``cmpo evaluate --controller agent --run RUN_DIR/best`` reads (Stable-Baselines3's
+    ``EvalCallback`` best model). It only writes files: training is the same either way."""
     progress: bool = True
     """Show a progress bar on a terminal (never off a TTY)."""
     divergence: Literal["absorbing", "terminal"] = "absorbing"
@@ -188,6 +192,7 @@ class TrainSettings:
         _check(self, "buffer_size", self.buffer_size >= 1, ">= 1")
         _check(self, "checkpoint_every", self.checkpoint_every >= 1, ">= 1")
         _check(self, "keep_checkpoints", self.keep_checkpoints >= 1, ">= 1")
+        _check(self, "keep_best", isinstance(self.keep_best, bool), "true or false")
         _check(
             self,
             "divergence",

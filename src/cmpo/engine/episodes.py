@@ -113,13 +113,8 @@ def end_episode(
     return run.reset_env(env)
 
 
-def evaluate_if_due(
-    run: Run,
-    policy: Callable[[np.ndarray], np.ndarray],
-    eval_env: gym.Env[Any, Any],
-    episode: EpisodeLog,
-) -> None:
+def evaluate_if_due(run: Run, agent: SAC, eval_env: gym.Env[Any, Any], episode: EpisodeLog) -> None:
     """The periodic "checkpoint simulation" with the deterministic policy, when it is due."""
     if run.eval_due():
-        metrics = run.evaluate(policy, eval_env)
+        metrics = run.evaluate(agent, eval_env)
         run.show(ret=episode.ret, eval=metrics.get("rmse_1", metrics["return"]))

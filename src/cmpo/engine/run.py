@@ -3,8 +3,9 @@
 Envs, agent, evaluation, checkpoints, progress and the final summary.
 
 Layout of ``RUN_DIR``: ``config.json`` (the resolved :class:`RunConfig`), ``metrics.csv``,
-``eval.csv`` (and other namespaces' CSVs), ``tb/`` (TensorBoard events), ``checkpoint/``, and,
-once finished, ``agent.pt`` and ``summary.json``.
+``eval.csv`` (and other namespaces' CSVs), ``tb/`` (TensorBoard events), ``checkpoint/``,
+``best/`` (the policy of the best periodic evaluation, a run folder of its own that only
+evaluates), and, once finished, ``agent.pt`` and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -243,6 +244,7 @@ class Run:
         self.logger.truncate(state.get("rows", {}))
         self.last_eval: dict[str, float] = state.get("last_eval", {})
         self.last_eval_step: int = state.get("last_eval_step", -1)
+        self.best_eval: dict[str, float] = state.get("best_eval", {})
         self._started = time.perf_counter()
         self._bar: tqdm[Any] | None = None
 
@@ -380,13 +382,19 @@ class Run:
         return self.rng.uniform(space.low, space.high).astype(space.dtype)
 
     # ----------------------------------------------------------------- evaluation
-    def evaluate(self, policy: Policy, eval_env: gym.Env[Any, Any]) -> dict[str, float]:
+    def evaluate(self, agent: SAC, eval_env: gym.Env[Any, Any]) -> dict[str, float]:
         """The paper's "checkpoint simulation": the deterministic policy on the eval env.
 
         On the arm: one run of ``eval_duration`` seconds with the fixed evaluation seed, and
         SPEC §4's metrics. On a generic env: the mean return of ``eval_episodes`` episodes.
+        With ``train.keep_best``, a policy whose return beats every earlier evaluation's is
+        kept in ``best/`` (:meth:`keep_if_best`).
         """
         task = self.config.task
+
+        def policy(obs: np.ndarray) -> np.ndarray:
+            return agent.act(obs, deterministic=True)
+
         if isinstance(eval_env, ManipulatorTrackingEnv):
             controller = arm_controller(_PolicyController(policy), self.config)
             record = rollout(controller, eval_env.config, task.eval_seed)
@@ -411,7 +419,34 @@ class Run:
         self.next_eval = (self.env_steps // self.config.train.eval_every + 1) * (
             self.config.train.eval_every
         )
+        self.keep_if_best(agent, metrics)
         return metrics
+
+    def keep_if_best(self, agent: SAC, metrics: dict[str, float]) -> bool:
+        """Keep ``agent``'s policy in ``best/`` if its evaluation has the highest return yet.
+
+        ``best/`` holds ``agent.pt`` (:func:`~cmpo.agents.sac.policy_state`), the run's
+        ``config.json`` and ``best.json`` (the evaluation's env step and metrics): ``load_agent``
+        and ``cmpo evaluate --controller agent --run RUN_DIR/best`` read it like a run. The
+        selection is by return, the quantity the agent learns; a tie keeps the earlier policy,
+        and a diverged evaluation or a non-finite return is never kept (a diverged run's own
+        return stops at the divergence and can exceed a complete one's, spec-notes §60). A
+        resumed run replays its evaluations exactly, so it rewrites the same files. Returns
+        whether the policy was kept.
+        """
+        value = metrics.get("return", float("nan"))
+        if not self.config.train.keep_best or not np.isfinite(value) or metrics.get("diverged"):
+            return False
+        if self.best_eval and value <= self.best_eval["return"]:
+            return False
+        self.best_eval = {"env_steps": self.env_steps, **metrics}
+        best = self.folder / "best"
+        best.mkdir(exist_ok=True)
+        state = policy_state(agent.state_dict())
+        atomic_write(best / "agent.pt", functools.partial(_save_torch, state))
+        atomic_write_json(best / "config.json", to_dict(self.config))
+        atomic_write_json(best / "best.json", {"selected_by": "return", **self.best_eval})
+        return True
 
     def eval_due(self) -> bool:
         """Whether a periodic evaluation is due at the current env step."""
@@ -432,6 +467,7 @@ class Run:
             "rows": self.logger.rows(),
             "last_eval": self.last_eval,
             "last_eval_step": self.last_eval_step,
+            "best_eval": self.best_eval,
             "code_history": self.code_history,
         }
         save_checkpoint(
@@ -477,15 +513,12 @@ class Run:
         return self.wall_time_before + time.perf_counter() - self._started
 
     def finish(
-        self,
-        agent_state: dict[str, Any],
-        policy: Policy,
-        eval_env: gym.Env[Any, Any],
-        extra: dict[str, Any] | None = None,
+        self, agent: SAC, eval_env: gym.Env[Any, Any], extra: dict[str, Any] | None = None
     ) -> None:
         """The final evaluation (unless one just ran), then ``agent.pt`` and ``summary.json``."""
         if self.last_eval_step != self.env_steps:
-            self.evaluate(policy, eval_env)
+            self.evaluate(agent, eval_env)
+        agent_state = agent.state_dict()
         atomic_write(self.folder / "agent.pt", lambda tmp: torch.save(agent_state, tmp))
         wall = self.wall_time()
         summary = {
@@ -495,6 +528,7 @@ class Run:
             "env_steps": self.env_steps,
             "episodes": self.episode,
             "final_eval": self.last_eval,
+            "best_eval": self.best_eval or None,
             "wall_time_s": wall,
             "env_steps_per_s": self.env_steps / wall if wall > 0 else None,
             "machine": platform.platform(),

@@ -1,0 +1,112 @@
+"""``train.keep_best``: the policy of the best periodic evaluation is kept in ``RUN_DIR/best``."""
+
+import csv
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from test_engine import TINY
+
+from cmpo.cli import main
+from cmpo.engine.checkpoint import latest_checkpoint, load_checkpoint
+from cmpo.engine.config import TrainSettings, preset_config
+from cmpo.engine.run import Run, arm_controller, load_agent, make_env
+from cmpo.evaluation.agent import AgentController
+from cmpo.evaluation.rollout import rollout
+
+# Seed 4's tiny run has its best evaluation before its last one (checked below), so that the
+# kept policy is not simply the final agent.
+ARGS = [*TINY, "--seed", "4", "--total-steps", "1500", "--train.no-progress"]
+
+
+def evals(folder):
+    with open(folder / "eval.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("best")
+    main(["train", *ARGS, "--out", str(root / "on")])
+    main(["train", *ARGS, "--train.no-keep-best", "--out", str(root / "off")])
+    return root / "on", root / "off"
+
+
+def test_best_holds_the_policy_of_the_highest_eval_return(runs):
+    on, _ = runs
+    rows = evals(on)
+    returns = [float(r["return"]) for r in rows]
+    first_max = int(np.argmax(returns))
+    assert first_max < len(rows) - 1, "the test needs a run whose best evaluation is not its last"
+    best = json.loads((on / "best" / "best.json").read_text())
+    assert best["selected_by"] == "return"
+    assert best["env_steps"] == int(rows[first_max]["env_steps"])
+    assert best["return"] == pytest.approx(returns[first_max], rel=1e-12)
+    assert json.loads((on / "summary.json").read_text())["best_eval"] == {
+        k: v for k, v in best.items() if k != "selected_by"
+    }
+
+    # best/ is a run folder of its own: its agent replays the kept evaluation exactly
+    config, agent = load_agent(on / "best")
+    env = make_env(config, evaluation=True)
+    controller = arm_controller(AgentController(agent), config)
+    record = rollout(controller, env.config, config.task.eval_seed)
+    assert float(record.reward.sum()) == pytest.approx(best["return"], rel=1e-9)
+    # ... and it is not the final agent
+    final = torch.load(on / "agent.pt", weights_only=True)["actor"]
+    kept = torch.load(on / "best" / "agent.pt", weights_only=True)["actor"]
+    assert any(not torch.equal(final[k], kept[k]) for k in final)
+
+
+def test_keeping_the_best_policy_does_not_change_training(runs):
+    on, off = runs
+    assert not (off / "best").exists()
+    assert json.loads((off / "summary.json").read_text())["best_eval"] is None
+    for name in ("eval.csv", "metrics.csv"):
+        assert (on / name).read_text() == (off / name).read_text(), name
+    a = torch.load(on / "agent.pt", weights_only=True)["actor"]
+    b = torch.load(off / "agent.pt", weights_only=True)["actor"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_evaluate_reads_the_best_folder(runs, tmp_path):
+    on, _ = runs
+    out = tmp_path / "ev"
+    main(["evaluate", "--controller", "agent", "--run", str(on / "best"), "--duration", "6",
+          "--out", str(out)])  # fmt: skip
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["run"] == str(on / "best") and metrics["controller"] == "agent"
+
+
+def test_a_tie_a_divergence_or_a_non_finite_return_is_not_kept(tmp_path):
+    run = Run.start(tmp_path / "r", preset_config("quick"))
+    run.best_eval = {"env_steps": 10, "return": 5.0}
+    agent = None  # never touched: nothing is kept
+    assert not run.keep_if_best(agent, {"return": 5.0})  # type: ignore[arg-type]
+    assert not run.keep_if_best(agent, {"return": float("nan")})  # type: ignore[arg-type]
+    assert not run.keep_if_best(agent, {"return": float("inf")})  # type: ignore[arg-type]
+    diverged = {"return": 9.0, "diverged": 1.0}
+    assert not run.keep_if_best(agent, diverged)  # type: ignore[arg-type]
+    assert run.best_eval == {"env_steps": 10, "return": 5.0}
+    assert not (tmp_path / "r" / "best").exists()
+
+
+def test_keep_best_must_be_a_bool():
+    with pytest.raises(ValueError, match="keep_best"):
+        TrainSettings(keep_best=1)  # type: ignore[arg-type]
+
+
+def test_checkpoints_carry_the_best_evaluation_so_far(runs, tmp_path):
+    """A resumed run compares new evaluations with the best before the kill, not from zero."""
+    on = shutil.copytree(runs[0], tmp_path / "on")  # a Run truncates its CSVs to the checkpoint
+    path = latest_checkpoint(on / "checkpoint")
+    checkpoint = load_checkpoint(path)
+    step = checkpoint.state["env_steps"]
+    before = [r for r in evals(on) if int(r["env_steps"]) <= step]
+    best = max(before, key=lambda r: float(r["return"]))
+    assert checkpoint.state["best_eval"]["env_steps"] == int(best["env_steps"])
+    resumed = Run(on, load_agent(on)[0], checkpoint)
+    assert resumed.best_eval == checkpoint.state["best_eval"]
+    resumed.logger.close()
