@@ -84,6 +84,10 @@ class SACConfig:
     """Lower clamp of the actor's log standard deviation (the SAC reference value)."""
     log_std_max: float = 2.0
     """Upper clamp of the actor's log standard deviation; std <= e^2 keeps tanh informative."""
+    init_action: tuple[float, ...] | None = None
+    """Where the untrained actor starts, in env action units (None: the random init). The mean
+    head's weights are zeroed and its bias set so that the deterministic policy outputs this
+    action in every state; each component must lie strictly inside the action box."""
     policy_reg: float = 0.0
     """Weight of ``mean(μ² + (log σ)²)`` of the actor's pre-squash Gaussian added to Eq. 8 (the
     1e-3 policy regulariser of softlearning and rlkit): keeps the tanh from drifting into
@@ -127,6 +131,12 @@ class SACConfig:
                 raise bad(name, "a finite float")
         if self.log_std_min >= self.log_std_max:
             raise bad("log_std_min", f"a float < log_std_max={self.log_std_max!r}")
+        if self.init_action is not None and (
+            not isinstance(self.init_action, tuple)
+            or len(self.init_action) == 0
+            or not all(is_real(a) and math.isfinite(a) for a in self.init_action)
+        ):
+            raise bad("init_action", "None or a non-empty tuple of finite floats")
         if (
             not is_real(self.policy_reg)
             or not math.isfinite(self.policy_reg)
@@ -435,6 +445,26 @@ class SquashedGaussianActor(nn.Module):
         mean, log_std = F.linear(h, self.head.weight, self.head.bias).split(self.action_dim, -1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
+    def start_at(self, squashed: Tensor) -> None:
+        """Make the deterministic policy ``tanh(μ(s))`` equal ``squashed`` in every state.
+
+        The mean head's weights are zeroed and its bias set to ``atanh(squashed)``; the trunk
+        and the log-std head keep their random init, so the gradient reaches the weights at once.
+
+        >>> actor = SquashedGaussianActor(3, 2, (8,))
+        >>> actor.start_at(torch.tensor([0.5, -0.75]))
+        >>> torch.tanh(actor(torch.randn(4, 3))[0]).round(decimals=6).unique().tolist()
+        [-0.75, 0.5]
+        """
+        if squashed.shape != (self.action_dim,) or not bool((squashed.abs() < 1).all()):
+            raise ValueError(
+                f"start action {squashed.tolist()}: expected {self.action_dim} values strictly "
+                "inside (-1, 1) after scaling to the unit box"
+            )
+        with torch.no_grad():
+            self.head.weight[: self.action_dim].zero_()
+            self.head.bias[: self.action_dim].copy_(torch.atanh(squashed))
+
     def sample(
         self, obs: Tensor, generator: torch.Generator | None = None
     ) -> tuple[Tensor, Tensor]:
@@ -545,6 +575,20 @@ class SAC:
             cfg.log_std_max,
             generator=self.generator,
         )
+        if cfg.init_action is not None:
+            if len(cfg.init_action) != self.action_dim:
+                raise ValueError(
+                    f"SACConfig.init_action={cfg.init_action!r} has {len(cfg.init_action)} "
+                    f"values; the action space {action_space} has {self.action_dim}"
+                )
+            unit = (np.asarray(cfg.init_action, dtype=np.float64) - center) / half_range
+            if not np.all(np.abs(unit) < 1):
+                raise ValueError(
+                    f"SACConfig.init_action={cfg.init_action!r} is not strictly inside the "
+                    f"action box [{low.tolist()}, {high.tolist()}]: tanh reaches its bounds "
+                    "only at infinity"
+                )
+            self.actor.start_at(torch.as_tensor(unit, dtype=torch.float32))
         self.critic = TwinCritic(self.obs_dim, self.action_dim, cfg.hidden_sizes, 2, self.generator)
         self.critic_target = copy.deepcopy(self.critic)
         self.critic_target.requires_grad_(False)

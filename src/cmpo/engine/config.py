@@ -174,6 +174,9 @@ class TrainSettings:
     """Episodes between checkpoints (checkpoints are written at episode ends)."""
     keep_checkpoints: int = 2
     """Checkpoints kept on disk (the newest ones)."""
+    init_policy: Literal["random", "pid"] = "random"
+    """Where the actor starts on the arm: its random init, or the shipped tuned PID's gains
+    (every action component clipped to ±0.95, spec-notes §72) in every state."""
     keep_best: bool = True
     """Keep the policy of the periodic evaluation with the highest return in ``RUN_DIR/best/``,
     a folder ``cmpo evaluate --controller agent --run RUN_DIR/best`` reads (Stable-Baselines3's
@@ -193,6 +196,7 @@ class TrainSettings:
         _check(self, "checkpoint_every", self.checkpoint_every >= 1, ">= 1")
         _check(self, "keep_checkpoints", self.keep_checkpoints >= 1, ">= 1")
         _check(self, "keep_best", isinstance(self.keep_best, bool), "true or false")
+        _check(self, "init_policy", self.init_policy in ("random", "pid"), "'random' or 'pid'")
         _check(
             self,
             "divergence",
@@ -274,6 +278,22 @@ class RunConfig:
         _check(self, "algo", self.algo in ALGORITHMS, f"one of {', '.join(ALGORITHMS)}")
         _check(self, "preset", self.preset in PRESETS, f"one of {', '.join(PRESETS)}")
         _check(self, "total_steps", self.total_steps >= 1, "an integer >= 1")
+        if self.train.init_policy == "pid":
+            clash = [
+                f"{name}={value!r}"
+                for name, value in (
+                    ("env", None if self.is_arm else self.env),
+                    ("init_from", self.init_from),
+                    ("sac.init_action", self.sac.init_action),
+                )
+                if value is not None
+            ]
+            if clash:
+                raise ValueError(
+                    f"train.init_policy='pid' starts the actor at the arm's tuned PID; it "
+                    f"cannot go with {', '.join(clash)} (an arm variant, no init_from and no "
+                    "sac.init_action)"
+                )
         if self.is_arm:
             self.task.arm.params(self.env)  # raises on a bad value, before any run folder
         elif (

@@ -10,6 +10,7 @@ evaluates), and, once finished, ``agent.pt`` and ``summary.json``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import platform
@@ -27,6 +28,8 @@ import torch
 from tqdm import tqdm
 
 from cmpo.agents.sac import SAC, policy_state
+from cmpo.control.fixed_pid import default_gains
+from cmpo.control.gains import gains_to_action
 from cmpo.engine.checkpoint import (
     Checkpoint,
     latest_checkpoint,
@@ -128,10 +131,26 @@ def arm_controller(controller: Any, config: RunConfig) -> Any:
     return controller if task.action_hold == 1 else HeldController(controller, task.action_hold)
 
 
+#: How far inside the box ``train.init_policy = "pid"`` puts the tuned PID's action: tanh
+#: reaches ±1 only at infinity, and at ±0.95 its slope (0.0975) still lets the actor move.
+PID_START_BOUND = 0.95
+
+
+def pid_start_action(config: RunConfig) -> tuple[float, ...]:
+    """The shipped tuned PID's gains as an action of ``config``'s gain box, within ±0.95."""
+    box = config.task.gain_ranges
+    gains = np.clip(default_gains(), box.low, box.high)
+    action = np.clip(gains_to_action(gains, box), -PID_START_BOUND, PID_START_BOUND)
+    return tuple(float(a) for a in action)
+
+
 def build_agent(config: RunConfig, env: gym.Env[Any, Any]) -> SAC:
-    """A fresh SAC agent for ``env``, seeded by the run's seed."""
+    """A fresh SAC agent for ``env``, seeded by the run's seed (at the PID with init_policy)."""
     assert config.seed is not None
-    return SAC(env.observation_space, env.action_space, config.sac, seed=config.seed)
+    sac = config.sac
+    if config.train.init_policy == "pid":
+        sac = dataclasses.replace(sac, init_action=pid_start_action(config))
+    return SAC(env.observation_space, env.action_space, sac, seed=config.seed)
 
 
 def read_config(folder: Path) -> RunConfig:
@@ -563,6 +582,4 @@ class _PolicyController:
 
 
 def _replace(config: RunConfig, **changes: Any) -> RunConfig:
-    import dataclasses
-
     return dataclasses.replace(config, **changes)
