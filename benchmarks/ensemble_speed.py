@@ -14,6 +14,9 @@ implementation) on the loss of Eq. 15 plus the bound regulariser.
 Rounds alternate between the two sides so that drifts in machine load hit both alike; medians
 of the rounds and of the paired ratios are reported.
 
+With ``--bf16`` both sides run under ``torch.autocast`` with bfloat16 (float32 weights and Adam,
+bfloat16 matrix products: AMX on CPUs that have it); the table goes to ``ensemble_speed_bf16.md``.
+
 Run: ``taskset -c 1 .venv/bin/python benchmarks/ensemble_speed.py``; on a GPU,
 ``.venv/bin/python benchmarks/ensemble_speed.py --device cuda`` (timings synchronise the
 device; the issue's 3x target is a GPU-style expectation: on one CPU core both sides run at the
@@ -111,6 +114,7 @@ def main() -> None:
     parser.add_argument("--infer-rounds", type=int, default=5)
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--device", default="cpu", help="cpu, or cuda on a GPU machine")
+    parser.add_argument("--bf16", action="store_true", help="autocast both sides to bfloat16")
     args = parser.parse_args()
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
@@ -126,31 +130,36 @@ def main() -> None:
     x = torch.randn(B, BATCH, IN, device=device)
     y = torch.randn(B, BATCH, OUT, device=device)
 
+    def cast() -> torch.autocast:
+        return torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.bf16)
+
     def step_b() -> None:
-        batched_train_step(batched, opt_b, x, y)
+        with cast():
+            batched_train_step(batched, opt_b, x, y)
 
     def step_l() -> None:
-        loop_train_step(loop, opt_l, x, y)
+        with cast():
+            loop_train_step(loop, opt_l, x, y)
 
     x_inf = torch.randn(N_INFER, IN, device=device)
 
     def infer_b() -> None:
-        with torch.no_grad():
+        with torch.no_grad(), cast():
             batched(x_inf)
 
     def infer_l() -> None:
-        with torch.no_grad():
+        with torch.no_grad(), cast():
             loop([x_inf] * B)
 
     chunks = x_inf.split(CHUNK)
 
     def infer_b_chunked() -> None:
-        with torch.no_grad():
+        with torch.no_grad(), cast():
             for c in chunks:
                 batched(c)
 
     def infer_l_chunked() -> None:
-        with torch.no_grad():
+        with torch.no_grad(), cast():
             for c in chunks:
                 loop([c] * B)
 
@@ -209,7 +218,9 @@ def main() -> None:
         f"- Device: {args.device}"
         + (f" ({torch.cuda.get_device_name(device)})" if device.type == "cuda" else ""),
         f"- Both sides: {B} members, {len(HIDDEN)} x {HIDDEN[0]} SiLU, input {IN}, output {OUT}"
-        f" means + {OUT} log-variances, float32, Adam 1e-3 (foreach), NLL of Eq. 15 + bound"
+        f" means + {OUT} log-variances, "
+        + ("bfloat16 autocast (float32 weights)" if args.bf16 else "float32")
+        + ", Adam 1e-3 (foreach), NLL of Eq. 15 + bound"
         " regulariser",
         "",
         "| measurement | batched (median) | loop (median) | batched / loop (median of paired"
@@ -253,7 +264,7 @@ def main() -> None:
     text = "\n".join(lines)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "ensemble_speed.md").write_text(text)
+    (args.out / ("ensemble_speed_bf16.md" if args.bf16 else "ensemble_speed.md")).write_text(text)
 
 
 if __name__ == "__main__":
