@@ -1,0 +1,77 @@
+"""What keeping the best evaluation's policy (``train.keep_best``) picks, from ``eval.csv`` alone.
+
+For each run folder: the last periodic evaluation (what the final agent scores on the
+evaluation seed), the evaluation with the highest return that did not diverge (what ``best/``
+keeps: the first one on a tie), and the lowest rmse of any evaluation (what selecting on the
+target metric itself would give). rmse is the mean of the two joints' eval rmse, in mrad; it is
+measured on the periodic evaluation's own seed, so it is not a held-out figure (``heldout.py
+--best`` is).
+
+``.venv/bin/python benchmarks/best_eval.py runs/int/*-s? [--out F.md]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+
+def picks(folder: Path) -> tuple[int, float, float, int, float, float, float] | None:
+    """``(last step, last rmse, last return, best step, best rmse, best return, min rmse)``."""
+    path = folder / "eval.csv"
+    if not path.is_file():
+        return None
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    step = np.array([int(r["env_steps"]) for r in rows])
+    ret = np.array([float(r["return"]) for r in rows])
+    rmse = 1e3 * np.array([(float(r["rmse_1"]) + float(r["rmse_2"])) / 2 for r in rows])
+    diverged = np.array([float(r.get("diverged") or 0) > 0 for r in rows])
+    candidates = np.where(~diverged & np.isfinite(ret), ret, -np.inf)
+    b = int(np.argmax(candidates))  # the first maximum, as keep_if_best keeps on a tie
+    return (
+        int(step[-1]),
+        float(rmse[-1]),
+        float(ret[-1]),
+        int(step[b]),
+        float(rmse[b]),
+        float(ret[b]),
+        float(rmse.min()),
+    )
+
+
+def main() -> None:
+    """Print (and optionally write) one row per run."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    lines = [
+        "Eval-seed rmse [mrad] (joint mean) of the last evaluation, of the best-return "
+        "evaluation that did not diverge (what `best/` keeps) and the lowest of any evaluation.",
+        "",
+        "| run | last: step, rmse, return | best return: step, rmse, return | lowest rmse |",
+        "|---|---|---|---:|",
+    ]
+    for folder in sorted(args.folders):
+        found = picks(folder)
+        if found is None:
+            continue
+        ls, lr, lret, bs, br, bret, low = found
+        lines.append(
+            f"| `{folder.name}` | {ls}, {lr:.2f}, {lret:.1f} | {bs}, {br:.2f}, {bret:.1f} "
+            f"| {low:.2f} |"
+        )
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
