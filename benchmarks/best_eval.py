@@ -18,9 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
+Picks = tuple[int, float, float, int | None, float, float, float]
 
-def picks(folder: Path) -> tuple[int, float, float, int, float, float, float] | None:
-    """``(last step, last rmse, last return, best step, best rmse, best return, min rmse)``."""
+
+def picks(folder: Path) -> Picks | None:
+    """``(last step, last rmse, last return, best step, best rmse, best return, min rmse)``.
+
+    The best step is None (and its rmse and return NaN) while every evaluation diverged.
+    """
     path = folder / "eval.csv"
     if not path.is_file():
         return None
@@ -33,16 +38,11 @@ def picks(folder: Path) -> tuple[int, float, float, int, float, float, float] | 
     rmse = 1e3 * np.array([(float(r["rmse_1"]) + float(r["rmse_2"])) / 2 for r in rows])
     diverged = np.array([float(r.get("diverged") or 0) > 0 for r in rows])
     candidates = np.where(~diverged & np.isfinite(ret), ret, -np.inf)
+    last = (int(step[-1]), float(rmse[-1]), float(ret[-1]))
+    if not np.isfinite(candidates).any():
+        return (*last, None, float("nan"), float("nan"), float(rmse.min()))
     b = int(np.argmax(candidates))  # the first maximum, as keep_if_best keeps on a tie
-    return (
-        int(step[-1]),
-        float(rmse[-1]),
-        float(ret[-1]),
-        int(step[b]),
-        float(rmse[b]),
-        float(ret[b]),
-        float(rmse.min()),
-    )
+    return (*last, int(step[b]), float(rmse[b]), float(ret[b]), float(rmse.min()))
 
 
 def main() -> None:
@@ -63,10 +63,8 @@ def main() -> None:
         if found is None:
             continue
         ls, lr, lret, bs, br, bret, low = found
-        lines.append(
-            f"| `{folder.name}` | {ls}, {lr:.2f}, {lret:.1f} | {bs}, {br:.2f}, {bret:.1f} "
-            f"| {low:.2f} |"
-        )
+        best = "— (every evaluation diverged)" if bs is None else f"{bs}, {br:.2f}, {bret:.1f}"
+        lines.append(f"| `{folder.name}` | {ls}, {lr:.2f}, {lret:.1f} | {best} | {low:.2f} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out is not None:
