@@ -19,6 +19,7 @@ from cmpo.evaluation.rollout import rollout
 # Seed 4's tiny run has its best evaluation before its last one (checked below), so that the
 # kept policy is not simply the final agent.
 ARGS = [*TINY, "--seed", "4", "--total-steps", "1500", "--train.no-progress"]
+ARGS += ["--train.keep-checkpoints", "10"]  # every episode's checkpoint, to resume from any
 
 
 def evals(folder):
@@ -96,6 +97,60 @@ def test_a_tie_a_divergence_or_a_non_finite_return_is_not_kept(tmp_path):
 def test_keep_best_must_be_a_bool():
     with pytest.raises(ValueError, match="keep_best"):
         TrainSettings(keep_best=1)  # type: ignore[arg-type]
+
+
+def actor_of(path):
+    return torch.load(path, weights_only=True)["actor"]
+
+
+def unfinish(run, keep_until):
+    """A copy of the finished ``run`` as if killed after its checkpoint at ``keep_until`` steps."""
+    for name in ("summary.json", "agent.pt"):
+        (run / name).unlink()
+    for ckpt in (run / "checkpoint").glob("ckpt-*"):
+        if int(ckpt.name.split("-")[1]) > keep_until:
+            shutil.rmtree(ckpt)
+    (run / "checkpoint" / "latest.json").write_text(json.dumps({"name": f"ckpt-{keep_until:09d}"}))
+
+
+def test_a_resumed_run_keeps_the_best_from_before_the_kill(runs, tmp_path):
+    """The best (600 steps) beats every later evaluation; the resume starts at 1 200 steps."""
+    on = runs[0]
+    copy = shutil.copytree(on, tmp_path / "copy")
+    unfinish(copy, 1200)
+    shutil.rmtree(copy / "best")  # rewritten from the checkpoint, weights and all
+    main(["train", "--resume", str(copy)])
+    assert (copy / "best" / "best.json").read_text() == (on / "best" / "best.json").read_text()
+    kept, original = actor_of(copy / "best" / "agent.pt"), actor_of(on / "best" / "agent.pt")
+    assert all(torch.equal(kept[k], original[k]) for k in original)
+
+
+def test_a_resume_drops_a_best_kept_after_its_checkpoint(runs, tmp_path):
+    """best/ is the checkpoint's: none at 200 steps (no evaluation yet), 300's at 400 steps."""
+    on = runs[0]
+    for step, expected in ((200, None), (400, 300)):
+        copy = shutil.copytree(on, tmp_path / f"copy{step}")
+        unfinish(copy, step)
+        run = Run.resume(copy)
+        run.logger.close()
+        if expected is None:
+            assert not (copy / "best").exists()
+        else:
+            assert json.loads((copy / "best" / "best.json").read_text())["env_steps"] == expected
+    main(["train", "--resume", str(copy)])  # the replay finds the same best again
+    assert (copy / "best" / "best.json").read_text() == (on / "best" / "best.json").read_text()
+
+
+def test_the_best_folder_fine_tunes_but_does_not_resume(runs, tmp_path, capsys):
+    on = runs[0]
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(on / "best")])
+    assert "only evaluates" in capsys.readouterr().err
+    main(["train", *TINY, "--init-from", str(on / "best"), "--total-steps", "150",
+          "--train.no-progress", "--out", str(tmp_path / "ft")])  # fmt: skip
+    assert json.loads((tmp_path / "ft" / "config.json").read_text())["init_from"] == str(
+        on / "best"
+    )
 
 
 def test_checkpoints_carry_the_best_evaluation_so_far(runs, tmp_path):

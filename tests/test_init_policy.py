@@ -21,11 +21,18 @@ def test_the_untrained_actor_outputs_the_start_action_in_every_state():
     obs = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32) * 5
     actions = np.stack([agent.act(o, deterministic=True) for o in obs])
     np.testing.assert_allclose(actions, np.tile([1.5, 2.0], (20, 1)), atol=1e-5)
-    # only the mean head moved: the same seed without a start action has the same trunk
+    # only the mean head moved: the same seed without a start action has the same trunk,
+    # log-std head and critics (start_at draws no random numbers)
     plain = SAC(OBS, BOX, SACConfig(hidden_sizes=(16,)), seed=0)
     ours, theirs = agent.actor.state_dict(), plain.actor.state_dict()
     for name in (n for n in ours if n.startswith("trunk")):
         assert np.array_equal(ours[name].numpy(), theirs[name].numpy()), name
+    dim = 2
+    assert np.array_equal(ours["head.weight"][dim:].numpy(), theirs["head.weight"][dim:].numpy())
+    assert np.array_equal(ours["head.bias"][dim:].numpy(), theirs["head.bias"][dim:].numpy())
+    assert not ours["head.weight"][:dim].any()
+    for a, b in zip(agent.critic.parameters(), plain.critic.parameters(), strict=True):
+        assert np.array_equal(a.detach().numpy(), b.detach().numpy())
 
 
 @pytest.mark.parametrize(

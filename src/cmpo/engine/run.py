@@ -10,6 +10,7 @@ evaluates), and, once finished, ``agent.pt`` and ``summary.json``.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import json
@@ -205,7 +206,7 @@ def export_policy(folder: str | Path, dest: str | Path, note: str = "") -> Path:
     for name in ("config.json", "summary.json", "eval.csv", "curiosity.csv"):
         if (folder / name).is_file():
             atomic_write(dest / name, functools.partial(shutil.copyfile, folder / name))
-    atomic_write(dest / "agent.pt", functools.partial(_save_torch, state))
+    _write_agent(dest, state)
     summary = json.loads((folder / "summary.json").read_text())
     text = (
         f"# Exported policy\n\nFrom run folder `{folder}` ({summary.get('algo')} on "
@@ -218,6 +219,11 @@ def export_policy(folder: str | Path, dest: str | Path, note: str = "") -> Path:
 
 def _save_torch(obj: Any, path: Path) -> None:
     torch.save(obj, path)
+
+
+def _write_agent(folder: Path, state: dict[str, Any]) -> None:
+    """``folder/agent.pt``, written atomically."""
+    atomic_write(folder / "agent.pt", functools.partial(_save_torch, state))
 
 
 def load_agent(folder: str | Path) -> tuple[RunConfig, SAC]:
@@ -264,6 +270,9 @@ class Run:
         self.last_eval: dict[str, float] = state.get("last_eval", {})
         self.last_eval_step: int = state.get("last_eval_step", -1)
         self.best_eval: dict[str, float] = state.get("best_eval", {})
+        self._best_state: dict[str, Any] | None = None
+        if checkpoint is not None:
+            self._restore_best(checkpoint.tensors.get("best_agent"))
         self._started = time.perf_counter()
         self._bar: tqdm[Any] | None = None
 
@@ -306,6 +315,11 @@ class Run:
         """Continue a run from its latest checkpoint (or from scratch if it has none)."""
         folder = Path(folder)
         config = read_config(folder)
+        if (folder / "best.json").exists():
+            raise RunError(
+                f"{str(folder)!r} holds the best evaluation's policy of the run above it: it "
+                "only evaluates; resume that run, or fine-tune from this one with --init-from"
+            )
         if (folder / "summary.json").exists():
             raise RunError(
                 f"run {str(folder)!r} has finished (summary.json exists): nothing to resume; "
@@ -449,9 +463,9 @@ class Run:
         and ``cmpo evaluate --controller agent --run RUN_DIR/best`` read it like a run. The
         selection is by return, the quantity the agent learns; a tie keeps the earlier policy,
         and a diverged evaluation or a non-finite return is never kept (a diverged run's own
-        return stops at the divergence and can exceed a complete one's, spec-notes §60). A
-        resumed run replays its evaluations exactly, so it rewrites the same files. Returns
-        whether the policy was kept.
+        return stops at the divergence and can exceed a complete one's, spec-notes §60).
+        Checkpoints carry the kept weights; a resumed run rewrites ``best/`` from them
+        (:meth:`_restore_best`). Returns whether the policy was kept.
         """
         value = metrics.get("return", float("nan"))
         if not self.config.train.keep_best or not np.isfinite(value) or metrics.get("diverged"):
@@ -459,13 +473,32 @@ class Run:
         if self.best_eval and value <= self.best_eval["return"]:
             return False
         self.best_eval = {"env_steps": self.env_steps, **metrics}
+        # a copy: the state dict's tensors are the live weights, which training moves on
+        self._best_state = copy.deepcopy(policy_state(agent.state_dict()))
+        self._write_best()
+        return True
+
+    def _write_best(self) -> None:
+        """Write ``best/`` from the kept state; ``best.json`` last, naming what ``agent.pt`` is."""
+        assert self._best_state is not None
         best = self.folder / "best"
         best.mkdir(exist_ok=True)
-        state = policy_state(agent.state_dict())
-        atomic_write(best / "agent.pt", functools.partial(_save_torch, state))
         atomic_write_json(best / "config.json", to_dict(self.config))
+        _write_agent(best, self._best_state)
         atomic_write_json(best / "best.json", {"selected_by": "return", **self.best_eval})
-        return True
+
+    def _restore_best(self, state: dict[str, Any] | None) -> None:
+        """On resume: make ``best/`` the checkpoint's, dropping any kept after it.
+
+        A policy kept after the checkpoint belongs to the part of the run that is replayed;
+        the replay keeps it again if it is still the best (it is, for a bit-exact resume).
+        """
+        best = self.folder / "best"
+        if state is not None and self.best_eval:
+            self._best_state = state
+            self._write_best()
+        elif best.is_dir():
+            shutil.rmtree(best)
 
     def eval_due(self) -> bool:
         """Whether a periodic evaluation is due at the current env step."""
@@ -489,6 +522,8 @@ class Run:
             "best_eval": self.best_eval,
             "code_history": self.code_history,
         }
+        if self._best_state is not None:
+            tensors = {**tensors, "best_agent": self._best_state}
         save_checkpoint(
             self.folder / "checkpoint",
             f"ckpt-{self.env_steps:09d}",
@@ -537,8 +572,7 @@ class Run:
         """The final evaluation (unless one just ran), then ``agent.pt`` and ``summary.json``."""
         if self.last_eval_step != self.env_steps:
             self.evaluate(agent, eval_env)
-        agent_state = agent.state_dict()
-        atomic_write(self.folder / "agent.pt", lambda tmp: torch.save(agent_state, tmp))
+        _write_agent(self.folder, agent.state_dict())
         wall = self.wall_time()
         summary = {
             "algo": self.config.algo,

@@ -189,9 +189,10 @@ def job_state(job: Job) -> JobState:
     return "done" if done else "missing"
 
 
-#: Config fields that change what a run shows, not what it computes: ignored when a folder's
-#: config is compared with the declared one (a run trained with ``--train.no-progress`` counts).
-DISPLAY_ONLY = frozenset({"train.progress"})
+#: Config fields that change what a run shows or keeps, not what it computes: ignored when a
+#: folder's config is compared with the declared one (a run trained with
+#: ``--train.no-progress`` or ``--train.no-keep-best`` counts).
+DISPLAY_ONLY = frozenset({"train.progress", "train.keep_best"})
 
 
 def config_differences(
