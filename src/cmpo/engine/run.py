@@ -497,8 +497,10 @@ class Run:
         if state is not None and self.best_eval:
             self._best_state = state
             self._write_best()
-        elif best.is_dir():
+        elif not self.best_eval and best.is_dir():
             shutil.rmtree(best)
+        # else: a checkpoint from before the kept weights were checkpointed (736d548):
+        # best/ stays as the killed run left it
 
     def eval_due(self) -> bool:
         """Whether a periodic evaluation is due at the current env step."""
