@@ -13,10 +13,10 @@ measured on the periodic evaluation's own seed, so it is not a held-out figure (
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 import numpy as np
+from sac_variants import emit, eval_rows, joint_rmse_mrad
 
 Picks = tuple[int, float, float, int | None, float, float, float]
 
@@ -26,16 +26,12 @@ def picks(folder: Path) -> Picks | None:
 
     The best step is None (and its rmse and return NaN) while every evaluation diverged.
     """
-    path = folder / "eval.csv"
-    if not path.is_file():
-        return None
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
+    rows = eval_rows(folder)
     if not rows:
         return None
     step = np.array([int(r["env_steps"]) for r in rows])
     ret = np.array([float(r["return"]) for r in rows])
-    rmse = 1e3 * np.array([(float(r["rmse_1"]) + float(r["rmse_2"])) / 2 for r in rows])
+    rmse = np.array([joint_rmse_mrad(r) for r in rows])
     diverged = np.array([float(r.get("diverged") or 0) > 0 for r in rows])
     candidates = np.where(~diverged & np.isfinite(ret), ret, -np.inf)
     last = (int(step[-1]), float(rmse[-1]), float(ret[-1]))
@@ -65,10 +61,7 @@ def main() -> None:
         ls, lr, lret, bs, br, bret, low = found
         best = "— (every evaluation diverged)" if bs is None else f"{bs}, {br:.2f}, {bret:.1f}"
         lines.append(f"| `{folder.name}` | {ls}, {lr:.2f}, {lret:.1f} | {best} | {low:.2f} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out is not None:
-        args.out.write_text(text)
+    emit("\n".join(lines) + "\n", args.out)
 
 
 if __name__ == "__main__":

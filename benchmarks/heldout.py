@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sac_variants import run_label
+from sac_variants import emit, run_label
 
 from cmpo.cli import configure_torch
 from cmpo.evaluation.evaluate import build_controller, evaluation_config
@@ -102,10 +102,7 @@ def main() -> None:
         lines.append(row(name, *scores(agent, args.seeds)))
         print(lines[-1], flush=True)
     lines += ["", f"{time.perf_counter() - start:.0f} s for {len(lines) - 5} controllers."]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out is not None:
-        args.out.write_text(text)
+    emit("\n".join(lines) + "\n", args.out)
 
 
 if __name__ == "__main__":

@@ -33,15 +33,34 @@ def run_label(folder: Path) -> tuple[str, str, str]:
     return config["algo"], ", ".join(options) or "defaults", str(config["seed"])
 
 
+def eval_rows(folder: Path) -> list[dict[str, str]]:
+    """The rows of a run folder's ``eval.csv`` (none without one)."""
+    path = folder / "eval.csv"
+    if not path.is_file():
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def joint_rmse_mrad(evaluation: dict[str, str]) -> float:
+    """An ``eval.csv`` row's rmse, the mean over the two joints, in mrad."""
+    return 1e3 * (float(evaluation["rmse_1"]) + float(evaluation["rmse_2"])) / 2
+
+
+def emit(text: str, out: Path | None) -> None:
+    """Print a table and, with ``--out``, write it."""
+    print(text)
+    if out is not None:
+        out.write_text(text)
+
+
 def row(folder: Path) -> tuple[str, str, str, str, str, str] | None:
     """(options, seed, curve, final, wall, folder) of a run folder; None without eval.csv."""
     if not (folder / "eval.csv").is_file():
         return None
     algo, options, seed = run_label(folder)
     label = f"{algo}: {options}"
-    with open(folder / "eval.csv") as f:
-        evals = list(csv.DictReader(f))
-    curve = [1e3 * (float(r["rmse_1"]) + float(r["rmse_2"])) / 2 for r in evals]
+    curve = [joint_rmse_mrad(r) for r in eval_rows(folder)]
     summary = folder / "summary.json"
     done = summary.is_file()
     wall = f"{json.loads(summary.read_text())['wall_time_s']:.0f} s" if done else "unfinished"
@@ -64,10 +83,7 @@ def main() -> None:
     rows = [r for r in (row(f) for f in sorted(args.folders) if f.is_dir()) if r is not None]
     for r in sorted(rows):
         lines.append("| " + " | ".join(r) + " |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out is not None:
-        args.out.write_text(text)
+    emit("\n".join(lines) + "\n", args.out)
 
 
 if __name__ == "__main__":
