@@ -93,6 +93,8 @@ def test_config_defaults_match_the_spec() -> None:
         ("target_entropy", float("inf")),
         ("learn_alpha", 1),
         ("log_std_min", 3.0),
+        ("actor_critics", "max"),
+        ("init_action", (float("inf"),)),
     ],
 )
 def test_config_rejects_bad_values_naming_the_field(field: str, value: object) -> None:
@@ -175,6 +177,38 @@ def test_actor_loss_hand_computed() -> None:
     assert torch.allclose(log_prob.grad, torch.tensor([0.25, 0.25]))
     # Only the minimum critic of each row receives gradient, -1/B.
     assert torch.allclose(q_pi.grad, torch.tensor([[-0.5, 0.0], [0.0, -0.5]]))
+
+
+def test_actor_loss_with_the_critics_mean_hand_computed() -> None:
+    q_pi = torch.tensor([[1.0, 4.0], [2.0, 3.0]], requires_grad=True)
+    log_prob = torch.tensor([-1.0, 0.5])
+    loss, _ = actor_loss(q_pi, log_prob, alpha=0.5, critics="mean")
+    # mean Q = (1.5, 3.5); mean(0.5 * (-1) - 1.5, 0.5 * 0.5 - 3.5) = mean(-2, -3.25)
+    assert loss.item() == pytest.approx(-2.625)
+    loss.backward()
+    # Every critic receives gradient, -1/(n_critics B).
+    assert q_pi.grad is not None and torch.allclose(q_pi.grad, torch.full((2, 2), -0.25))
+    with pytest.raises(ValueError, match="critics='max'"):
+        actor_loss(q_pi, log_prob, alpha=0.5, critics="max")
+
+
+def test_the_critics_mean_changes_only_the_actor_step() -> None:
+    """Same seed and batch: the critics' step is Eq. 9's either way, the actor's differs."""
+    batch = _filled_buffer(n=64).sample(64, np.random.default_rng(0))
+    results = []
+    for critics in ("min", "mean"):
+        cfg = SACConfig(hidden_sizes=(16,), actor_critics=critics)  # type: ignore[arg-type]
+        agent = SAC(_box(3), _box(2), cfg, seed=1)
+        results.append((agent.update(batch), agent))
+    (info_min, a_min), (info_mean, a_mean) = results
+    assert info_min["losses/critic"] == info_mean["losses/critic"]
+    for a, b in zip(a_min.critic.parameters(), a_mean.critic.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert info_min["losses/actor"] != info_mean["losses/actor"]
+    assert any(
+        not torch.equal(a, b)
+        for a, b in zip(a_min.actor.parameters(), a_mean.actor.parameters(), strict=True)
+    )
 
 
 def test_temperature_loss_hand_computed() -> None:

@@ -27,7 +27,7 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, cast
+from typing import Any, Literal, Protocol, cast
 
 import gymnasium as gym
 import numpy as np
@@ -84,6 +84,9 @@ class SACConfig:
     """Lower clamp of the actor's log standard deviation (the SAC reference value)."""
     log_std_max: float = 2.0
     """Upper clamp of the actor's log standard deviation; std <= e^2 keeps tanh informative."""
+    actor_critics: Literal["min", "mean"] = "min"
+    """How the actor's loss combines the twin critics: their minimum (Eq. 8, SAC) or their mean
+    (REDQ's policy update; off-paper, docs/spec-notes.md §73)."""
     init_action: tuple[float, ...] | None = None
     """Where the untrained actor starts, in env action units (None: the random init). The mean
     head's weights are zeroed and its bias set so that the deterministic policy outputs this
@@ -131,6 +134,8 @@ class SACConfig:
                 raise bad(name, "a finite float")
         if self.log_std_min >= self.log_std_max:
             raise bad("log_std_min", f"a float < log_std_max={self.log_std_max!r}")
+        if self.actor_critics not in ("min", "mean"):
+            raise bad("actor_critics", "'min' or 'mean'")
         if self.init_action is not None and (
             not isinstance(self.init_action, tuple)
             or len(self.init_action) == 0
@@ -230,18 +235,21 @@ def critic_loss(
 
 
 def actor_loss(
-    q_pi: Tensor, log_prob: Tensor, alpha: Tensor | float
+    q_pi: Tensor, log_prob: Tensor, alpha: Tensor | float, critics: str = "min"
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """Policy loss of Eq. 8: ``mean(alpha log pi(a|s) - min_i Q_i(s, a))``, ``a ~ pi(.|s)``.
 
     The gradient flows through the reparameterised action into ``q_pi`` and ``log_prob``; the
     critic weights and alpha should be detached by the caller. The minimum over the twin critics
-    is the usual choice (Haarnoja et al., 2019).
+    is the usual choice (Haarnoja et al., 2019); ``critics="mean"`` averages them instead, as
+    REDQ's policy update does (Chen et al., 2021), which is less pessimistic about actions the
+    data holds few of. The critics' own targets (Eq. 9) keep the minimum either way.
 
     Args:
         q_pi: Critics at the policy's actions, shape ``[n_critics, B]``.
         log_prob: ``log pi(a|s)`` of those actions, shape ``[B]``.
         alpha: Temperature (a constant for this loss).
+        critics: ``"min"`` (Eq. 8) or ``"mean"`` over the critics.
 
     Returns:
         The scalar loss and an info dict with ``entropy`` (``-mean log pi``, detached).
@@ -250,8 +258,16 @@ def actor_loss(
         >>> loss, info = actor_loss(torch.tensor([[3.0], [1.0]]), torch.tensor([-2.0]), 0.5)
         >>> loss.item(), info["entropy"].item()  # 0.5 * -2 - min(3, 1)
         (-2.0, 2.0)
+        >>> actor_loss(torch.tensor([[3.0], [1.0]]), torch.tensor([-2.0]), 0.5, "mean")[0].item()
+        -3.0
     """
-    loss = (alpha * log_prob - q_pi.amin(dim=0)).mean()
+    if critics == "min":
+        q = q_pi.amin(dim=0)
+    elif critics == "mean":
+        q = q_pi.mean(dim=0)
+    else:
+        raise ValueError(f"critics={critics!r}: expected 'min' or 'mean'")
+    loss = (alpha * log_prob - q).mean()
     return loss, {"entropy": -log_prob.detach().mean()}
 
 
@@ -672,7 +688,7 @@ class SAC:
 
         action_pi, log_prob = self.actor.sample(obs, self.generator)
         q_pi = self.critic(obs, action_pi, detach_params=True)
-        loss_pi, info_pi = actor_loss(q_pi, log_prob, alpha)
+        loss_pi, info_pi = actor_loss(q_pi, log_prob, alpha, cfg.actor_critics)
         if cfg.policy_reg > 0:
             mean, log_std = self.actor(obs)
             loss_pi = loss_pi + policy_regularizer(mean, log_std, cfg.policy_reg)
