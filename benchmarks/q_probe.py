@@ -49,8 +49,8 @@ def branch_return(env: Any, first: np.ndarray, agent: SAC, gamma: float) -> floa
     return total
 
 
-def probe(folder: Path, times: list[float]) -> list[str]:
-    """Markdown rows: one per probe time and path."""
+def probe(folder: Path, times: list[float]) -> tuple[list[str], list[tuple[float, float]]]:
+    """Markdown rows (one per probe time and path) and each row's λ = 1 pair (critic, MC)."""
     config, agent = load_agent(folder)
     if config.task.agent_inputs != "observation":
         raise SystemExit(f"{folder}: agent_inputs={config.task.agent_inputs!r} is not supported")
@@ -60,7 +60,7 @@ def probe(folder: Path, times: list[float]) -> list[str]:
     pid = np.clip(gains_to_action(default_gains(), config.task.gain_ranges), -0.999, 0.999)
     obs, _ = env.reset(seed=config.task.eval_seed)
     dt = env.unwrapped.config.dt * config.task.action_hold
-    rows, step, pending = [], 0, sorted(times)
+    rows, ends, step, pending = [], [], 0, sorted(times)
     while pending:
         action = agent.act(obs, deterministic=True)
         if step * dt >= pending[0] - 1e-9:
@@ -77,11 +77,12 @@ def probe(folder: Path, times: list[float]) -> list[str]:
                     for i in range(1, len(path))
                 )
                 rows.append(f"| `{folder.name}` | {step * dt:.1f} | {name} | {cells} |")
+                ends.append((q[-1].item() - q[0].item(), g[-1] - g[0]))
         obs, _, terminated, truncated, _ = env.step(action)
         step += 1
         if terminated or truncated:
             break
-    return rows
+    return rows, ends
 
 
 def main() -> None:
@@ -99,9 +100,23 @@ def main() -> None:
         f"| run | t [s] | moved | {head} |",
         "|---|---:|---|" + "---:|" * (len(LAMBDAS) - 1),
     ]
+    summary = [
+        "",
+        "At λ = 1, per run: probes where the move is worth more (Monte Carlo > 0) and where the "
+        "critic ranks it lower (critic < 0), with the means.",
+        "",
+        "| run | probes | Monte Carlo > 0 | critic < 0 | mean Monte Carlo | mean critic |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
     for folder in sorted(args.folders):
-        lines += probe(folder, args.times)
-    emit("\n".join(lines) + "\n", args.out)
+        rows, ends = probe(folder, args.times)
+        lines += rows
+        critic, mc = np.array(ends).T
+        summary.append(
+            f"| `{folder.name}` | {len(ends)} | {int((mc > 0).sum())} | {int((critic < 0).sum())} "
+            f"| {mc.mean():+.3f} | {critic.mean():+.2f} |"
+        )
+    emit("\n".join(lines + summary) + "\n", args.out)
 
 
 if __name__ == "__main__":
