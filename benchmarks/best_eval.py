@@ -12,11 +12,10 @@ measured on the periodic evaluation's own seed, so it is not a held-out figure (
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
-from sac_variants import emit, eval_rows, joint_rmse_mrad
+from sac_variants import emit, eval_rows, joint_rmse_mrad, run_folders_parser
 
 Picks = tuple[int, float, float, int | None, float, float, float]
 
@@ -43,10 +42,7 @@ def picks(folder: Path) -> Picks | None:
 
 def main() -> None:
     """Print (and optionally write) one row per run."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folders", nargs="+", type=Path)
-    parser.add_argument("--out", type=Path)
-    args = parser.parse_args()
+    args = run_folders_parser(__doc__).parse_args()
     lines = [
         "Eval-seed rmse [mrad] (joint mean) of the last evaluation, of the best-return "
         "evaluation that did not diverge (what `best/` keeps) and the lowest of any evaluation.",

@@ -14,13 +14,12 @@ With ``--best`` each run's ``best/`` policy (the periodic evaluation with the hi
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
 import numpy as np
-from sac_variants import emit, run_label
+from sac_variants import emit, run_folders_parser, run_label
 
 from cmpo.cli import configure_torch
 from cmpo.evaluation.evaluate import build_controller, evaluation_config
@@ -66,10 +65,8 @@ def row(name: str, rmse: np.ndarray, returns: np.ndarray, gains: np.ndarray) -> 
 
 def main() -> None:
     """Evaluate every folder and print (optionally write) the table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folders", nargs="+", type=Path)
+    parser = run_folders_parser(__doc__)
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
-    parser.add_argument("--out", type=Path)
     parser.add_argument("--best", action="store_true", help="evaluate each run's best/ policy")
     args = parser.parse_args()
     configure_torch()

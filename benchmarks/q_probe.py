@@ -19,14 +19,13 @@ locally right to stay where it is even where constant PID gains would track bett
 
 from __future__ import annotations
 
-import argparse
 import copy
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from sac_variants import emit
+from sac_variants import emit, run_folders_parser
 
 from cmpo.agents.sac import SAC
 from cmpo.control.fixed_pid import default_gains
@@ -87,10 +86,8 @@ def probe(folder: Path, times: list[float]) -> tuple[list[str], list[tuple[float
 
 def main() -> None:
     """Print (and optionally write) the table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folders", nargs="+", type=Path)
+    parser = run_folders_parser(__doc__)
     parser.add_argument("--times", nargs="+", type=float, default=[2.0, 5.0, 10.0, 20.0])
-    parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     head = " | ".join(f"λ={lam:.1f}: critic / Monte Carlo" for lam in LAMBDAS[1:])
     lines = [

@@ -47,6 +47,14 @@ def joint_rmse_mrad(evaluation: dict[str, str]) -> float:
     return 1e3 * (float(evaluation["rmse_1"]) + float(evaluation["rmse_2"])) / 2
 
 
+def run_folders_parser(doc: str | None) -> argparse.ArgumentParser:
+    """A parser of run folders and ``--out`` for a table script (``doc``: its docstring)."""
+    parser = argparse.ArgumentParser(description=(doc or "").splitlines()[0])
+    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("--out", type=Path)
+    return parser
+
+
 def emit(text: str, out: Path | None) -> None:
     """Print a table and, with ``--out``, write it."""
     print(text)
@@ -71,10 +79,7 @@ def row(folder: Path) -> tuple[str, str, str, str, str, str] | None:
 
 def main() -> None:
     """Print (and optionally write) the table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folders", nargs="+", type=Path)
-    parser.add_argument("--out", type=Path)
-    args = parser.parse_args()
+    args = run_folders_parser(__doc__).parse_args()
     lines = [
         "| options (differences from the preset) | seed | eval rmse at each evaluation [mrad] "
         "| final [mrad] | wall | folder |",
