@@ -165,3 +165,47 @@ def test_checkpoints_carry_the_best_evaluation_so_far(runs, tmp_path):
     resumed = Run(on, load_agent(on)[0], checkpoint)
     assert resumed.best_eval == checkpoint.state["best_eval"]
     resumed.logger.close()
+
+
+def test_several_arm_evaluation_runs_average_their_seeds_and_leave_training_alone(runs, tmp_path):
+    from cmpo.evaluation.metrics import flat_metrics, record_metrics
+
+    _, off = runs
+    main(["train", *ARGS, "--train.no-keep-best", "--task.arm-eval-runs", "3",
+          "--out", str(tmp_path / "three")])  # fmt: skip
+    three = evals(tmp_path / "three")
+    one = evals(off)
+    assert [r["env_steps"] for r in three] == [r["env_steps"] for r in one]
+    # the first seed's run is the one-run evaluation; the other two are new draws
+    assert all(float(a["return"]) != float(b["return"]) for a, b in zip(three, one, strict=True))
+    # the final agent, evaluated seed by seed, gives the last row's means
+    config, agent = load_agent(tmp_path / "three")
+    env = make_env(config, evaluation=True)
+    per_seed = []
+    for i in range(3):
+        record = rollout(arm_controller(AgentController(agent), config), env.config, 10_000 + i)
+        per_seed.append(flat_metrics(record_metrics(record, env.config.dt)))
+    for key in ("return", "rmse_1", "rmse_2", "input_cost_1"):
+        expected = np.mean([m[key] for m in per_seed])
+        assert float(three[-1][key]) == pytest.approx(expected, rel=1e-6), key
+    assert float(one[-1]["return"]) == pytest.approx(per_seed[0]["return"], rel=1e-6)
+    # evaluating more draws the training's random numbers no more: the same final weights
+    a = torch.load(off / "agent.pt", weights_only=True)["actor"]
+    b = torch.load(tmp_path / "three" / "agent.pt", weights_only=True)["actor"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_arm_eval_runs_must_be_positive():
+    from cmpo.engine.config import TaskSettings
+
+    with pytest.raises(ValueError, match="arm_eval_runs"):
+        TaskSettings(arm_eval_runs=0)
+
+
+def test_mean_metrics_refuses_no_runs_or_mismatched_keys():
+    from cmpo.evaluation.metrics import mean_metrics
+
+    with pytest.raises(ValueError, match="same metric keys"):
+        mean_metrics([])
+    with pytest.raises(ValueError, match="same metric keys"):
+        mean_metrics([{"rmse_1": 1.0}, {"rmse_2": 1.0}])

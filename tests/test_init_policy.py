@@ -71,3 +71,39 @@ def test_the_pid_start_is_the_tuned_gains_within_the_bound():
 def test_the_pid_start_is_refused_where_it_cannot_apply(changes):
     with pytest.raises(ValueError, match="init_policy='pid'"):
         RunConfig(train=TrainSettings(init_policy="pid"), **changes)
+
+
+def _warmup_actions(folder, *options):
+    from cmpo.cli import main
+    from cmpo.engine.checkpoint import latest_checkpoint
+
+    main(
+        [
+            "train", "--env", "basic", "--task.train-duration", "2", "--task.eval-duration",
+            "5.5", "--sac.hidden-sizes", "16", "16", "--total-steps", "200",
+            "--train.learning-starts", "1000", "--train.no-progress", "--out", str(folder),
+            *options,
+        ]
+    )  # fmt: skip
+    with np.load(latest_checkpoint(folder / "checkpoint") / "real.npz") as data:
+        return data["action"]
+
+
+def test_a_policy_warmup_samples_the_untrained_actor_around_its_start(tmp_path):
+    pid = ("--train.init-policy", "pid")
+    uniform = _warmup_actions(tmp_path / "u", *pid)
+    policy = _warmup_actions(tmp_path / "p", *pid, "--train.warmup", "policy")
+    assert uniform.shape == policy.shape == (200, 6)
+    # uniform draws ignore the start: centred in the box
+    assert abs(float(np.median(uniform))) < 0.2
+    # the actor's samples spread around tanh(atanh(0.95) + noise) on the Kp and Ki axes
+    start = np.array(pid_start_action(preset_config("quick")))
+    assert np.all(np.median(policy[:, :4], axis=0) > 0.8)
+    np.testing.assert_allclose(np.median(policy, axis=0), start, atol=0.15)
+    assert np.all(policy.std(axis=0) > 0.01)  # samples, not the deterministic action
+    assert np.all(np.abs(policy) < 1)
+
+
+def test_the_warmup_must_be_uniform_or_policy():
+    with pytest.raises(ValueError, match="warmup"):
+        TrainSettings(warmup="pid")  # type: ignore[arg-type]

@@ -95,7 +95,12 @@ class TaskSettings:
     eval_seed: int = 10_000
     """Disturbance seed of every evaluation, the same each time so that the curve compares."""
     eval_episodes: int = 5
-    """Evaluation episodes on a generic Gymnasium env (the arm uses one deterministic run)."""
+    """Evaluation episodes on a generic Gymnasium env (the arm: ``arm_eval_runs``)."""
+    arm_eval_runs: int = 1
+    """Runs of the arm's periodic evaluation, on the disturbance seeds ``eval_seed``,
+    ``eval_seed + 1``, …; their metrics are averaged and ``diverged`` says whether any run
+    diverged. 1 is the paper's one checkpoint simulation; more make the curve and the
+    ``best/`` selection less dependent on one draw of the disturbance (spec-notes §75)."""
     reward_sigma: float = 0.35
     """σ of the arm's reward (Eq. 27, SPEC §3): the error at which a joint's reward is 0."""
     reward_varsigma: float = 2.0
@@ -139,6 +144,7 @@ class TaskSettings:
         _check(self, "train_duration", self.train_duration > 0, "> 0 seconds")
         _check(self, "eval_duration", self.eval_duration > 5.0, "> 5 s (metrics skip 5 s)")
         _check(self, "eval_episodes", self.eval_episodes >= 1, ">= 1")
+        _check(self, "arm_eval_runs", self.arm_eval_runs >= 1, "an integer >= 1")
         _check(self, "reward_sigma", self.reward_sigma > 0, "> 0 rad")
         _check(self, "reward_varsigma", self.reward_varsigma > 0, "> 0 per rad")
         _check(self, "reward_tail", 0.0 <= self.reward_tail <= 1.0, "in [0, 1]")
@@ -163,7 +169,11 @@ class TrainSettings:
     """The training schedule shared by every algorithm."""
 
     learning_starts: int = 1000
-    """Env steps of uniformly random actions before the first gradient step."""
+    """Env steps of warm-up actions (see ``warmup``) before the first gradient step."""
+    warmup: Literal["uniform", "policy"] = "uniform"
+    """Where the warm-up's actions come from: uniformly random in the box (SAC's and MBPO's
+    reference), or samples of the untrained stochastic actor, which with ``init_policy="pid"``
+    gathers its data around the tuned PID's gains (spec-notes §74)."""
     updates_per_step: int = 1
     """Agent gradient steps per env step (the update-to-data ratio)."""
     eval_every: int = 2500
@@ -197,6 +207,7 @@ class TrainSettings:
         _check(self, "keep_checkpoints", self.keep_checkpoints >= 1, ">= 1")
         _check(self, "keep_best", isinstance(self.keep_best, bool), "true or false")
         _check(self, "init_policy", self.init_policy in ("random", "pid"), "'random' or 'pid'")
+        _check(self, "warmup", self.warmup in ("uniform", "policy"), "'uniform' or 'policy'")
         _check(
             self,
             "divergence",

@@ -76,11 +76,12 @@ def collect(
 ) -> tuple[np.ndarray, bool, bool]:
     """One real env step with the actor's gains (Algorithm 1, "collect environment data").
 
-    Uniformly random actions until ``learning_starts``; the transition is stored with its
-    learning reward (``Run.learning_reward``). Returns ``(next_obs, terminated, truncated)``.
+    Until ``learning_starts`` the warm-up's actions: uniformly random, or the untrained actor's
+    samples with ``train.warmup = "policy"``. The transition is stored with its learning reward
+    (``Run.learning_reward``). Returns ``(next_obs, terminated, truncated)``.
     """
     cfg = run.config
-    if run.env_steps < cfg.train.learning_starts:
+    if run.env_steps < cfg.train.learning_starts and cfg.train.warmup == "uniform":
         action = run.random_action(env)
     else:
         action = agent.act(obs)

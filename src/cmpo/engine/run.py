@@ -43,7 +43,7 @@ from cmpo.envs.config import TrackingConfig
 from cmpo.envs.errors import ErrorsController, TrackingErrors
 from cmpo.envs.hold import ActionHold, HeldController
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
-from cmpo.evaluation.metrics import flat_metrics, record_metrics
+from cmpo.evaluation.metrics import flat_metrics, mean_metrics, record_metrics
 from cmpo.evaluation.rollout import LoopOptions, rollout
 from cmpo.io import atomic_write, atomic_write_json, atomic_write_text
 from cmpo.provenance import code_version
@@ -419,7 +419,9 @@ class Run:
         """The paper's "checkpoint simulation": the deterministic policy on the eval env.
 
         On the arm: one run of ``eval_duration`` seconds with the fixed evaluation seed, and
-        SPEC §4's metrics. On a generic env: the mean return of ``eval_episodes`` episodes.
+        SPEC §4's metrics (with ``task.arm_eval_runs = n``, their means over the seeds
+        ``eval_seed … eval_seed + n − 1``). On a generic env: the mean return of
+        ``eval_episodes`` episodes.
         With ``train.keep_best``, a policy whose return beats every earlier evaluation's is
         kept in ``best/`` (:meth:`keep_if_best`).
         """
@@ -429,10 +431,13 @@ class Run:
             return agent.act(obs, deterministic=True)
 
         if isinstance(eval_env, ManipulatorTrackingEnv):
-            controller = arm_controller(_PolicyController(policy), self.config)
-            record = rollout(controller, eval_env.config, task.eval_seed)
-            metrics = flat_metrics(record_metrics(record, eval_env.config.dt))
-            metrics["diverged"] = float(record.diverged)
+            runs = []
+            for i in range(task.arm_eval_runs):
+                controller = arm_controller(_PolicyController(policy), self.config)
+                record = rollout(controller, eval_env.config, task.eval_seed + i)
+                runs.append(flat_metrics(record_metrics(record, eval_env.config.dt)))
+                runs[-1]["diverged"] = float(record.diverged)
+            metrics = mean_metrics(runs)
         else:
             returns = []
             for i in range(task.eval_episodes):

@@ -126,3 +126,19 @@ def flat_metrics(metrics: dict[str, Any]) -> dict[str, float]:
         else:
             out[key] = float(value)
     return out
+
+
+def mean_metrics(runs: list[dict[str, float]]) -> dict[str, float]:
+    """The per-key mean of several runs' flat metrics; ``diverged`` is their maximum (any).
+
+    >>> mean_metrics([{"rmse_1": 1.0, "diverged": 0.0}, {"rmse_1": 3.0, "diverged": 1.0}])
+    {'rmse_1': 2.0, 'diverged': 1.0}
+    """
+    if not runs or any(run.keys() != runs[0].keys() for run in runs):
+        raise ValueError(f"expected one or more runs with the same metric keys, got {runs!r}")
+    return {
+        key: float(
+            max(r[key] for r in runs) if key == "diverged" else np.mean([r[key] for r in runs])
+        )
+        for key in runs[0]
+    }
