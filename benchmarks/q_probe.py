@@ -5,7 +5,8 @@ training (one action per ``action_hold`` plant steps). At the given times its ow
 is moved along the straight line to the tuned PID's action (λ = 1; Kp and Ki at the box's top,
 clipped to ±0.999), either all six gains or Kp and Ki only. For each λ two numbers:
 
-- the critic's ``min(Q₁, Q₂)(s, a_λ)`` minus its value at λ = 0;
+- the critics' ``min(Q₁, Q₂)(s, a_λ)`` (their mean for an agent trained with
+  ``sac.actor_critics = "mean"``: what its actor follows) minus its value at λ = 0;
 - the Monte Carlo value of that deviation: a deep copy of the env (plant, integrator and
   disturbance generator included) applies ``a_λ`` for one step, then follows the policy to
   the evaluation's end, and its discounted return (γ of the run) is compared with that of the
@@ -58,6 +59,7 @@ def probe(folder: Path, times: list[float]) -> tuple[list[str], list[tuple[float
         env = ActionHold(env, config.task.action_hold)
     pid = np.clip(gains_to_action(default_gains(), config.task.gain_ranges), -0.999, 0.999)
     obs, _ = env.reset(seed=config.task.eval_seed)
+    combine = config.sac.actor_critics
     dt = env.unwrapped.config.dt * config.task.action_hold
     rows, ends, step, pending = [], [], 0, sorted(times)
     while pending:
@@ -69,7 +71,8 @@ def probe(folder: Path, times: list[float]) -> tuple[list[str], list[tuple[float
             for name, path in (("all six gains", six), ("Kp, Ki only", four)):
                 o = torch.as_tensor(np.repeat(obs[None], len(path), 0), dtype=torch.float32)
                 with torch.no_grad():
-                    q = agent.critic(o, torch.as_tensor(np.stack(path))).min(dim=0).values
+                    qs = agent.critic(o, torch.as_tensor(np.stack(path)))
+                    q = qs.mean(dim=0) if combine == "mean" else qs.min(dim=0).values
                 g = [branch_return(env, a, agent, config.sac.gamma) for a in path]
                 cells = " | ".join(
                     f"{q[i].item() - q[0].item():+.2f} / {g[i] - g[0]:+.2f}"
@@ -92,7 +95,8 @@ def main() -> None:
     head = " | ".join(f"λ={lam:.1f}: critic / Monte Carlo" for lam in LAMBDAS[1:])
     lines = [
         "Change of the value of a one-step deviation from the policy's action (λ=0) towards the "
-        "tuned PID's (λ=1): the critic's min(Q₁, Q₂), and the Monte Carlo discounted return.",
+        "tuned PID's (λ=1): the critics' min(Q₁, Q₂) (their mean for `actor_critics = mean`), "
+        "and the Monte Carlo discounted return.",
         "",
         f"| run | t [s] | moved | {head} |",
         "|---|---:|---|" + "---:|" * (len(LAMBDAS) - 1),
