@@ -19,6 +19,7 @@ from cmpo.control.gains import GainRanges
 from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
 from cmpo.envs.dynamics import ArmParams
 from cmpo.envs.presets import arm_params
+from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
 from cmpo.models.adaptation import AdaptationConfig
 from cmpo.models.ensemble import EnsembleConfig
 from cmpo.models.trainer import TrainerConfig
@@ -101,9 +102,9 @@ class TaskSettings:
     ``eval_seed + 1``, …; their metrics are averaged and ``diverged`` says whether any run
     diverged. 1 is the paper's one checkpoint simulation; more make the curve and the
     ``best/`` selection less dependent on one draw of the disturbance (spec-notes §75)."""
-    reward_sigma: float = 0.35
+    reward_sigma: float = SPEC_SIGMA
     """σ of the arm's reward (Eq. 27, SPEC §3): the error at which a joint's reward is 0."""
-    reward_varsigma: float = 2.0
+    reward_varsigma: float = SPEC_VARSIGMA
     """ς of the arm's reward (Eq. 27, SPEC §3): its steepness; slope at zero error ≈
     (ς/2)·sech²(ςσ/2) per rad."""
     reward_tail: float = 0.0

@@ -10,6 +10,7 @@ from typing import Literal
 from cmpo.control.gains import GainRanges
 from cmpo.envs.dynamics import ArmParams
 from cmpo.envs.presets import arm_params
+from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
 from cmpo.envs.trajectory import SinusoidTrajectory
 
 TRAINING_DURATION = 50.0
@@ -70,8 +71,8 @@ class TrackingConfig:
     integral: Literal["trapezoid", "literal", "bumpless"] = "trapezoid"
     delta: float = 0.5
     anti_windup: bool = True
-    sigma: float = 0.35
-    varsigma: float = 2.0
+    sigma: float = SPEC_SIGMA
+    varsigma: float = SPEC_VARSIGMA
     reward_tail: float = 0.0
     velocity_weight: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (0.0, 0.0))
     velocity_limit: float = 50.0

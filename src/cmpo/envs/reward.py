@@ -6,8 +6,8 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-#: σ and ς of the gentle term of ``tail`` (SPEC §3's defaults).
-TAIL_SIGMA, TAIL_VARSIGMA = 0.35, 2.0
+#: SPEC §3's σ and ς: the env's and the run config's defaults, and the gentle term of ``tail``.
+SPEC_SIGMA, SPEC_VARSIGMA = 0.35, 2.0
 
 
 def tracking_reward(
@@ -41,7 +41,7 @@ def tracking_reward(
     (a11, a12), (a21, a22) = velocity_weight
     position = _position_term(e1, e2, sigma, varsigma, tanh, absolute)
     if tail:
-        gentle = _position_term(e1, e2, TAIL_SIGMA, TAIL_VARSIGMA, tanh, absolute)
+        gentle = _position_term(e1, e2, SPEC_SIGMA, SPEC_VARSIGMA, tanh, absolute)
         position = (1.0 - tail) * position + tail * gentle
     if a11 == a12 == a21 == a22 == 0.0:
         return position
