@@ -91,6 +91,11 @@ class SACConfig:
     """Where the untrained actor starts, in env action units (None: the random init). The mean
     head's weights are zeroed and its bias set so that the deterministic policy outputs this
     action in every state; each component must lie strictly inside the action box."""
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    """How the three learning rates move over a run: constant (SPEC §6), or falling linearly
+    from their values to 0 at the run's last env step (Stable-Baselines3's linear schedule;
+    off-paper, docs/spec-notes.md §76). The training loop applies it through
+    :meth:`SAC.set_lr_fraction`."""
     policy_reg: float = 0.0
     """Weight of ``mean(μ² + (log σ)²)`` of the actor's pre-squash Gaussian added to Eq. 8 (the
     1e-3 policy regulariser of softlearning and rlkit): keeps the tanh from drifting into
@@ -136,6 +141,8 @@ class SACConfig:
             raise bad("log_std_min", f"a float < log_std_max={self.log_std_max!r}")
         if self.actor_critics not in ("min", "mean"):
             raise bad("actor_critics", "'min' or 'mean'")
+        if self.lr_schedule not in ("constant", "linear"):
+            raise bad("lr_schedule", "'constant' or 'linear'")
         if self.init_action is not None and (
             not isinstance(self.init_action, tuple)
             or len(self.init_action) == 0
@@ -657,6 +664,24 @@ class SAC:
         action = self._center_np + self._half_range_np * squashed.numpy()
         shape = self.action_shape if single else (obs_a.shape[0], *self.action_shape)
         return action.reshape(shape).astype(np.float32, copy=False)
+
+    def set_lr_fraction(self, fraction: float) -> None:
+        """Scale the actor's, critics' and temperature's learning rates (``lr_schedule``).
+
+        Each becomes ``fraction`` times its configured value; the Adam moments are kept.
+
+        Raises:
+            ValueError: If ``fraction`` is not in ``[0, 1]``.
+        """
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"learning-rate fraction {fraction!r}; accepted: a float in [0, 1]")
+        cfg = self.config
+        for optimizer, lr in (
+            (self.actor_optimizer, cfg.lr_actor),
+            (self.critic_optimizer, cfg.lr_critic),
+            (self.alpha_optimizer, cfg.lr_alpha),
+        ):
+            optimizer.optimizer.param_groups[0]["lr"] = lr * fraction
 
     def update(self, batch: BatchLike) -> dict[str, float]:
         """One gradient step on critics (Eq. 9), actor (Eq. 8), temperature (Eq. 10); then Polyak.

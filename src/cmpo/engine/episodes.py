@@ -66,6 +66,17 @@ class EpisodeLog:
         self._reset()
 
 
+def remaining_fraction(env_steps: int, total_steps: int) -> float:
+    """The share of the run still ahead, ``1 − env_steps/total_steps`` clipped to ``[0, 1]``.
+
+    Stable-Baselines3's ``progress_remaining``, the factor of its linear schedule.
+
+    >>> remaining_fraction(250, 1000), remaining_fraction(1000, 1000)
+    (0.75, 0.0)
+    """
+    return min(max(1.0 - env_steps / total_steps, 0.0), 1.0)
+
+
 def collect(
     run: Run,
     env: gym.Env[Any, Any],
@@ -78,7 +89,9 @@ def collect(
 
     Until ``learning_starts`` the warm-up's actions: uniformly random, or the untrained actor's
     samples with ``train.warmup = "policy"``. The transition is stored with its learning reward
-    (``Run.learning_reward``). Returns ``(next_obs, terminated, truncated)``.
+    (``Run.learning_reward``). With ``sac.lr_schedule = "linear"`` the agent's learning rates
+    are then set for the updates of this env step (:func:`remaining_fraction`). Returns
+    ``(next_obs, terminated, truncated)``.
     """
     cfg = run.config
     if run.env_steps < cfg.train.learning_starts and cfg.train.warmup == "uniform":
@@ -90,6 +103,8 @@ def collect(
     buffer.add(obs, action, stored, next_obs, terminated, truncated)
     episode.step(float(reward))
     run.advance()
+    if cfg.sac.lr_schedule == "linear":
+        agent.set_lr_fraction(remaining_fraction(run.env_steps, cfg.total_steps))
     return np.asarray(next_obs), bool(terminated), bool(truncated)
 
 
