@@ -62,6 +62,11 @@ def train(
     Returns:
         The agent, the training episode returns and the timing after ``learning_starts``.
     """
+    if config.lr_schedule != "constant":
+        raise ValueError(
+            f"SACConfig.lr_schedule={config.lr_schedule!r}: this stand-in loop keeps the rates "
+            "constant; train with `cmpo train` for a schedule"
+        )
     env = gym.make(env_id)
     env.action_space.seed(seed)
     agent = SAC(env.observation_space, env.action_space, config, seed=seed)

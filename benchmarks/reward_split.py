@@ -3,9 +3,10 @@
 Each run's final agent (``--best``: its ``best/`` policy) and the shipped tuned PID run the 30 s
 evaluation task on the given disturbance seeds (held-out 20 000…20 004 by default), scored with
 **the run's own training reward** (its σ, ς and tail), not SPEC's. The return is split at 5 s,
-where SPEC §4's rmse starts: the first 500 plant steps hold the start-up transient from
-``q(0) = (−0.5, −0.5)``, the remaining 2 500 the steady tracking that rmse measures. One row per
-run: the agent's minus the PID's return in each part (means over seeds), and both rmse.
+where SPEC §4's rmse starts: the first 499 plant steps (``t < 5`` s, ``t`` a step's end) hold
+the start-up transient from ``q(0) = (−0.5, −0.5)``, the remaining 2 501 the steady tracking
+that rmse measures. One row per run: the agent's minus the PID's return in each part (means
+over seeds), and both rmse.
 
 ``.venv/bin/python benchmarks/reward_split.py runs/s13/cmpo-tail-ent24-s? [--best] [--out F.md]``
 """

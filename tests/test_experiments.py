@@ -32,6 +32,7 @@ from cmpo.experiments.runner import (
     run_jobs,
 )
 from cmpo.experiments.spec import Budget, EvalSpec, Layout, Plan, RunSpec, parse_override
+from cmpo.experiments.training import threshold_eval
 
 #: The tiny budget of the real runs here: a few seconds per run on a busy core.
 TINY = (
@@ -86,6 +87,8 @@ def test_bad_declarations_name_the_value_and_what_is_accepted():
     with pytest.raises(ValueError, match="needs run="):
         EvalSpec("agent", "basic", 0)
     assert parse_override("cmpo.no-expansion=False") == ("cmpo.no_expansion", False)
+    with pytest.raises(ValueError, match=r"task\.arm_eval_runs=3.*accepted: 1"):
+        threshold_eval(Budget("quick", (("task.arm_eval_runs", 3),)))
 
 
 def test_generated_train_options_parse_to_the_declared_config(tmp_path):

@@ -62,8 +62,18 @@ def training_runs(budget: Budget, seeds: int) -> dict[str, list[RunSpec]]:
 
 
 def threshold_eval(budget: Budget) -> EvalSpec:
-    """The tuned PID on the runs' own periodic evaluation (same seed, duration, p_d)."""
+    """The tuned PID on the runs' own periodic evaluation (same seed, duration, p_d).
+
+    Raises:
+        ValueError: If the budget averages its evaluations over several seeds
+            (``task.arm_eval_runs`` > 1): the threshold is one run on ``eval_seed``.
+    """
     task = budget.config().task
+    if task.arm_eval_runs != 1:
+        raise ValueError(
+            f"task.arm_eval_runs={task.arm_eval_runs!r}: C4's PID threshold is one evaluation "
+            f"on eval_seed {task.eval_seed}, so the runs' eval.csv must be too; accepted: 1"
+        )
     return EvalSpec(
         "pid",
         "basic",
