@@ -72,10 +72,11 @@ def main() -> None:
         rmse, reward, diverged = score(action, cfg)
         lines.append(f"| {label} | {rmse:.2f} | {reward:.4f} | {'yes' if diverged else ''} |")
 
-    for value in (1.0, 0.95, 0.9, 0.7, 0.5, 0.0, -0.5):
+    for value in (1.0, 0.999, 0.995, 0.99, 0.98, 0.95, 0.9, 0.7, 0.5, 0.0, -0.5):
         action = tuned.copy()
         action[:4] = value
-        row(f"Kp, Ki axes at {value:+.2f}, Kd tuned", action)
+        where = f" (tanh of {np.arctanh(value):.2f})" if 0 < value < 1 else ""
+        row(f"Kp, Ki axes at {value:+.3g}{where}, Kd tuned", action)
     for value in (-1.0, -0.5, 0.0, 0.5, 1.0):
         action = tuned.copy()
         action[4:] = value
