@@ -14,6 +14,7 @@ With ``--best`` each run's ``best/`` policy (the periodic evaluation with the hi
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from pathlib import Path
@@ -63,12 +64,17 @@ def row(name: str, rmse: np.ndarray, returns: np.ndarray, gains: np.ndarray) -> 
     )
 
 
-def main() -> None:
-    """Evaluate every folder and print (optionally write) the table."""
-    parser = run_folders_parser(__doc__)
+def heldout_parser(doc: str | None) -> argparse.ArgumentParser:
+    """Run folders, ``--out``, ``--seeds`` (held-out by default) and ``--best``."""
+    parser = run_folders_parser(doc)
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
     parser.add_argument("--best", action="store_true", help="evaluate each run's best/ policy")
-    args = parser.parse_args()
+    return parser
+
+
+def main() -> None:
+    """Evaluate every folder and print (optionally write) the table."""
+    args = heldout_parser(__doc__).parse_args()
     configure_torch()
     start = time.perf_counter()
     lines = [

@@ -16,7 +16,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from sac_variants import emit, run_folders_parser, run_label
+from heldout import heldout_parser
+from sac_variants import emit, run_label
 
 from cmpo.cli import configure_torch
 from cmpo.engine.run import arm_controller, arm_task, load_agent
@@ -24,8 +25,6 @@ from cmpo.evaluation.agent import AgentController
 from cmpo.evaluation.evaluate import build_controller
 from cmpo.evaluation.metrics import TRANSIENT, record_metrics
 from cmpo.evaluation.rollout import rollout
-
-SEEDS = (20_000, 20_001, 20_002, 20_003, 20_004)
 
 
 def split_returns(controller: object, task: object, seeds: list[int]) -> np.ndarray:
@@ -42,10 +41,7 @@ def split_returns(controller: object, task: object, seeds: list[int]) -> np.ndar
 
 def main() -> None:
     """Evaluate every folder and print (optionally write) the table."""
-    parser = run_folders_parser(__doc__)
-    parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
-    parser.add_argument("--best", action="store_true", help="each run's best/ policy")
-    args = parser.parse_args()
+    args = heldout_parser(__doc__).parse_args()
     configure_torch()
     start = time.perf_counter()
     lines = [
