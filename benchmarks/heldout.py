@@ -30,10 +30,15 @@ from cmpo.evaluation.rollout import rollout
 SEEDS = (20_000, 20_001, 20_002, 20_003, 20_004)
 
 
-def scores(controller: object, seeds: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``([seeds, 2] rmse per joint [rad], [seeds] return, [6] mean gains after 5 s)``."""
+def scores(
+    controller: object, seeds: list[int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per seed: rmse per joint [rad] ``[seeds, 2]``, return, diverged; mean gains after 5 s.
+
+    Returns ``(rmse, returns, gains [6], diverged [seeds])``.
+    """
     config = evaluation_config("basic")
-    rmse, returns, gains = [], [], []
+    rmse, returns, gains, diverged = [], [], [], []
     for seed in seeds:
         record = rollout(controller, config, seed)  # type: ignore[arg-type]
         metrics = record_metrics(record, config.dt)
@@ -41,7 +46,8 @@ def scores(controller: object, seeds: list[int]) -> tuple[np.ndarray, np.ndarray
         returns.append(float(metrics["return"]))
         after = record.gains[record.t > 5.0]  # empty if the arm diverged before 5 s
         gains.append(after.mean(axis=0) if len(after) else np.full(6, np.nan))
-    return np.array(rmse), np.array(returns), np.mean(gains, axis=0)
+        diverged.append(bool(record.diverged))
+    return np.array(rmse), np.array(returns), np.mean(gains, axis=0), np.array(diverged)
 
 
 def label(folder: Path) -> str:
@@ -50,7 +56,7 @@ def label(folder: Path) -> str:
     return f"{algo} seed {seed}: {options}"
 
 
-def row(name: str, rmse: np.ndarray, returns: np.ndarray, gains: np.ndarray) -> str:
+def row(name: str, rmse: np.ndarray, returns: np.ndarray, gains: np.ndarray, *_: object) -> str:
     """One markdown row (mrad)."""
     per_joint = 1e3 * rmse.mean(axis=0)
     mean = 1e3 * rmse.mean(axis=1)
