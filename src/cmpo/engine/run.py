@@ -431,12 +431,12 @@ class Run:
             return agent.act(obs, deterministic=True)
 
         if isinstance(eval_env, ManipulatorTrackingEnv):
+            controller = arm_controller(_PolicyController(policy), self.config)
             runs = []
-            for i in range(task.arm_eval_runs):
-                controller = arm_controller(_PolicyController(policy), self.config)
+            for i in range(task.arm_eval_runs):  # rollout resets the controller each time
                 record = rollout(controller, eval_env.config, task.eval_seed + i)
-                runs.append(flat_metrics(record_metrics(record, eval_env.config.dt)))
-                runs[-1]["diverged"] = float(record.diverged)
+                flat = flat_metrics(record_metrics(record, eval_env.config.dt))
+                runs.append({**flat, "diverged": float(record.diverged)})
             metrics = mean_metrics(runs)
         else:
             returns = []
