@@ -133,6 +133,11 @@ class TaskSettings:
     or ``bumpless``, the integral of ``Ki·e``, so that a scheduled ``Ki`` changes how fast the
     integral torque moves but never makes it jump (the same torque for constant gains;
     docs/spec-notes.md §69)."""
+    train_start: Literal["spec", "trajectory"] = "spec"
+    """Where the arm's training episodes start: SPEC §1's ``q(0) = (−0.5, −0.5)``, ``q̇(0) = 0``
+    (``spec``), or on the desired trajectory, ``q(0) = q_d(0)``, ``q̇(0) = q̇_d(0)``
+    (``trajectory``: no start-up transient, so the return counts steady tracking only).
+    Evaluations always start at SPEC's state (docs/spec-notes.md §77)."""
     observe_integral: bool = False
     """Append the PID's integral ``(I1, I2)`` to the arm's observation (off: SPEC §2's 8
     entries; with ``pid_integral="bumpless"`` the integral torque ``∫Ki·e`` over 60 N·m). It is
@@ -157,6 +162,10 @@ class TaskSettings:
         _check(
             self, "agent_inputs", self.agent_inputs in ("observation", "errors"),
             "'observation' or 'errors'",
+        )  # fmt: skip
+        _check(
+            self, "train_start", self.train_start in ("spec", "trajectory"),
+            "'spec' or 'trajectory'",
         )  # fmt: skip
         _check(self, "observe_integral", isinstance(self.observe_integral, bool), "true or false")
         _check(

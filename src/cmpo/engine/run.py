@@ -59,7 +59,7 @@ class RunError(ValueError):
 def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
     """The arm task of ``config`` (its training or its evaluation episode)."""
     task = config.task
-    return TrackingConfig(
+    arm = TrackingConfig(
         variant=config.env,
         params=task.arm.params(config.env),
         tau_min=-task.torque_limit,
@@ -73,6 +73,10 @@ def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
         observe_integral=task.observe_integral,
         integral=task.pid_integral,
     )
+    if task.train_start == "trajectory" and not evaluation:
+        q0, qd0 = arm.trajectory.position(0.0), arm.trajectory.velocity(0.0)
+        arm = dataclasses.replace(arm, q0=tuple(map(float, q0)), qd0=tuple(map(float, qd0)))
+    return arm
 
 
 def worst_eval_return(config: RunConfig) -> float | None:
