@@ -64,6 +64,26 @@ def test_the_pid_start_is_the_tuned_gains_within_the_bound():
     np.testing.assert_allclose(agent.act(obs, deterministic=True), start, atol=1e-5)
 
 
+def test_the_pid_start_bound_moves_the_start_towards_the_corner():
+    config = preset_config("quick")
+    near = dataclasses.replace(
+        config, train=TrainSettings(init_policy="pid", init_policy_bound=0.999)
+    )
+    start = np.array(pid_start_action(near))
+    np.testing.assert_allclose(start[:4], 0.999)
+    # Kd is inside both bounds, so it does not move.
+    np.testing.assert_allclose(start[4:], pid_start_action(config)[4:])
+    agent = build_agent(near, make_env(near))
+    obs = make_env(near).reset(seed=0)[0]
+    np.testing.assert_allclose(agent.act(obs, deterministic=True), start, atol=1e-5)
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.0, -0.5, float("nan"), True])
+def test_a_bad_pid_start_bound_is_refused_naming_the_value(bad):
+    with pytest.raises(ValueError, match="init_policy_bound"):
+        TrainSettings(init_policy_bound=bad)
+
+
 @pytest.mark.parametrize(
     "changes",
     [{"env": "Pendulum-v1"}, {"init_from": "runs/x"}, {"sac": SACConfig(init_action=(0.0,) * 6)}],

@@ -23,6 +23,7 @@ from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
 from cmpo.models.adaptation import AdaptationConfig
 from cmpo.models.ensemble import EnsembleConfig
 from cmpo.models.trainer import TrainerConfig
+from cmpo.validation import is_real
 
 ALGORITHMS = ("sac", "mbpo", "ampo", "cmpo")
 Algo = Literal["sac", "mbpo", "ampo", "cmpo"]
@@ -196,7 +197,11 @@ class TrainSettings:
     """Checkpoints kept on disk (the newest ones)."""
     init_policy: Literal["random", "pid"] = "random"
     """Where the actor starts on the arm: its random init, or the shipped tuned PID's gains
-    (every action component clipped to ±0.95, spec-notes §72) in every state."""
+    (every action component clipped to ±``init_policy_bound``, spec-notes §72) in every state."""
+    init_policy_bound: float = 0.95
+    """How far inside the box ``init_policy="pid"`` puts the PID's action, in (0, 1): tanh
+    reaches the box's corner, where four of the PID's gains sit, only at infinity. Constant
+    gains track at 2.09 mrad at 0.95, 1.80 at 0.999 (the corner 1.79; spec-notes §72)."""
     keep_best: bool = True
     """Keep the policy of the periodic evaluation with the highest return in ``RUN_DIR/best/``,
     a folder ``cmpo evaluate --controller agent --run RUN_DIR/best`` reads (Stable-Baselines3's
@@ -212,6 +217,11 @@ class TrainSettings:
         _check(self, "learning_starts", self.learning_starts >= 0, ">= 0")
         _check(self, "updates_per_step", self.updates_per_step >= 0, ">= 0")
         _check(self, "eval_every", self.eval_every >= 1, ">= 1")
+        _check(
+            self, "init_policy_bound",
+            is_real(self.init_policy_bound) and 0.0 < self.init_policy_bound < 1.0,
+            "a number in (0, 1)",
+        )  # fmt: skip
         _check(self, "buffer_size", self.buffer_size >= 1, ">= 1")
         _check(self, "checkpoint_every", self.checkpoint_every >= 1, ">= 1")
         _check(self, "keep_checkpoints", self.keep_checkpoints >= 1, ">= 1")

@@ -136,16 +136,16 @@ def arm_controller(controller: Any, config: RunConfig) -> Any:
     return controller if task.action_hold == 1 else HeldController(controller, task.action_hold)
 
 
-#: How far inside the box ``train.init_policy = "pid"`` puts the tuned PID's action: tanh
-#: reaches ±1 only at infinity, and at ±0.95 its slope (0.0975) still lets the actor move.
-PID_START_BOUND = 0.95
-
-
 def pid_start_action(config: RunConfig) -> tuple[float, ...]:
-    """The shipped tuned PID's gains as an action of ``config``'s gain box, within ±0.95."""
+    """The shipped tuned PID's gains as an action of ``config``'s gain box.
+
+    Each component is clipped to ``±train.init_policy_bound`` (tanh reaches ±1 only at
+    infinity).
+    """
     box = config.task.gain_ranges
     gains = np.clip(default_gains(), box.low, box.high)
-    action = np.clip(gains_to_action(gains, box), -PID_START_BOUND, PID_START_BOUND)
+    bound = config.train.init_policy_bound
+    action = np.clip(gains_to_action(gains, box), -bound, bound)
     return tuple(float(a) for a in action)
 
 
