@@ -74,8 +74,8 @@ def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
         integral=task.pid_integral,
     )
     if task.train_start == "trajectory" and not evaluation:
-        q0, qd0 = arm.trajectory.position(0.0), arm.trajectory.velocity(0.0)
-        arm = dataclasses.replace(arm, q0=tuple(map(float, q0)), qd0=tuple(map(float, qd0)))
+        (q1, q2), (v1, v2) = arm.trajectory.position(0.0), arm.trajectory.velocity(0.0)
+        arm = dataclasses.replace(arm, q0=(float(q1), float(q2)), qd0=(float(v1), float(v2)))
     return arm
 
 
