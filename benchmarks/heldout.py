@@ -56,8 +56,15 @@ def label(folder: Path) -> str:
     return f"{algo} seed {seed}: {options}"
 
 
-def row(name: str, rmse: np.ndarray, returns: np.ndarray, gains: np.ndarray, *_: object) -> str:
-    """One markdown row (mrad)."""
+def row(
+    name: str,
+    rmse: np.ndarray,
+    returns: np.ndarray,
+    gains: np.ndarray,
+    *_: object,
+    digits: int = 2,
+) -> str:
+    """One markdown row (mrad; the rmse with ``digits`` decimals)."""
     per_joint = 1e3 * rmse.mean(axis=0)
     mean = 1e3 * rmse.mean(axis=1)
     if np.isnan(gains).any():  # some seed diverged before 5 s
@@ -65,8 +72,9 @@ def row(name: str, rmse: np.ndarray, returns: np.ndarray, gains: np.ndarray, *_:
     else:
         kp, ki = f"{gains[0]:.0f} / {gains[1]:.0f}", f"{gains[2]:.0f} / {gains[3]:.0f}"
     return (
-        f"| {name} | {per_joint[0]:.2f} / {per_joint[1]:.2f} | {mean.min():.2f}–{mean.max():.2f} "
-        f"| {mean.mean():.2f} | {returns.mean():.1f} | {kp} | {ki} |"
+        f"| {name} | {per_joint[0]:.{digits}f} / {per_joint[1]:.{digits}f} "
+        f"| {mean.min():.{digits}f}–{mean.max():.{digits}f} "
+        f"| {mean.mean():.{digits}f} | {returns.mean():.1f} | {kp} | {ki} |"
     )
 
 
@@ -75,6 +83,7 @@ def heldout_parser(doc: str | None) -> argparse.ArgumentParser:
     parser = run_folders_parser(doc)
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
     parser.add_argument("--best", action="store_true", help="evaluate each run's best/ policy")
+    parser.add_argument("--digits", type=int, default=2, help="decimals of the rmse [mrad]")
     return parser
 
 
@@ -93,7 +102,7 @@ def main() -> None:
         "|---|---|---|---:|---:|---|---|",
     ]
     pid = build_controller("pid", evaluation_config("basic"))
-    lines.append(row("tuned PID (shipped gains)", *scores(pid, args.seeds)))
+    lines.append(row("tuned PID (shipped gains)", *scores(pid, args.seeds), digits=args.digits))
     for folder in sorted(args.folders):
         if not (folder / "summary.json").is_file():
             print(f"{folder}: unfinished, skipped")
@@ -108,7 +117,7 @@ def main() -> None:
             kept = json.loads((source / "best.json").read_text())["env_steps"]
             name += f", best eval at {kept} steps"
         agent = build_controller("agent", evaluation_config("basic"), run=source)
-        lines.append(row(name, *scores(agent, args.seeds)))
+        lines.append(row(name, *scores(agent, args.seeds), digits=args.digits))
         print(lines[-1], flush=True)
     lines += ["", f"{time.perf_counter() - start:.0f} s for {len(lines) - 5} controllers."]
     emit("\n".join(lines) + "\n", args.out)

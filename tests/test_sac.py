@@ -310,6 +310,22 @@ def test_squashed_log_prob_noise_shortcut_equals_full_form() -> None:
     )
 
 
+def test_reparameterised_log_prob_pulls_the_mean_to_the_centre_by_two_tanh() -> None:
+    # With u = mean + sigma * noise the Gaussian part of log pi does not move with the mean;
+    # only tanh's Jacobian does: d log pi / d mean = 2 tanh(u) per dimension. In Eq. 8 this
+    # is the temperature's pull 2 alpha tanh(u) towards the box's centre
+    # (benchmarks/corner_pull.py; BENCHMARKS.md, session 16).
+    mean = torch.tensor([[3.8, -3.8, 0.0, 0.5]], requires_grad=True)
+    log_std = torch.tensor([[-1.0, 0.0, 0.3, -2.0]])
+    noise = torch.tensor([[0.2, -0.1, 1.0, 0.0]])
+    u = mean + log_std.exp() * noise
+    (grad,) = torch.autograd.grad(squashed_gaussian_log_prob(u, mean, log_std, noise).sum(), mean)
+    # by hand: u = [3.8 + 0.2 e^-1, -3.8 - 0.1, e^0.3, 0.5]
+    expected = 2 * torch.tanh(torch.tensor([[3.8 + 0.2 / math.e, -3.9, math.exp(0.3), 0.5]]))
+    assert torch.allclose(grad, expected, atol=1e-6)
+    assert grad[0, 0] > 1.99 and grad[0, 1] < -1.99  # near a corner the pull is ~2, not ~0
+
+
 # ----------------------------------------------------------------------------------------------
 # The batched twin critic
 # ----------------------------------------------------------------------------------------------
