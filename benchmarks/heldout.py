@@ -83,13 +83,14 @@ def heldout_parser(doc: str | None) -> argparse.ArgumentParser:
     parser = run_folders_parser(doc)
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
     parser.add_argument("--best", action="store_true", help="evaluate each run's best/ policy")
-    parser.add_argument("--digits", type=int, default=2, help="decimals of the rmse [mrad]")
     return parser
 
 
 def main() -> None:
     """Evaluate every folder and print (optionally write) the table."""
-    args = heldout_parser(__doc__).parse_args()
+    parser = heldout_parser(__doc__)
+    parser.add_argument("--digits", type=int, default=2, help="decimals of the rmse [mrad]")
+    args = parser.parse_args()
     configure_torch()
     start = time.perf_counter()
     lines = [

@@ -26,15 +26,16 @@ from cmpo.evaluation.evaluate import build_controller, evaluation_config
 SEEDS = tuple(range(20_000, 20_040))
 
 
-def row(name: str, controller: object, seeds: list[int], fail_above: float) -> str:
-    """One markdown row for ``controller`` on ``seeds`` (mrad)."""
+def row(name: str, controller: object, seeds: list[int], fail_above: float, digits: int = 2) -> str:
+    """One markdown row for ``controller`` on ``seeds`` (mrad, ``digits`` decimals)."""
     rmse, _, _, diverged = scores(controller, seeds)
     mean = 1e3 * rmse.mean(axis=1)
     failed = diverged | ~(mean <= fail_above)
-    rest = f"{mean[~failed].mean():.2f}" if (~failed).any() else "—"
+    rest = f"{mean[~failed].mean():.{digits}f}" if (~failed).any() else "—"
     return (
         f"| {name} | {int(diverged.sum())} | {int(failed.sum())} / {len(seeds)} "
-        f"| {np.median(mean):.2f} | {np.percentile(mean, 90):.2f} | {mean.max():.1f} | {rest} |"
+        f"| {np.median(mean):.{digits}f} | {np.percentile(mean, 90):.{digits}f} "
+        f"| {mean.max():.1f} | {rest} |"
     )
 
 
@@ -44,6 +45,7 @@ def main() -> None:
     parser.set_defaults(seeds=list(SEEDS))
     parser.add_argument("--both", action="store_true", help="the final agent and best/")
     parser.add_argument("--fail-above", type=float, default=20.0, help="failure rmse [mrad]")
+    parser.add_argument("--digits", type=int, default=2, help="decimals of the rmse [mrad]")
     args = parser.parse_args()
     configure_torch()
     start = time.perf_counter()
@@ -57,7 +59,7 @@ def main() -> None:
     ]
     config = evaluation_config("basic")
     pid = build_controller("pid", config)
-    lines.append(row("tuned PID (shipped gains)", pid, args.seeds, args.fail_above))
+    lines.append(row("tuned PID (shipped gains)", pid, args.seeds, args.fail_above, args.digits))
     sources = ("", "best") if args.both else ("best",) if args.best else ("",)
     for folder in sorted(args.folders):
         for sub in sources:
@@ -67,7 +69,7 @@ def main() -> None:
                 continue
             name = f"{label(folder)} (`{folder.name}`{'/best' if sub else ''})"
             agent = build_controller("agent", config, run=source)
-            lines.append(row(name, agent, args.seeds, args.fail_above))
+            lines.append(row(name, agent, args.seeds, args.fail_above, args.digits))
             print(lines[-1], flush=True)
     lines += ["", f"{time.perf_counter() - start:.0f} s for {len(lines) - 5} policies."]
     emit("\n".join(lines) + "\n", args.out)
