@@ -78,6 +78,19 @@ def row(
     )
 
 
+def paired_row(
+    name: str, rmse: np.ndarray, returns: np.ndarray, pid: tuple[np.ndarray, np.ndarray]
+) -> str:
+    """Per held-out seed, this controller minus the tuned PID: rmse [mrad] and return."""
+    d_rmse = 1e3 * (rmse.mean(axis=1) - pid[0].mean(axis=1))
+    d_return = returns - pid[1]
+    return (
+        f"| {name} | {d_rmse.mean():+.4f} | {d_rmse.min():+.4f} … {d_rmse.max():+.4f} "
+        f"| {int((d_rmse < 0).sum())} / {len(d_rmse)} | {d_return.mean():+.2f} "
+        f"| {int((d_return > 0).sum())} / {len(d_return)} |"
+    )
+
+
 def heldout_parser(doc: str | None) -> argparse.ArgumentParser:
     """Run folders, ``--out``, ``--seeds`` (held-out by default) and ``--best``."""
     parser = run_folders_parser(doc)
@@ -90,6 +103,9 @@ def main() -> None:
     """Evaluate every folder and print (optionally write) the table."""
     parser = heldout_parser(__doc__)
     parser.add_argument("--digits", type=int, default=2, help="decimals of the rmse [mrad]")
+    parser.add_argument(
+        "--paired", action="store_true", help="add each controller's per-seed difference to the PID"
+    )
     args = parser.parse_args()
     configure_torch()
     start = time.perf_counter()
@@ -103,7 +119,16 @@ def main() -> None:
         "|---|---|---|---:|---:|---|---|",
     ]
     pid = build_controller("pid", evaluation_config("basic"))
-    lines.append(row("tuned PID (shipped gains)", *scores(pid, args.seeds), digits=args.digits))
+    pid_scores = scores(pid, args.seeds)
+    lines.append(row("tuned PID (shipped gains)", *pid_scores, digits=args.digits))
+    paired = [
+        "",
+        "Paired with the tuned PID on each held-out seed (controller minus PID):",
+        "",
+        "| controller | mean rmse difference [mrad] | range over seeds | seeds below the PID "
+        "| mean return difference | seeds above the PID |",
+        "|---|---:|---|---:|---:|---:|",
+    ]
     for folder in sorted(args.folders):
         if not (folder / "summary.json").is_file():
             print(f"{folder}: unfinished, skipped")
@@ -118,9 +143,14 @@ def main() -> None:
             kept = json.loads((source / "best.json").read_text())["env_steps"]
             name += f", best eval at {kept} steps"
         agent = build_controller("agent", evaluation_config("basic"), run=source)
-        lines.append(row(name, *scores(agent, args.seeds), digits=args.digits))
+        agent_scores = scores(agent, args.seeds)
+        lines.append(row(name, *agent_scores, digits=args.digits))
         print(lines[-1], flush=True)
-    lines += ["", f"{time.perf_counter() - start:.0f} s for {len(lines) - 5} controllers."]
+        paired.append(paired_row(name, agent_scores[0], agent_scores[1], pid_scores[:2]))
+    count = len(lines) - 5
+    if args.paired:
+        lines += paired
+    lines += ["", f"{time.perf_counter() - start:.0f} s for {count} controllers."]
     emit("\n".join(lines) + "\n", args.out)
 
 
