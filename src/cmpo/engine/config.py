@@ -201,7 +201,9 @@ class TrainSettings:
     init_policy_bound: float = 0.95
     """How far inside the box ``init_policy="pid"`` puts the PID's action, in (0, 1): tanh
     reaches the box's corner, where four of the PID's gains sit, only at infinity. Constant
-    gains track at 2.09 mrad at 0.95, 1.80 at 0.999 (the corner 1.79; spec-notes §72)."""
+    gains track at 2.09 mrad at 0.95, 1.80 at 0.999 (the corner 1.79; spec-notes §72). The
+    temperature pulls the actor off the corner by ``2 α tanh(u)``: to keep it there, make α
+    small (``sac.init_alpha`` 1e-5 and a target entropy of about −60 on the arm)."""
     keep_best: bool = True
     """Keep the policy of the periodic evaluation with the highest return in ``RUN_DIR/best/``,
     a folder ``cmpo evaluate --controller agent --run RUN_DIR/best`` reads (Stable-Baselines3's
