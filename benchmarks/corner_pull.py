@@ -27,26 +27,25 @@ import numpy as np
 import torch
 from sac_variants import emit, run_folders_parser
 
-from cmpo.agents.sac import squashed_gaussian_log_prob
+from cmpo.agents.sac import SAC, squashed_gaussian_log_prob
 from cmpo.engine.checkpoint import load_checkpoint
 from cmpo.engine.run import build_agent, make_env, read_config
 
 NAMES = ("Kp1", "Kp2", "Ki1", "Ki2", "Kd1", "Kd2")
 
 
-def pull(agent: object, obs: torch.Tensor, seed: int) -> dict[str, np.ndarray]:
+def pull(agent: SAC, obs: torch.Tensor, seed: int) -> dict[str, np.ndarray]:
     """Per-dimension ``tanh(μ)`` and the two gradient parts of Eq. 8 with respect to ``μ``."""
-    actor, critic = agent.actor, agent.critic  # type: ignore[attr-defined]
-    alpha = float(agent.log_alpha.detach().exp())  # type: ignore[attr-defined]
-    mean, log_std = actor(obs)
+    alpha = agent.alpha
+    mean, log_std = agent.actor(obs)
     mean = mean.detach().requires_grad_(True)
     log_std = log_std.detach()
     noise = torch.randn(mean.shape, generator=torch.Generator().manual_seed(seed))
     u = mean + log_std.exp() * noise
     action = torch.tanh(u)
     log_prob = squashed_gaussian_log_prob(u, mean, log_std, noise)
-    q_pi = critic(obs, action, detach_params=True)
-    q = q_pi.amin(dim=0) if agent.config.actor_critics == "min" else q_pi.mean(dim=0)  # type: ignore[attr-defined]
+    q_pi = agent.critic(obs, action, detach_params=True)
+    q = q_pi.amin(dim=0) if agent.config.actor_critics == "min" else q_pi.mean(dim=0)
     (entropy_part,) = torch.autograd.grad((alpha * log_prob).mean(), mean, retain_graph=True)
     (critic_part,) = torch.autograd.grad((-q).mean(), mean)
     jacobian_pull = (2.0 * alpha * torch.tanh(u)).mean(0).detach()

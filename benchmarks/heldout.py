@@ -146,7 +146,8 @@ def main() -> None:
         agent_scores = scores(agent, args.seeds)
         lines.append(row(name, *agent_scores, digits=args.digits))
         print(lines[-1], flush=True)
-        paired.append(paired_row(name, agent_scores[0], agent_scores[1], pid_scores[:2]))
+        if args.paired:
+            paired.append(paired_row(name, agent_scores[0], agent_scores[1], pid_scores[:2]))
     count = len(lines) - 5
     if args.paired:
         lines += paired
