@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from sac_variants import emit, run_folders_parser
 
-from cmpo.agents.sac import SAC, squashed_gaussian_log_prob
+from cmpo.agents.sac import SAC, actor_loss, squashed_gaussian_log_prob
 from cmpo.engine.checkpoint import load_checkpoint
 from cmpo.engine.run import build_agent, make_env, read_config
 
@@ -45,9 +45,9 @@ def pull(agent: SAC, obs: torch.Tensor, seed: int) -> dict[str, np.ndarray]:
     action = torch.tanh(u)
     log_prob = squashed_gaussian_log_prob(u, mean, log_std, noise)
     q_pi = agent.critic(obs, action, detach_params=True)
-    q = q_pi.amin(dim=0) if agent.config.actor_critics == "min" else q_pi.mean(dim=0)
+    critics_loss, _ = actor_loss(q_pi, log_prob, 0.0, agent.config.actor_critics)  # Eq. 8, α = 0
     (entropy_part,) = torch.autograd.grad((alpha * log_prob).mean(), mean, retain_graph=True)
-    (critic_part,) = torch.autograd.grad((-q).mean(), mean)
+    (critic_part,) = torch.autograd.grad(critics_loss, mean)
     jacobian_pull = (2.0 * alpha * torch.tanh(u)).mean(0).detach()
     if not torch.allclose(entropy_part.sum(0), jacobian_pull, rtol=1e-4, atol=1e-9):
         raise AssertionError("the temperature's gradient is not 2 alpha tanh(u): check Eq. 8")
