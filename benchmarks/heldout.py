@@ -4,7 +4,7 @@ Each run folder's final agent (and the shipped tuned PID, for reference) runs th
 evaluation of ``cmpo evaluate`` on ``basic`` with seeds 20 000…20 004 by default. The return is
 scored with SPEC's reward whatever reward the run trained on, so that runs with another reward
 shape compare. One table row per run: rmse per joint (mean over seeds), the range of the mean
-rmse over seeds, the mean return, and the mean Kp and Ki the controller applied after 5 s.
+rmse over seeds, the mean return, and the mean Kp, Ki and Kd the controller applied after 5 s.
 
 With ``--best`` each run's ``best/`` policy (the periodic evaluation with the highest return,
 ``train.keep_best``) is evaluated instead of its final agent.
@@ -68,13 +68,14 @@ def row(
     per_joint = 1e3 * rmse.mean(axis=0)
     mean = 1e3 * rmse.mean(axis=1)
     if np.isnan(gains).any():  # some seed diverged before 5 s
-        kp = ki = "— (diverged before 5 s)"
+        kp = ki = kd = "— (diverged before 5 s)"
     else:
         kp, ki = f"{gains[0]:.0f} / {gains[1]:.0f}", f"{gains[2]:.0f} / {gains[3]:.0f}"
+        kd = f"{gains[4]:.1f} / {gains[5]:.1f}"
     return (
         f"| {name} | {per_joint[0]:.{digits}f} / {per_joint[1]:.{digits}f} "
         f"| {mean.min():.{digits}f}–{mean.max():.{digits}f} "
-        f"| {mean.mean():.{digits}f} | {returns.mean():.1f} | {kp} | {ki} |"
+        f"| {mean.mean():.{digits}f} | {returns.mean():.1f} | {kp} | {ki} | {kd} |"
     )
 
 
@@ -115,8 +116,9 @@ def main() -> None:
         + ("; each run's best/ policy (highest periodic-evaluation return)." if args.best else "."),
         "",
         "| controller | rmse joint 1 / joint 2 [mrad] | mean rmse over seeds, range [mrad] "
-        "| mean rmse [mrad] | mean return | Kp1 / Kp2 after 5 s | Ki1 / Ki2 after 5 s |",
-        "|---|---|---|---:|---:|---|---|",
+        "| mean rmse [mrad] | mean return | Kp1 / Kp2 after 5 s | Ki1 / Ki2 after 5 s "
+        "| Kd1 / Kd2 after 5 s |",
+        "|---|---|---|---:|---:|---|---|---|",
     ]
     pid = build_controller("pid", evaluation_config("basic"))
     pid_scores = scores(pid, args.seeds)

@@ -26,6 +26,9 @@ engine's periodic evaluation) and on 5 held-out seeds.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -43,6 +46,7 @@ EVAL_SEED = 10_000
 SEARCH_SEEDS = (10_000, 10_001)
 HELD_OUT_SEEDS = (20_000, 20_001, 20_002, 20_003, 20_004)
 WORST = -1.0  # the reward's lower bound per step (SPEC §1): a diverged arm's remaining steps
+DIVERGED_RMSE = 1e4  # mrad: what a diverged candidate scores under ``--objective rmse``
 
 
 def error_features(obs: np.ndarray) -> np.ndarray:
@@ -98,22 +102,39 @@ FAMILIES = {
 
 
 def mean_rewards(
-    family: Family, theta: np.ndarray, config: TrackingConfig, seeds: tuple[int, ...]
+    family: Family,
+    theta: np.ndarray,
+    config: TrackingConfig,
+    seeds: tuple[int, ...],
+    objective: str = "reward",
 ) -> np.ndarray:
-    """Mean reward per step of each candidate ``theta [P, D]`` over ``seeds`` (vector env)."""
+    """Each candidate's score over ``seeds`` (vector env), to be maximised.
+
+    ``objective="reward"``: the mean reward per step. ``"rmse"``: minus the joint-mean rmse
+    after 5 s in mrad (the evaluation's metric; a diverged run scores ``DIVERGED_RMSE``).
+    """
     p, k = theta.shape[0], len(seeds)
     env = ManipulatorTrackingVectorEnv(p * k, config)
     obs, _ = env.reset(seed=[s for _ in range(p) for s in seeds])
     rep = np.repeat(theta, k, axis=0)
     total = np.zeros(p * k)
+    squared = np.zeros((p * k, 2))
+    counted = 0
     alive = np.ones(p * k, dtype=bool)
     steps = config.episode_steps
     for i in range(steps):
-        obs, reward, terminated, _, _ = env.step(family.actions(rep, obs, i * config.dt))
+        obs, reward, terminated, _, info = env.step(family.actions(rep, obs, i * config.dt))
         total += np.where(alive, reward, 0.0)
+        if (i + 1) * config.dt > 5.0:
+            squared += np.where(alive[:, None], info["error"] ** 2, 0.0)
+            counted += 1
         dead = alive & terminated
         total[dead] += WORST * (steps - i - 1)
         alive &= ~terminated
+    if objective == "rmse":
+        rmse = 1e3 * np.sqrt(squared / max(counted, 1)).mean(axis=1)
+        rmse[~alive] = DIVERGED_RMSE
+        return -rmse.reshape(p, k).mean(axis=1)
     return (total / steps).reshape(p, k).mean(axis=1)
 
 
@@ -125,14 +146,15 @@ def cem(
     population: int,
     elites: int,
     iterations: int,
+    objective: str = "reward",
 ) -> tuple[np.ndarray, float, list[float]]:
-    """Cross-entropy maximisation of the mean reward; returns the best parameters seen."""
+    """Cross-entropy maximisation of :func:`mean_rewards`; returns the best parameters seen."""
     std = family.scale.copy()
     best, best_score, history = mean.copy(), -np.inf, []
     for _ in range(iterations):
         theta = mean + std * rng.standard_normal((population, family.dim))
         theta[0] = best  # keep the incumbent: the best score never falls
-        scores = mean_rewards(family, theta, config, SEARCH_SEEDS)
+        scores = mean_rewards(family, theta, config, SEARCH_SEEDS, objective)
         order = np.argsort(scores)[::-1]
         if scores[order[0]] > best_score:
             best, best_score = theta[order[0]].copy(), float(scores[order[0]])
@@ -167,8 +189,27 @@ def score(family: Family, theta: np.ndarray, config: TrackingConfig, seed: int) 
     return 1e3 * rmse, float(record.reward.mean()), record.diverged
 
 
+def on_trajectory(config: TrackingConfig) -> TrackingConfig:
+    """``config`` started on the desired trajectory (``--task.train-start trajectory``)."""
+    (q1, q2), (v1, v2) = config.trajectory.position(0.0), config.trajectory.velocity(0.0)
+    return dataclasses.replace(config, q0=(float(q1), float(q2)), qd0=(float(v1), float(v2)))
+
+
+def row(name: str, label: str, family: Family, theta: np.ndarray, config: TrackingConfig) -> str:
+    """One table row: seed 10 000, the held-out mean, the reward from the trajectory start."""
+    rmse, reward, diverged = score(family, theta, config, EVAL_SEED)
+    held = [score(family, theta, config, s) for s in HELD_OUT_SEEDS]
+    steady = score(family, theta, on_trajectory(config), EVAL_SEED)[1]
+    shown = np.array2string(theta[:13], precision=2, max_line_width=10_000)
+    return (
+        f"| {name} | {label} | {reward:.5f} | {rmse:.2f} | "
+        f"{np.mean([h[1] for h in held]):.5f} | {np.mean([h[0] for h in held]):.2f} | "
+        f"{steady:.5f} | {'yes' if diverged or any(h[2] for h in held) else 'no'} | {shown} |"
+    )
+
+
 def main() -> None:
-    """Search every family from both starts and write the table."""
+    """Search every family from both starts (or re-score saved schedules) and write the table."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--population", type=int, default=48)
     parser.add_argument("--elites", type=int, default=6)
@@ -178,7 +219,31 @@ def main() -> None:
     parser.add_argument("--sigma", type=float, default=0.35, help="σ of Eq. 27 (SPEC: 0.35)")
     parser.add_argument("--varsigma", type=float, default=2.0, help="ς of Eq. 27 (SPEC: 2)")
     parser.add_argument(
+        "--tail", type=float, default=0.0, help="reward tail weight (--task.reward-tail; SPEC: 0)"
+    )
+    parser.add_argument(
         "--box-scale", type=float, default=1.0, help="Kp's and Ki's upper bounds × this (SPEC: 1)"
+    )
+    parser.add_argument(
+        "--objective",
+        choices=("reward", "rmse"),
+        default="reward",
+        help="what the search maximises: the mean reward per step, or minus the rmse after 5 s",
+    )
+    parser.add_argument(
+        "--search-start",
+        choices=("spec", "trajectory"),
+        default="spec",
+        help="where the search's episodes start (the scores in the table: SPEC's start)",
+    )
+    parser.add_argument(
+        "--save", type=Path, help="write every schedule found (full parameters) to this JSON"
+    )
+    parser.add_argument(
+        "--rescore",
+        type=Path,
+        nargs="+",
+        help="no search: score the schedules of these --save files under this reward",
     )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/reward_optimum.md"))
     args = parser.parse_args()
@@ -190,58 +255,71 @@ def main() -> None:
         kd=spec.kd,
     )
     config = TrackingConfig(
-        variant="basic", duration=30.0, sigma=args.sigma, varsigma=args.varsigma, gains=box
+        variant="basic",
+        duration=30.0,
+        sigma=args.sigma,
+        varsigma=args.varsigma,
+        reward_tail=args.tail,
+        gains=box,
     )
+    search_config = on_trajectory(config) if args.search_start == "trajectory" else config
     tuned = gains_to_action(default_gains(), box).astype(np.float64)
     starts = {"tuned PID": tuned, "box centre": np.zeros(6)}
     const = FAMILIES["constant"]
-    pid_rmse, pid_reward, _ = score(const, tuned, config, EVAL_SEED)
-    pid_held = [score(const, tuned, config, s) for s in HELD_OUT_SEEDS]
+    goal = "the mean reward per step" if args.objective == "reward" else "minus the rmse after 5 s"
+    what = (
+        f"re-scored schedules of {' '.join(map(str, args.rescore))}"
+        if args.rescore
+        else f"search maximising {goal} over the seeds {SEARCH_SEEDS}, episodes from "
+        f"{args.search_start}'s start"
+    )
     lines = [
         "# Reward-maximising gain schedules on basic",
         "",
-        f"Command: `benchmarks/reward_optimum.py --families {' '.join(args.families)} "
-        f"--out {args.out} --population {args.population} --elites "
-        f"{args.elites} --iterations {args.iterations} --seed {args.seed} --sigma {args.sigma} "
-        f"--varsigma {args.varsigma} --box-scale {args.box_scale}`. Mean reward per "
-        f"step (SPEC §3) on the 30 s evaluation task, maximised over the seeds {SEARCH_SEEDS}; "
-        f"rmse = joint mean after 5 s. Seed {EVAL_SEED} is the engine's periodic evaluation; "
-        f"held-out: seeds {HELD_OUT_SEEDS[0]}–{HELD_OUT_SEEDS[-1]} (mean).",
+        f"Command: `benchmarks/reward_optimum.py {' '.join(sys.argv[1:])}`. Reward: Eq. 27 with "
+        f"σ = {args.sigma}, ς = {args.varsigma}, tail {args.tail}; {what}. Scores from SPEC's "
+        f"start on the 30 s evaluation task; rmse = joint mean after 5 s. Seed {EVAL_SEED} is "
+        f"the engine's periodic evaluation; held-out: seeds {HELD_OUT_SEEDS[0]}–"
+        f"{HELD_OUT_SEEDS[-1]} (mean); the trajectory-start reward is seed {EVAL_SEED}'s from "
+        "q(0) = q_d(0) (`--task.train-start trajectory`: no start-up transient).",
         "",
         "| schedule | start | mean reward / step (seed 10 000) | rmse [mrad] (seed 10 000) "
-        "| held-out reward | held-out rmse [mrad] | diverged "
-        "| parameters (the first 13; beyond ±1 acts as ±1) |",
-        "|---|---|---:|---:|---:|---:|:---:|---|",
-        f"| tuned PID (constant) | — | {pid_reward:.5f} | {pid_rmse:.2f} | "
-        f"{np.mean([h[1] for h in pid_held]):.5f} | {np.mean([h[0] for h in pid_held]):.2f} | "
-        f"no | {np.array2string(tuned, precision=2)} |",
+        "| held-out reward | held-out rmse [mrad] | reward / step from the trajectory start "
+        "| diverged | parameters (the first 13; beyond ±1 acts as ±1) |",
+        "|---|---|---:|---:|---:|---:|---:|:---:|---|",
+        row("tuned PID (constant)", "—", const, tuned, config),
     ]
+    found: list[dict[str, object]] = []
+    if args.rescore:
+        for path in args.rescore:
+            for item in json.loads(path.read_text()):
+                theta = np.asarray(item["theta"], dtype=np.float64)
+                family = FAMILIES[str(item["family"])]
+                label = f"{item['start']} ({path.name})"
+                lines.append(row(family.name, label, family, theta, config))
     rng = np.random.default_rng(args.seed)
-    for name in args.families:
+    for name in [] if args.rescore else args.families:
         family = FAMILIES[name]
         for label, action in starts.items():
             t0 = time.perf_counter()
             theta, _, history = cem(
-                family, family.start(action), config, rng, args.population, args.elites,
-                args.iterations,
+                family, family.start(action), search_config, rng, args.population, args.elites,
+                args.iterations, args.objective,
             )  # fmt: skip
-            rmse, reward, diverged = score(family, theta, config, EVAL_SEED)
-            held = [score(family, theta, config, s) for s in HELD_OUT_SEEDS]
-            shown = np.array2string(theta[:13], precision=2, max_line_width=10_000)
-            lines.append(
-                f"| {name} | {label} | {reward:.5f} | {rmse:.2f} | "
-                f"{np.mean([h[1] for h in held]):.5f} | {np.mean([h[0] for h in held]):.2f} | "
-                f"{'yes' if diverged or any(h[2] for h in held) else 'no'} | {shown} |"
-            )
+            lines.append(row(name, label, family, theta, config))
+            found.append({"family": name, "start": label, "theta": theta.tolist()})
+            shown = [round(h, 5) for h in history[:: max(1, len(history) // 6)]]
             print(
-                f"{name} from {label}: reward {reward:.5f} rmse {rmse:.2f} mrad "
-                f"({time.perf_counter() - t0:.0f} s; search best by iteration "
-                f"{[round(h, 5) for h in history[:: max(1, len(history) // 6)]]})",
+                f"{name} from {label}: {lines[-1]} ({time.perf_counter() - t0:.0f} s; search "
+                f"best by iteration {shown})",
                 flush=True,
             )
     lines += ["", f"Total {time.perf_counter() - start:.0f} s."]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
+    if args.save:
+        args.save.parent.mkdir(parents=True, exist_ok=True)
+        args.save.write_text(json.dumps(found, indent=1) + "\n")
     print("\n".join(lines))
 
 

@@ -53,6 +53,7 @@ def main() -> None:
         "| agent − PID total | rmse agent / PID [mrad] |",
         "|---|---:|---|---:|---:|---:|---|",
     ]
+    pid_by_task: dict[object, np.ndarray] = {}  # runs on the same task share the PID's rollouts
     for folder in sorted(args.folders):
         source = folder / "best" if args.best else folder
         if not (source / "agent.pt").is_file():
@@ -61,7 +62,9 @@ def main() -> None:
         config, agent = load_agent(source)
         task = arm_task(config, evaluation=True)
         ours = split_returns(arm_controller(AgentController(agent), config), task, args.seeds)
-        pid = split_returns(build_controller("pid", task), task, args.seeds)
+        if task not in pid_by_task:
+            pid_by_task[task] = split_returns(build_controller("pid", task), task, args.seeds)
+        pid = pid_by_task[task]
         diff = (ours - pid).mean(axis=0)
         p = pid.mean(axis=0)
         _, _, seed = run_label(folder)
