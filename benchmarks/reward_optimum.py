@@ -245,6 +245,12 @@ def main() -> None:
         nargs="+",
         help="no search: score the schedules of these --save files under this reward",
     )
+    parser.add_argument(
+        "--init",
+        type=Path,
+        help="search from the schedules of this --save file (of the chosen families) instead of "
+        "from the tuned PID and the box centre",
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/reward_optimum.md"))
     args = parser.parse_args()
     start = time.perf_counter()
@@ -298,12 +304,20 @@ def main() -> None:
                 label = f"{item['start']} ({path.name})"
                 lines.append(row(family.name, label, family, theta, config))
     rng = np.random.default_rng(args.seed)
+    saved = json.loads(args.init.read_text()) if args.init else []
     for name in [] if args.rescore else args.families:
         family = FAMILIES[name]
-        for label, action in starts.items():
+        initial = {label: family.start(action) for label, action in starts.items()}
+        if args.init:
+            initial = {
+                f"{item['start']} ({args.init.name})": np.asarray(item["theta"], dtype=np.float64)
+                for item in saved
+                if item["family"] == name
+            }
+        for label, theta0 in initial.items():
             t0 = time.perf_counter()
             theta, _, history = cem(
-                family, family.start(action), search_config, rng, args.population, args.elites,
+                family, theta0, search_config, rng, args.population, args.elites,
                 args.iterations, args.objective,
             )  # fmt: skip
             lines.append(row(name, label, family, theta, config))
