@@ -8,7 +8,9 @@ For the chosen schedule (its family and start, as saved), on the 30 s evaluation
   integral torque is ``Ki·∫e``, so a change of ``Ki`` moves it at once) and under the
   ``bumpless`` one (``∫Ki·e``: a change of ``Ki`` only changes its rate);
 - the same with one gain's schedule frozen at its median (that row of ``W`` zeroed), and with
-  only one gain scheduled (every other gain frozen at its median).
+  only one gain scheduled (every other gain frozen at its median);
+- the schedule with each gain set held for k plant steps (``--task.action-hold k``: the gains
+  are recomputed every k·10 ms).
 
 ``.venv/bin/python benchmarks/schedule_anatomy.py benchmarks/results/reward_optimum_s0.json
 --family error-scheduled --start "box centre" --out benchmarks/results/schedule_anatomy.md``
@@ -33,11 +35,30 @@ from cmpo.evaluation.rollout import rollout
 SEEDS = (10_000, *HELD_OUT_SEEDS)
 
 
-def measure(family: Family, theta: np.ndarray, config: TrackingConfig) -> tuple:
+class HeldSchedule(Schedule):
+    """A schedule whose gains are recomputed every ``hold`` plant steps (the action hold)."""
+
+    def __init__(self, family: Family, theta: np.ndarray, hold: int) -> None:
+        super().__init__(family, theta)
+        self.hold, self.step, self.action = hold, 0, np.zeros(6, dtype=np.float32)
+
+    def reset(self) -> None:
+        """Start a new run: the first step computes the gains."""
+        self.step = 0
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        """The held gains, recomputed from this observation every ``hold`` steps."""
+        if self.step % self.hold == 0:
+            self.action = super().act(obs, t)
+        self.step += 1
+        return self.action
+
+
+def measure(family: Family, theta: np.ndarray, config: TrackingConfig, hold: int = 1) -> tuple:
     """Mean over ``SEEDS``: rmse per joint after 5 s [mrad], saturated share after 5 s."""
     rmse, saturated = [], []
     for seed in SEEDS:
-        record = rollout(Schedule(family, theta), config, seed)
+        record = rollout(HeldSchedule(family, theta, hold), config, seed)
         after = record.t > 5.0
         rmse.append(1e3 * np.sqrt((record.error[after] ** 2).mean(axis=0)))
         saturated.append(float(record.saturated[after].any(axis=1).mean()))
@@ -60,6 +81,7 @@ def main() -> None:
     parser.add_argument("saved", type=Path, help="a reward_optimum.py --save file")
     parser.add_argument("--family", default="error-scheduled", choices=["error-scheduled"])
     parser.add_argument("--start", default="box centre", help="which saved search's schedule")
+    parser.add_argument("--holds", type=int, nargs="+", default=[2, 5, 10])
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     t0 = time.perf_counter()
@@ -93,21 +115,22 @@ def main() -> None:
         "|---|---|---:|---:|",
     ]
     tuned = gains_to_action(default_gains(), GainRanges())
-    variants: list[tuple[str, np.ndarray, TrackingConfig]] = [
-        ("tuned PID (constant)", np.concatenate([tuned, np.zeros(24)]), spec),
-        ("the schedule, SPEC's integral (trapezoid)", theta, spec),
-        ("the schedule, bumpless integral", theta, spec.replace(integral="bumpless")),
+    variants: list[tuple[str, np.ndarray, TrackingConfig, int]] = [
+        ("tuned PID (constant)", np.concatenate([tuned, np.zeros(24)]), spec, 1),
+        ("the schedule, SPEC's integral (trapezoid)", theta, spec, 1),
+        ("the schedule, bumpless integral", theta, spec.replace(integral="bumpless"), 1),
     ]
+    variants += [(f"the schedule, gains held {k} steps", theta, spec, k) for k in args.holds]
     variants += [
-        (f"{label} frozen at its median", frozen(theta, median, [i]), spec)
+        (f"{label} frozen at its median", frozen(theta, median, [i]), spec, 1)
         for i, label in enumerate(ACTION_LABELS)
     ]
     variants += [
-        (f"only {label} scheduled", frozen(theta, median, [j for j in range(6) if j != i]), spec)
+        (f"only {label} scheduled", frozen(theta, median, [j for j in range(6) if j != i]), spec, 1)
         for i, label in enumerate(ACTION_LABELS)
     ]
-    for name, params, config in variants:
-        rmse, saturated = measure(family, params, config)
+    for name, params, config, hold in variants:
+        rmse, saturated = measure(family, params, config, hold)
         share = f"{100 * saturated:.2f} %"
         lines.append(f"| {name} | {rmse[0]:.2f} / {rmse[1]:.2f} | {rmse.mean():.2f} | {share} |")
         print(lines[-1], flush=True)
