@@ -21,6 +21,13 @@ engine's periodic evaluation) and on 5 held-out seeds.
 
 ``taskset -c 0 .venv/bin/python benchmarks/reward_optimum.py`` writes
 ``benchmarks/results/reward_optimum.md``.
+
+Options beyond the reward's shape (``--sigma``, ``--varsigma``, ``--tail``) and the box
+(``--box-scale``): ``--objective rmse`` searches on the evaluation's metric itself instead of the
+reward; ``--search-start trajectory`` scores the search's candidates from ``q(0) = q_d(0)``;
+``--save F.json`` keeps every schedule found (all its parameters), ``--init F.json`` searches
+from saved schedules and ``--rescore F.json …`` only scores saved schedules under the reward
+given. Every table also has each schedule's reward from the trajectory start (no transient).
 """
 
 from __future__ import annotations
@@ -280,7 +287,9 @@ def main() -> None:
         f"{args.search_start}'s start"
     )
     lines = [
-        "# Reward-maximising gain schedules on basic",
+        "# Reward-maximising gain schedules on basic"
+        if args.objective == "reward" or args.rescore
+        else "# rmse-minimising gain schedules on basic",
         "",
         f"Command: `benchmarks/reward_optimum.py {' '.join(sys.argv[1:])}`. Reward: Eq. 27 with "
         f"σ = {args.sigma}, ς = {args.varsigma}, tail {args.tail}; {what}. Scores from SPEC's "
