@@ -7,7 +7,8 @@ own, ``arm_task(config, evaluation=True)`` with ``task.eval_seed``): one row per
 curve, the first evaluation at or below the PID, and how many of the evaluations are. The
 evaluation grid (``train.eval_every``) is the resolution.
 
-``.venv/bin/python benchmarks/steps_to_pid.py runs/s17/*-h1e90-s? [--out F.md]``
+``.venv/bin/python benchmarks/steps_to_pid.py runs/s17/*-h1e90-s? [--out F.md] [--plot F.png]``
+(``--plot``: every run's curve, one colour per algorithm, and each PID level dashed).
 """
 
 from __future__ import annotations
@@ -36,7 +37,11 @@ def pid_rmse(folder: Path) -> float:
 
 def main() -> None:
     """One row per run folder."""
-    args = run_folders_parser(__doc__).parse_args()
+    parser = run_folders_parser(__doc__)
+    parser.add_argument("--plot", type=Path, help="write the curves to this PNG")
+    parser.add_argument("--ylim", type=float, nargs=2, default=(1.6, 2.4), help="mrad")
+    args = parser.parse_args()
+    curves: list[tuple[str, list[int], list[float], float]] = []
     configure_torch()
     start = time.perf_counter()
     lines = [
@@ -66,8 +71,36 @@ def main() -> None:
             f"| {len(below)} / {len(rmse)} |"
         )
         print(lines[-1], flush=True)
+        curves.append((algo, steps, rmse, pid))
     lines += ["", f"{time.perf_counter() - start:.0f} s."]
     emit("\n".join(lines) + "\n", args.out)
+    if args.plot:
+        plot(curves, args.plot, args.ylim)
+
+
+def plot(curves: list[tuple[str, list[int], list[float], float]], out: Path, ylim: tuple) -> None:
+    """Every run's periodic evaluations, coloured by algorithm, with the PID's level dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"sac": "tab:blue", "mbpo": "tab:green", "ampo": "tab:purple", "cmpo": "tab:red"}
+    fig, ax = plt.subplots(figsize=(7, 4))
+    shown: set[str] = set()
+    for algo, steps, rmse, pid in curves:
+        label = algo.upper() if algo not in shown else None
+        shown.add(algo)
+        ax.plot(steps, rmse, marker="o", ms=3, color=colours.get(algo, "k"), label=label, lw=1)
+        ax.axhline(pid, color="k", ls="--", lw=0.8)
+    ax.set_ylim(*ylim)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("eval rmse after 5 s, joint mean [mrad]")
+    ax.set_title("periodic evaluations (dashed: the tuned PID)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
