@@ -30,35 +30,17 @@ from reward_optimum import FAMILIES, HELD_OUT_SEEDS, Family, Schedule
 from cmpo.control.fixed_pid import default_gains
 from cmpo.control.gains import ACTION_LABELS, GainRanges, gains_to_action
 from cmpo.envs.config import TrackingConfig
+from cmpo.envs.hold import HeldController
 from cmpo.evaluation.rollout import rollout
 
 SEEDS = (10_000, *HELD_OUT_SEEDS)
-
-
-class HeldSchedule(Schedule):
-    """A schedule whose gains are recomputed every ``hold`` plant steps (the action hold)."""
-
-    def __init__(self, family: Family, theta: np.ndarray, hold: int) -> None:
-        super().__init__(family, theta)
-        self.hold, self.step, self.action = hold, 0, np.zeros(6, dtype=np.float32)
-
-    def reset(self) -> None:
-        """Start a new run: the first step computes the gains."""
-        self.step = 0
-
-    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
-        """The held gains, recomputed from this observation every ``hold`` steps."""
-        if self.step % self.hold == 0:
-            self.action = super().act(obs, t)
-        self.step += 1
-        return self.action
 
 
 def measure(family: Family, theta: np.ndarray, config: TrackingConfig, hold: int = 1) -> tuple:
     """Mean over ``SEEDS``: rmse per joint after 5 s [mrad], saturated share after 5 s."""
     rmse, saturated = [], []
     for seed in SEEDS:
-        record = rollout(HeldSchedule(family, theta, hold), config, seed)
+        record = rollout(HeldController(Schedule(family, theta), hold), config, seed)
         after = record.t > 5.0
         rmse.append(1e3 * np.sqrt((record.error[after] ** 2).mean(axis=0)))
         saturated.append(float(record.saturated[after].any(axis=1).mean()))
