@@ -14,6 +14,7 @@ evaluation grid (``train.eval_every``) is the resolution.
 from __future__ import annotations
 
 import csv
+import functools
 import time
 from pathlib import Path
 
@@ -22,17 +23,25 @@ from sac_variants import emit, run_folders_parser, run_label
 
 from cmpo.cli import configure_torch
 from cmpo.engine.run import arm_task, read_config
+from cmpo.envs.config import TrackingConfig
 from cmpo.evaluation.evaluate import build_controller
 from cmpo.evaluation.metrics import record_metrics
 from cmpo.evaluation.rollout import rollout
 
 
-def pid_rmse(folder: Path) -> float:
-    """The tuned PID's joint-mean rmse [mrad] on the run's own periodic evaluation."""
-    config = read_config(folder)
-    task = arm_task(config, evaluation=True)
-    record = rollout(build_controller("pid", task), task, config.task.eval_seed)
+@functools.cache
+def _pid_rmse(task: TrackingConfig, seed: int) -> float:
+    record = rollout(build_controller("pid", task), task, seed)
     return 1e3 * float(np.mean(record_metrics(record, task.dt)["rmse"]))
+
+
+def pid_rmse(folder: Path) -> float:
+    """The tuned PID's joint-mean rmse [mrad] on the run's own periodic evaluation.
+
+    Computed once per task and seed: runs that share them share the PID's rollout.
+    """
+    config = read_config(folder)
+    return _pid_rmse(arm_task(config, evaluation=True), config.task.eval_seed)
 
 
 def main() -> None:
