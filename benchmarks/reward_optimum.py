@@ -33,7 +33,6 @@ given. Every table also has each schedule's reward from the trajectory start (no
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -196,17 +195,11 @@ def score(family: Family, theta: np.ndarray, config: TrackingConfig, seed: int) 
     return 1e3 * rmse, float(record.reward.mean()), record.diverged
 
 
-def on_trajectory(config: TrackingConfig) -> TrackingConfig:
-    """``config`` started on the desired trajectory (``--task.train-start trajectory``)."""
-    (q1, q2), (v1, v2) = config.trajectory.position(0.0), config.trajectory.velocity(0.0)
-    return dataclasses.replace(config, q0=(float(q1), float(q2)), qd0=(float(v1), float(v2)))
-
-
 def row(name: str, label: str, family: Family, theta: np.ndarray, config: TrackingConfig) -> str:
     """One table row: seed 10 000, the held-out mean, the reward from the trajectory start."""
     rmse, reward, diverged = score(family, theta, config, EVAL_SEED)
     held = [score(family, theta, config, s) for s in HELD_OUT_SEEDS]
-    steady = score(family, theta, on_trajectory(config), EVAL_SEED)[1]
+    steady = score(family, theta, config.started_on_trajectory(), EVAL_SEED)[1]
     shown = np.array2string(theta[:13], precision=2, max_line_width=10_000)
     return (
         f"| {name} | {label} | {reward:.5f} | {rmse:.2f} | "
@@ -275,7 +268,7 @@ def main() -> None:
         reward_tail=args.tail,
         gains=box,
     )
-    search_config = on_trajectory(config) if args.search_start == "trajectory" else config
+    search_config = config.started_on_trajectory() if args.search_start == "trajectory" else config
     tuned = gains_to_action(default_gains(), box).astype(np.float64)
     starts = {"tuned PID": tuned, "box centre": np.zeros(6)}
     const = FAMILIES["constant"]

@@ -10,6 +10,7 @@ import pytest
 
 from cmpo.engine.config import RunConfig, TaskSettings
 from cmpo.engine.run import arm_task, make_env
+from cmpo.envs.config import TrackingConfig
 
 
 def _config(start: str) -> RunConfig:
@@ -51,3 +52,12 @@ def test_training_env_starts_on_the_trajectory_with_zero_error():
 def test_bad_train_start_is_refused_naming_the_value(bad):
     with pytest.raises(ValueError, match="train_start"):
         TaskSettings(train_start=bad)
+
+
+def test_started_on_trajectory_puts_the_arm_on_q_d_at_t0():
+    base = TrackingConfig(variant="basic")
+    moved = base.started_on_trajectory()
+    # q_d = (sin t, cos t), q̇_d = (cos t, −sin t) at t = 0 (SPEC §1)
+    np.testing.assert_allclose(moved.q0, (0.0, 1.0), atol=1e-15)
+    np.testing.assert_allclose(moved.qd0, (1.0, 0.0), atol=1e-15)
+    assert moved.replace(q0=base.q0, qd0=base.qd0) == base  # nothing else changes

@@ -74,8 +74,7 @@ def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
         integral=task.pid_integral,
     )
     if task.train_start == "trajectory" and not evaluation:
-        (q1, q2), (v1, v2) = arm.trajectory.position(0.0), arm.trajectory.velocity(0.0)
-        arm = dataclasses.replace(arm, q0=(float(q1), float(q2)), qd0=(float(v1), float(v2)))
+        arm = arm.started_on_trajectory()
     return arm
 
 

@@ -171,6 +171,14 @@ class TrackingConfig:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
 
+    def started_on_trajectory(self) -> TrackingConfig:
+        """A copy whose episodes start on the desired trajectory (no start-up transient).
+
+        ``q(0) = q_d(0)``, ``q̇(0) = q̇_d(0)``; docs/spec-notes.md §77.
+        """
+        (q1, q2), (v1, v2) = self.trajectory.position(0.0), self.trajectory.velocity(0.0)
+        return self.replace(q0=(float(q1), float(q2)), qd0=(float(v1), float(v2)))
+
 
 def _positive(config: TrackingConfig, *names: str) -> None:
     for name in names:
