@@ -107,7 +107,7 @@ FAMILIES = {
 }
 
 
-def mean_rewards(
+def search_scores(
     family: Family,
     theta: np.ndarray,
     config: TrackingConfig,
@@ -154,13 +154,13 @@ def cem(
     iterations: int,
     objective: str = "reward",
 ) -> tuple[np.ndarray, float, list[float]]:
-    """Cross-entropy maximisation of :func:`mean_rewards`; returns the best parameters seen."""
+    """Cross-entropy maximisation of :func:`search_scores`; returns the best parameters seen."""
     std = family.scale.copy()
     best, best_score, history = mean.copy(), -np.inf, []
     for _ in range(iterations):
         theta = mean + std * rng.standard_normal((population, family.dim))
         theta[0] = best  # keep the incumbent: the best score never falls
-        scores = mean_rewards(family, theta, config, SEARCH_SEEDS, objective)
+        scores = search_scores(family, theta, config, SEARCH_SEEDS, objective)
         order = np.argsort(scores)[::-1]
         if scores[order[0]] > best_score:
             best, best_score = theta[order[0]].copy(), float(scores[order[0]])
@@ -309,13 +309,15 @@ def main() -> None:
     saved = json.loads(args.init.read_text()) if args.init else []
     for name in [] if args.rescore else args.families:
         family = FAMILIES[name]
-        initial = {label: family.start(action) for label, action in starts.items()}
-        if args.init:
-            initial = {
+        initial = (
+            {
                 f"{item['start']} ({args.init.name})": np.asarray(item["theta"], dtype=np.float64)
                 for item in saved
                 if item["family"] == name
             }
+            if args.init
+            else {label: family.start(action) for label, action in starts.items()}
+        )
         for label, theta0 in initial.items():
             t0 = time.perf_counter()
             theta, _, history = cem(
