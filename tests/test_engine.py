@@ -213,6 +213,7 @@ def test_bad_train_input(tmp_path, capsys, argv, message):
         train(tmp_path / "run", *argv)
     assert err.value.code == 2
     assert message in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()  # a rejected run leaves no folder to block a retry
 
 
 def test_unknown_algo_is_rejected_by_the_parser(tmp_path, capsys):

@@ -309,6 +309,7 @@ class Run:
                         f"task.{name}={theirs!r}, this run has {ours!r}; its policy means the "
                         "same only in the loop it learned (docs/spec-notes.md §68, §69)"
                     )
+        make_env(config).close()  # a wrong --env fails now, not after the folder exists
         folder.mkdir(parents=True, exist_ok=True)
         atomic_write_json(folder / "config.json", to_dict(config))
         return cls(folder, config, None)
