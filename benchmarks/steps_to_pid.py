@@ -4,8 +4,11 @@ Issue 5 asks for CMPO's eval rmse at most the tuned PID's, "reached in fewer env
 MBPO and SAC". For each run folder this reads ``eval.csv`` (the joint mean of ``rmse_1``,
 ``rmse_2``) and compares it with the tuned PID on the same evaluation task and seed (the run's
 own, ``arm_task(config, evaluation=True)`` with ``task.eval_seed``): one row per run with the
-curve, the first evaluation at or below the PID, and how many of the evaluations are. The
-evaluation grid (``train.eval_every``) is the resolution.
+curve, the first evaluation at or below the PID, the evaluation from which every later one
+is (the PID level *held*), the first at least ``--margin`` % below it, and how many of the
+evaluations are at or below it. The evaluation grid (``train.eval_every``) is the resolution.
+From the PID start the first column mostly measures holding the PID, not reaching it; the
+margin column asks for tracking better than it.
 
 ``.venv/bin/python benchmarks/steps_to_pid.py runs/s17/*-h1e90-s? [--out F.md] [--plot F.png]``
 (``--plot``: every run's curve, one colour per algorithm, and each PID level dashed).
@@ -44,11 +47,19 @@ def pid_rmse(folder: Path) -> float:
     return _pid_rmse(arm_task(config, evaluation=True), config.task.eval_seed)
 
 
+def _steps(steps: list[int]) -> str:
+    """The first of ``steps`` with thin-space thousands, or "never"."""
+    return f"{steps[0]:,}".replace(",", " ") if steps else "never"
+
+
 def main() -> None:
     """One row per run folder."""
     parser = run_folders_parser(__doc__)
     parser.add_argument("--plot", type=Path, help="write the curves to this PNG")
     parser.add_argument("--ylim", type=float, nargs=2, default=(1.6, 2.4), help="mrad")
+    parser.add_argument(
+        "--margin", type=float, default=2.0, help="percent below the PID for the margin column"
+    )
     args = parser.parse_args()
     curves: list[tuple[str, list[int], list[float], float]] = []
     configure_torch()
@@ -58,8 +69,9 @@ def main() -> None:
         "same task and seed.",
         "",
         "| run | seed | PID [mrad] | evaluations [mrad] | first at or below the PID (env steps) "
+        f"| held at or below the PID from | first {args.margin:g} % or more below the PID "
         "| evaluations at or below the PID |",
-        "|---|---:|---:|---|---:|---:|",
+        "|---|---:|---:|---|---:|---:|---:|---:|",
     ]
     for folder in sorted(args.folders):
         path = folder / "eval.csv"
@@ -74,10 +86,12 @@ def main() -> None:
         below = [s for s, x in zip(steps, rmse, strict=True) if x <= pid]
         algo, _, seed = run_label(folder)
         curve = ", ".join(f"{x:.3f}" for x in rmse)
-        first = f"{below[0]:,}".replace(",", " ") if below else "never"
+        better = [s for s, x in zip(steps, rmse, strict=True) if x <= pid * (1 - args.margin / 100)]
+        above = [s for s, x in zip(steps, rmse, strict=True) if x > pid]
+        held = [s for s in below if not above or s > above[-1]]
         lines.append(
-            f"| {algo} `{folder.name}` | {seed} | {pid:.3f} | {curve} | {first} "
-            f"| {len(below)} / {len(rmse)} |"
+            f"| {algo} `{folder.name}` | {seed} | {pid:.3f} | {curve} | {_steps(below)} "
+            f"| {_steps(held)} | {_steps(better)} | {len(below)} / {len(rmse)} |"
         )
         print(lines[-1], flush=True)
         curves.append((algo, steps, rmse, pid))
