@@ -3,6 +3,8 @@ PYTHON ?= python3
 # Where pip finds torch; empty: pip's configured index. Elsewhere, for the CPU build:
 # make demo TORCH_INDEX=https://download.pytorch.org/whl/cpu
 TORCH_INDEX ?=
+# Test processes of `make test` (pytest-xdist; each test file stays on one): 2, the CI's cores.
+TEST_JOBS ?= 2
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
@@ -32,7 +34,7 @@ typecheck: install
 	$(BIN)/mypy
 
 test: install lint typecheck
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist loadfile
 
 # The learning checks that `make test` skips (minutes each; not part of CI's 90 minutes).
 test-slow: install
