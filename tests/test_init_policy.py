@@ -12,7 +12,9 @@ from cmpo.control.gains import GainRanges, action_to_gains
 from cmpo.engine.config import RunConfig, TrainSettings, preset_config
 from cmpo.engine.run import build_agent, make_env, pid_start_action
 
-BOX = gym.spaces.Box(low=np.array([-2.0, 0.0]), high=np.array([2.0, 10.0]), dtype=np.float32)
+BOX = gym.spaces.Box(
+    low=np.array([-2.0, 0.0], np.float32), high=np.array([2.0, 10.0], np.float32), dtype=np.float32
+)
 OBS = gym.spaces.Box(low=-np.inf, high=np.inf, shape=(3,), dtype=np.float32)
 
 
