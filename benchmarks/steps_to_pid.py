@@ -83,11 +83,12 @@ def main() -> None:
         steps = [int(float(r["env_steps"])) for r in rows]
         rmse = [500.0 * (float(r["rmse_1"]) + float(r["rmse_2"])) for r in rows]
         pid = pid_rmse(folder)
-        below = [s for s, x in zip(steps, rmse, strict=True) if x <= pid]
+        pairs = list(zip(steps, rmse, strict=True))
+        below = [s for s, x in pairs if x <= pid]
         algo, _, seed = run_label(folder)
         curve = ", ".join(f"{x:.3f}" for x in rmse)
-        better = [s for s, x in zip(steps, rmse, strict=True) if x <= pid * (1 - args.margin / 100)]
-        above = [s for s, x in zip(steps, rmse, strict=True) if x > pid]
+        better = [s for s, x in pairs if x <= pid * (1 - args.margin / 100)]
+        above = [s for s, x in pairs if x > pid]
         held = [s for s in below if not above or s > above[-1]]
         lines.append(
             f"| {algo} `{folder.name}` | {seed} | {pid:.3f} | {curve} | {_steps(below)} "
