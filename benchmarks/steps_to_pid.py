@@ -8,7 +8,9 @@ curve, the first evaluation at or below the PID, the evaluation from which every
 is (the PID level *held*), the first at least ``--margin`` % below it, and how many of the
 evaluations are at or below it. The evaluation grid (``train.eval_every``) is the resolution.
 From the PID start the first column mostly measures holding the PID, not reaching it; the
-margin column asks for tracking better than it.
+margin column asks for tracking better than it. Below the rows, per algorithm: how many runs
+reach the margin and the median step at which they do, and, for each pair of algorithms, on how
+many shared seeds one reaches it first (a run that never does counts as later than any step).
 
 ``.venv/bin/python benchmarks/steps_to_pid.py runs/s17/*-h1e90-s? [--out F.md] [--plot F.png]``
 (``--plot``: every run's curve, one colour per algorithm, and each PID level dashed).
@@ -16,13 +18,13 @@ margin column asks for tracking better than it.
 
 from __future__ import annotations
 
-import csv
 import functools
+import itertools
 import time
 from pathlib import Path
 
 import numpy as np
-from sac_variants import emit, run_folders_parser, run_label
+from sac_variants import emit, eval_rows, joint_rmse_mrad, run_folders_parser, run_label
 
 from cmpo.cli import configure_torch
 from cmpo.engine.run import arm_task, read_config
@@ -62,6 +64,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     curves: list[tuple[str, list[int], list[float], float]] = []
+    reached: dict[tuple[str, str], list[int | None]] = {}
     configure_torch()
     start = time.perf_counter()
     lines = [
@@ -74,14 +77,12 @@ def main() -> None:
         "|---|---:|---:|---|---:|---:|---:|---:|",
     ]
     for folder in sorted(args.folders):
-        path = folder / "eval.csv"
-        if not path.is_file():
+        rows = eval_rows(folder)
+        if not rows:
             print(f"{folder}: no eval.csv, skipped")
             continue
-        with path.open() as f:
-            rows = list(csv.DictReader(f))
         steps = [int(float(r["env_steps"])) for r in rows]
-        rmse = [500.0 * (float(r["rmse_1"]) + float(r["rmse_2"])) for r in rows]
+        rmse = [joint_rmse_mrad(r) for r in rows]
         pid = pid_rmse(folder)
         pairs = list(zip(steps, rmse, strict=True))
         below = [s for s, x in pairs if x <= pid]
@@ -96,10 +97,59 @@ def main() -> None:
         )
         print(lines[-1], flush=True)
         curves.append((algo, steps, rmse, pid))
+        reached.setdefault((algo, seed), []).append(better[0] if better else None)
+    lines += ["", *margin_summary(reached, args.margin)]
     lines += ["", f"{time.perf_counter() - start:.0f} s."]
     emit("\n".join(lines) + "\n", args.out)
     if args.plot:
         plot(curves, args.plot, args.ylim)
+
+
+def _later(a: int | None, b: int | None) -> bool:
+    """Whether step ``a`` comes after ``b``; None (never reached) comes after every step."""
+    return b is not None and (a is None or a > b)
+
+
+def margin_summary(reached: dict[tuple[str, str], list[int | None]], margin: float) -> list[str]:
+    """Per algorithm and per pair of algorithms, when the runs first track ``margin`` % below.
+
+    ``reached[(algo, seed)]`` holds, per run, the first evaluation step at least ``margin`` %
+    below the PID (None: never). The pairwise counts go by seed, so they need one run per
+    algorithm and seed; with more they are left out and the reason is said.
+    """
+    algos = sorted({algo for algo, _ in reached})
+    out = [
+        f"Per algorithm: the first evaluation {margin:g} % or more below the PID.",
+        "",
+        "| algorithm | runs | reach it | median step of those that do | seeds |",
+        "|---|---:|---:|---:|---|",
+    ]
+    for algo in algos:
+        runs = [(seed, s) for (a, seed), ss in sorted(reached.items()) if a == algo for s in ss]
+        hit = [s for _, s in runs if s is not None]
+        median = f"{np.median(hit):,.0f}".replace(",", " ") if hit else "none"
+        listed = ", ".join(sorted({seed for seed, _ in runs}, key=int))
+        out.append(f"| {algo} | {len(runs)} | {len(hit)} | {median} | {listed} |")
+    if any(len(steps) > 1 for steps in reached.values()):
+        return [*out, "", "Pairwise counts left out: more than one run of an algorithm on a seed."]
+    out += [
+        "",
+        "Paired by seed (earlier / same step / later, never reached counting as later):",
+        "",
+        "| A against B | shared seeds | A earlier | same | A later |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for a, b in itertools.combinations(algos, 2):
+        shared = {s for x, s in reached if x == a} & {s for x, s in reached if x == b}
+        seeds = sorted(shared, key=int)
+        pairs = [(reached[(a, s)][0], reached[(b, s)][0]) for s in seeds]
+        earlier = sum(_later(y, x) for x, y in pairs)
+        later = sum(_later(x, y) for x, y in pairs)
+        out.append(
+            f"| {a} against {b} | {len(seeds)} | {earlier} | {len(seeds) - earlier - later} "
+            f"| {later} |"
+        )
+    return out
 
 
 def plot(curves: list[tuple[str, list[int], list[float], float]], out: Path, ylim: tuple) -> None:
