@@ -1,6 +1,7 @@
 """The training engine: determinism, kill-and-resume, fine-tuning, bad input, logging."""
 
 import csv
+import dataclasses
 import json
 import os
 import sys
@@ -14,7 +15,14 @@ from conftest import kill_after_first_checkpoint
 import cmpo
 from cmpo.cli import main
 from cmpo.engine.checkpoint import latest_checkpoint
-from cmpo.engine.config import RunConfig, TrainSettings, from_dict, preset_config, to_dict
+from cmpo.engine.config import (
+    PRESETS,
+    RunConfig,
+    TrainSettings,
+    from_dict,
+    preset_config,
+    to_dict,
+)
 from cmpo.engine.logger import Logger
 from cmpo.engine.tensorboard import crc32c, read_scalars
 
@@ -271,12 +279,43 @@ def test_resume_errors(tmp_path, capsys):
 
 
 def test_config_round_trip_and_presets():
-    for name in ("quick", "paper"):
+    for name in PRESETS:
         config = preset_config(name)
         assert from_dict(RunConfig, json.loads(json.dumps(to_dict(config)))) == config
     assert preset_config("paper").total_steps > preset_config("quick").total_steps
     with pytest.raises(ValueError, match="unknown field"):
         from_dict(RunConfig, {"algo": "sac", "colour": 1})
+
+
+# The option set H of BENCHMARKS.md's sessions 18-19, under which the learners beat the PID.
+PID_START_OPTIONS = (
+    "--train.init-policy pid --train.init-policy-bound 0.999 --train.warmup policy "
+    "--sac.no-learn-alpha --sac.init-alpha 1e-5 --task.agent-inputs errors "
+    "--task.observe-integral --task.reward-sigma 0.02 --task.reward-varsigma 100 "
+    "--task.reward-tail 0.1 --cmpo.xi-max 0.95 --mbpo.updates-per-step 1"
+).split()
+
+
+def test_pid_start_preset_is_quick_with_the_measured_options(monkeypatch, capsys):
+    import cmpo.cli
+
+    seen: list[RunConfig] = []
+    monkeypatch.setattr(cmpo.cli, "run_train", lambda args, argv: seen.append(args.config))
+    out = ["--algo", "cmpo", "--out", "unused"]
+    main(["train", "--preset", "quick", *PID_START_OPTIONS, *out])
+    main(["train", "--preset", "pid-start", *out])
+    spelled, preset = seen
+    assert preset.preset == "pid-start" and spelled.preset == "quick"
+    assert preset == dataclasses.replace(preset_config("pid-start"), algo="cmpo")
+    assert to_dict(preset) == {**to_dict(spelled), "preset": "pid-start"}
+    assert preset.total_steps == preset_config("quick").total_steps
+    # an option still overrides the preset's value
+    main(["train", "--preset", "pid-start", "--mbpo.updates-per-step", "3", *out])
+    assert seen[-1].mbpo.updates_per_step == 3 and seen[-1].train.init_policy == "pid"
+    # the PID start needs the arm: a Gymnasium task is refused, naming why
+    with pytest.raises(SystemExit):
+        main(["train", "--preset", "pid-start", "--env", "Pendulum-v1", *out])
+    assert "init_policy='pid'" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

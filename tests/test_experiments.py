@@ -111,6 +111,32 @@ def test_generated_train_options_parse_to_the_declared_config(tmp_path):
         assert to_dict(parsed.config) == to_dict(spec.config(TINY_BUDGET, source)), job.name
 
 
+def test_every_experiment_plans_under_the_pid_start_preset(tmp_path):
+    """Each run of ``all`` resolves under ``pid-start`` and its options parse to that config."""
+    budget = Budget("pid-start", TINY)
+    layout = Layout(tmp_path, budget)
+    plan = get_experiment("all").declare(1, budget)
+    specs = {s.name: s for s in plan.runs}
+    finetuned = [s for s in plan.runs if s.init_from is not None]
+    assert finetuned and all(
+        s.config(budget, tmp_path).train.init_policy == "random" for s in finetuned
+    )
+    for job in build_jobs(plan, layout):
+        if job.kind != "train":
+            continue
+        spec = specs[job.name]
+        source = layout.run_folder(spec.init_from) if spec.init_from else None
+        config = spec.config(budget, source)
+        assert config.preset == "pid-start"
+        assert config.train.init_policy == ("random" if source else "pid"), job.name
+        parsed = tyro.cli(
+            Train,
+            args=[*job.args, "--out", job.folder],
+            default=Train(config=preset_config("pid-start")),
+        )
+        assert to_dict(parsed.config) == to_dict(config), job.name
+
+
 def test_plans_share_runs_and_keep_sources_first():
     budget = Budget()
     plan = get_experiment("all").declare(0, budget)  # each member's default seeds

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 import tyro
 
 from cmpo.control.gains import GainRanges
-from cmpo.engine.config import ArmSettings, RunConfig, preset_config
+from cmpo.engine.config import ArmSettings, Preset, RunConfig, preset_config
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
 from cmpo.envs.presets import VARIANTS
 
@@ -106,7 +106,7 @@ class RunExperiment:
     """Output folder: runs/, evals/, logs/, one folder per experiment, REPORT.md."""
     seeds: int | None = None
     """Seeds 0 … K−1 (default: the experiment's own, 5 for training and ablation, else 3)."""
-    preset: Literal["quick", "paper"] = "quick"
+    preset: Preset = "quick"
     """Preset of every `cmpo train` run."""
     backend: Literal["local", "ray"] = "local"
     """local (a pool of subprocesses) or ray (Ray Tune trials; RAY_ADDRESS joins a cluster)."""

@@ -27,7 +27,7 @@ from cmpo.validation import is_real
 
 ALGORITHMS = ("sac", "mbpo", "ampo", "cmpo")
 Algo = Literal["sac", "mbpo", "ampo", "cmpo"]
-Preset = Literal["quick", "paper"]
+Preset = Literal["quick", "paper", "pid-start"]
 #: Config sections an algorithm's loop never reads: two runs that differ only there compute
 #: the same thing (the experiment runner compares folders without them).
 UNREAD_SECTIONS: dict[str, frozenset[str]] = {
@@ -292,7 +292,8 @@ class RunConfig:
     seed: int | None = 0
     """Seeds the env, numpy, torch and every sampler (None: draw one; config.json records it)."""
     preset: Preset = "quick"
-    """Named preset the defaults came from: quick (fits a 2-core laptop) or paper."""
+    """Named preset the defaults came from: quick (fits a 2-core laptop), paper, or pid-start
+    (quick's budget, started at the tuned PID: :func:`pid_start_preset`)."""
     total_steps: int = 20_000
     """Env steps of training."""
     init_from: str | None = None
@@ -382,7 +383,39 @@ def paper_preset() -> RunConfig:
     return RunConfig(preset="paper", total_steps=500_000, train=TrainSettings(eval_every=5000))
 
 
-PRESETS = {"quick": quick_preset, "paper": paper_preset}
+def pid_start_preset() -> RunConfig:
+    """Quick's budget from the arm's tuned PID, with the options under which learners beat it.
+
+    None of them is the paper's (BENCHMARKS.md, sessions 15-19). On top of
+    :func:`quick_preset`: the actor starts at the PID's gains, each action component at most
+    0.999 of the box (``train.init_policy``, spec-notes §72), and warms up on its own samples;
+    a fixed temperature of 1e-5; the agent observes the tracking errors and their integral;
+    the steep reward with a gentle tail (sigma 0.02, varsigma 100, tail 0.1); CMPO's real
+    share capped at 0.95; one agent update per env step for the model-based algorithms, as
+    for SAC. Gains change every control step with SPEC's integral (the defaults). For the arm
+    variants only (the PID start needs the arm).
+    """
+    quick = quick_preset()
+    replace = dataclasses.replace
+    return replace(
+        quick,
+        preset="pid-start",
+        task=replace(
+            quick.task,
+            agent_inputs="errors",
+            observe_integral=True,
+            reward_sigma=0.02,
+            reward_varsigma=100.0,
+            reward_tail=0.1,
+        ),
+        train=replace(quick.train, init_policy="pid", init_policy_bound=0.999, warmup="policy"),
+        sac=replace(quick.sac, learn_alpha=False, init_alpha=1e-5),
+        mbpo=replace(quick.mbpo, updates_per_step=1),
+        cmpo=replace(quick.cmpo, xi_max=0.95),
+    )
+
+
+PRESETS = {"quick": quick_preset, "paper": paper_preset, "pid-start": pid_start_preset}
 
 
 def preset_config(name: str) -> RunConfig:

@@ -43,10 +43,16 @@ RECOVERY = 1.25
 
 
 def finetune_runs(budget: Budget, seeds: int) -> list[tuple[RunSpec, RunSpec]]:
-    """(source, fine-tuned) per seed."""
+    """(source, fine-tuned) per seed.
+
+    The fine-tuned run starts from the source's networks, so a budget's PID start
+    (``train.init_policy="pid"``, the ``pid-start`` preset) is turned off for it; under the
+    other presets that override equals the default and drops out of the run's name.
+    """
     steps = max(1, round(FINETUNE_SHARE * budget.config().total_steps))
+    overrides = {"total_steps": steps, "train.init_policy": "random"}
     return [
-        (src, budget.run("cmpo", "large-change", src.seed, {"total_steps": steps}, src))
+        (src, budget.run("cmpo", "large-change", src.seed, overrides, src))
         for src in cmpo_runs(budget, seeds)
     ]
 

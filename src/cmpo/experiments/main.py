@@ -98,7 +98,7 @@ def run_experiment(
         name: One of :data:`cmpo.experiments.registry.EXPERIMENTS` (``all`` for every one).
         out: Output folder; runs, evaluations, logs, figures and reports go under it.
         seeds: Seeds ``0 … seeds−1`` (default: each experiment's own, 5 or 3).
-        preset: ``cmpo train`` preset (quick or paper).
+        preset: ``cmpo train`` preset (quick, paper or pid-start).
         backend: ``local`` (a pool of subprocesses) or ``ray`` (Ray Tune trials).
         jobs: Subprocesses (or Ray CPUs) at once (default: ``os.cpu_count()``).
         retries: Retries of a failed job before it is reported as failed.

@@ -295,7 +295,7 @@ class Budget:
     """
 
     preset: str = "quick"
-    """Named preset of ``cmpo train`` (quick or paper)."""
+    """Named preset of ``cmpo train`` (quick, paper or pid-start)."""
     overrides: Overrides = ()
     """Overrides applied to every run before the run's own (e.g. a tiny test budget)."""
 
