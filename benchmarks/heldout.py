@@ -6,6 +6,11 @@ scored with SPEC's reward whatever reward the run trained on, so that runs with 
 shape compare. One table row per run: rmse per joint (mean over seeds), the range of the mean
 rmse over seeds, the mean return, and the mean Kp, Ki and Kd the controller applied after 5 s.
 
+With ``--summary``, per algorithm over its runs: the mean rmse difference to the PID (mean over
+held-out seeds, then over runs) with a 95 % bootstrap interval over the runs, and how many runs
+are below the PID on average and on every held-out seed; then, for each pair of algorithms,
+the difference paired by training seed over their shared seeds.
+
 With ``--best`` each run's ``best/`` policy (the periodic evaluation with the highest return,
 ``train.keep_best``) is evaluated instead of its final agent.
 
@@ -15,6 +20,7 @@ With ``--best`` each run's ``best/`` policy (the periodic evaluation with the hi
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
 from pathlib import Path
@@ -26,6 +32,7 @@ from cmpo.cli import configure_torch
 from cmpo.evaluation.evaluate import build_controller, evaluation_config
 from cmpo.evaluation.metrics import record_metrics
 from cmpo.evaluation.rollout import rollout
+from cmpo.experiments.stats import bootstrap_ci, bootstrap_diff_ci
 
 SEEDS = (20_000, 20_001, 20_002, 20_003, 20_004)
 
@@ -92,6 +99,61 @@ def paired_row(
     )
 
 
+def summary_lines(runs: list[tuple[str, str, np.ndarray]], pid_rmse: float) -> list[str]:
+    """Per algorithm and per pair of algorithms, the runs' differences to the PID.
+
+    ``runs`` holds ``(algo, seed, d)`` per run, ``d`` its mean-rmse difference to the PID on
+    each held-out seed [mrad]; ``pid_rmse`` the PID's mean [mrad], for the percentages.
+    Intervals: 95 % percentile bootstrap over the runs (10 000 resamples, seed 0).
+    """
+    out = [
+        "",
+        "Per algorithm, over its runs (difference = run minus PID, mean over the held-out seeds; "
+        "95 % bootstrap interval over runs):",
+        "",
+        "| algorithm | runs | seeds | mean difference [mrad] | 95 % interval [mrad] "
+        "| in % of the PID | below the PID on average | below on every held-out seed |",
+        "|---|---:|---|---:|---|---|---:|---:|",
+    ]
+    by_algo: dict[str, dict[str, float]] = {}
+    for algo in sorted({a for a, _, _ in runs}):
+        mine = [(seed, d) for a, seed, d in runs if a == algo]
+        means = np.array([d.mean() for _, d in mine])
+        low, high = bootstrap_ci(means)
+        pct = 100 * means.mean() / pid_rmse
+        seeds = ", ".join(sorted({seed for seed, _ in mine}, key=int))
+        out.append(
+            f"| {algo} | {len(mine)} | {seeds} | {means.mean():+.4f} | [{low:+.4f}, {high:+.4f}] "
+            f"| {pct:+.2f} % [{100 * low / pid_rmse:+.2f}, {100 * high / pid_rmse:+.2f}] "
+            f"| {int((means < 0).sum())} / {len(mine)} "
+            f"| {sum(bool((d < 0).all()) for _, d in mine)} / {len(mine)} |"
+        )
+        if len({seed for seed, _ in mine}) == len(mine):  # one run per seed: pairable
+            by_algo[algo] = {seed: float(d.mean()) for seed, d in mine}
+    pairs = list(itertools.combinations(sorted(by_algo), 2))
+    if not pairs:
+        return out
+    out += [
+        "",
+        "Paired by training seed (A minus B over the seeds both ran; 95 % paired bootstrap):",
+        "",
+        "| A minus B | shared seeds | mean [mrad] | 95 % interval [mrad] | seeds A lower |",
+        "|---|---:|---:|---|---:|",
+    ]
+    for a, b in pairs:
+        shared = sorted(set(by_algo[a]) & set(by_algo[b]), key=int)
+        if not shared:
+            continue
+        x = np.array([by_algo[a][s] for s in shared])
+        y = np.array([by_algo[b][s] for s in shared])
+        low, high = bootstrap_diff_ci(x, y, paired=True)
+        out.append(
+            f"| {a} minus {b} | {len(shared)} | {(x - y).mean():+.4f} | [{low:+.4f}, {high:+.4f}] "
+            f"| {int((x < y).sum())} / {len(shared)} |"
+        )
+    return out
+
+
 def heldout_parser(doc: str | None) -> argparse.ArgumentParser:
     """Run folders, ``--out``, ``--seeds`` (held-out by default) and ``--best``."""
     parser = run_folders_parser(doc)
@@ -106,6 +168,9 @@ def main() -> None:
     parser.add_argument("--digits", type=int, default=2, help="decimals of the rmse [mrad]")
     parser.add_argument(
         "--paired", action="store_true", help="add each controller's per-seed difference to the PID"
+    )
+    parser.add_argument(
+        "--summary", action="store_true", help="per algorithm and per pair: bootstrap intervals"
     )
     args = parser.parse_args()
     configure_torch()
@@ -131,6 +196,7 @@ def main() -> None:
         "| mean return difference | seeds above the PID |",
         "|---|---:|---|---:|---:|---:|",
     ]
+    runs: list[tuple[str, str, np.ndarray]] = []
     for folder in sorted(args.folders):
         if not (folder / "summary.json").is_file():
             print(f"{folder}: unfinished, skipped")
@@ -150,9 +216,14 @@ def main() -> None:
         print(lines[-1], flush=True)
         if args.paired:
             paired.append(paired_row(name, agent_scores[0], agent_scores[1], pid_scores[:2]))
+        algo, _, seed = run_label(folder)
+        d = 1e3 * (agent_scores[0].mean(axis=1) - pid_scores[0].mean(axis=1))
+        runs.append((algo, seed, d))
     count = len(lines) - 5
     if args.paired:
         lines += paired
+    if args.summary and runs:
+        lines += summary_lines(runs, 1e3 * float(pid_scores[0].mean()))
     lines += ["", f"{time.perf_counter() - start:.0f} s for {count} controllers."]
     emit("\n".join(lines) + "\n", args.out)
 
