@@ -1,0 +1,65 @@
+"""The summary tables of benchmarks/steps_to_pid.py and benchmarks/heldout.py on known inputs."""
+
+import importlib
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+heldout = importlib.import_module("heldout")
+steps_to_pid = importlib.import_module("steps_to_pid")
+
+
+def _row(lines: list[str], start: str) -> list[str]:
+    (line,) = [x for x in lines if x.startswith(start)]
+    return [cell.strip() for cell in line.strip("|").split("|")]
+
+
+def test_margin_summary_counts_never_as_later_and_pairs_by_seed():
+    reached = {
+        ("cmpo", "0"): [5000],
+        ("cmpo", "1"): [None],
+        ("sac", "0"): [12500],
+        ("sac", "1"): [None],
+        ("sac", "2"): [2500],
+        ("mbpo", "0"): [5000],
+    }
+    lines = steps_to_pid.margin_summary(reached, 2.0)
+    assert _row(lines, "| cmpo |") == ["cmpo", "2", "1", "5 000", "0, 1"]
+    assert _row(lines, "| sac |") == ["sac", "3", "2", "7 500", "0, 1, 2"]
+    # seed 0: 5 000 before 12 500; seed 1: both never (same); seed 2 is SAC's alone
+    assert _row(lines, "| cmpo against sac") == ["cmpo against sac", "2", "1", "1", "0"]
+    assert _row(lines, "| cmpo against mbpo") == ["cmpo against mbpo", "1", "0", "1", "0"]
+    assert _row(lines, "| mbpo against sac") == ["mbpo against sac", "1", "1", "0", "0"]
+    assert steps_to_pid._later(None, 20000) and not steps_to_pid._later(None, None)
+
+
+def test_margin_summary_leaves_pairs_out_with_two_runs_on_a_seed():
+    lines = steps_to_pid.margin_summary({("sac", "0"): [2500, None], ("cmpo", "0"): [5000]}, 2.0)
+    assert _row(lines, "| sac |")[:3] == ["sac", "2", "1"]
+    assert lines[-1].startswith("Pairwise counts left out")
+
+
+def test_heldout_summary_means_counts_and_paired_difference():
+    runs = [
+        ("cmpo", "0", np.array([-0.02, -0.04])),
+        ("cmpo", "1", np.array([0.01, -0.01])),
+        ("sac", "0", np.array([0.0, 0.02])),
+        ("sac", "1", np.array([-0.01, -0.01])),
+    ]
+    lines = heldout.summary_lines(runs, pid_rmse=2.0)
+    cmpo = _row(lines, "| cmpo |")
+    # run means -0.03 and 0.0: mean -0.015 mrad, -0.75 % of 2 mrad; 1 below on average
+    # (0.0 is not below) and 1 below on both held-out seeds
+    assert cmpo[:4] == ["cmpo", "2", "0, 1", "-0.0150"]
+    assert cmpo[5].startswith("-0.75 %") and cmpo[6:] == ["1 / 2", "1 / 2"]
+    low, high = (float(x) for x in cmpo[4].strip("[]").split(","))
+    assert low == pytest.approx(-0.03) and high == pytest.approx(0.0)  # all-seed-0, all-seed-1
+    sac = _row(lines, "| sac |")
+    assert sac[3] == "+0.0000" and sac[6:] == ["1 / 2", "1 / 2"]
+    # paired by seed: -0.03 - 0.01 and 0.0 - (-0.01): mean -0.015, CMPO lower on seed 0 only
+    pair = _row(lines, "| cmpo minus sac")
+    assert pair[:3] == ["cmpo minus sac", "2", "-0.0150"] and pair[4] == "1 / 2"
