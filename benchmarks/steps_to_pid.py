@@ -153,7 +153,10 @@ def margin_summary(reached: dict[tuple[str, str], list[int | None]], margin: flo
 
 
 def plot(curves: list[tuple[str, list[int], list[float], float]], out: Path, ylim: tuple) -> None:
-    """Every run's periodic evaluations, coloured by algorithm, with the PID's level dashed."""
+    """Every run's evaluations (thin) and each algorithm's median (bold), PID level dashed.
+
+    The median is over an algorithm's runs on its most common evaluation grid (finished runs).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -161,12 +164,16 @@ def plot(curves: list[tuple[str, list[int], list[float], float]], out: Path, yli
 
     colours = {"sac": "tab:blue", "mbpo": "tab:green", "ampo": "tab:purple", "cmpo": "tab:red"}
     fig, ax = plt.subplots(figsize=(7, 4))
-    shown: set[str] = set()
     for algo, steps, rmse, pid in curves:
-        label = algo.upper() if algo not in shown else None
-        shown.add(algo)
-        ax.plot(steps, rmse, marker="o", ms=3, color=colours.get(algo, "k"), label=label, lw=1)
+        ax.plot(steps, rmse, marker="o", ms=2, color=colours.get(algo, "k"), lw=0.6, alpha=0.35)
         ax.axhline(pid, color="k", ls="--", lw=0.8)
+    for algo in dict.fromkeys(algo for algo, *_ in curves):
+        grids = [tuple(steps) for a, steps, *_ in curves if a == algo]
+        grid = max(set(grids), key=grids.count)  # the most common grid (finished runs)
+        same = [rmse for a, steps, rmse, _ in curves if a == algo and tuple(steps) == grid]
+        median = np.median(np.array(same), axis=0)
+        label = f"{algo.upper()} (median of {len(same)})"
+        ax.plot(grid, median, marker="o", ms=4, color=colours.get(algo, "k"), lw=2.2, label=label)
     ax.set_ylim(*ylim)
     ax.set_xlabel("env steps")
     ax.set_ylabel("eval rmse after 5 s, joint mean [mrad]")
