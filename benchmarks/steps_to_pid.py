@@ -13,7 +13,8 @@ reach the margin and the median step at which they do, and, for each pair of alg
 many shared seeds one reaches it first (a run that never does counts as later than any step).
 
 ``.venv/bin/python benchmarks/steps_to_pid.py runs/s17/*-h1e90-s? [--out F.md] [--plot F.png]``
-(``--plot``: every run's curve, one colour per algorithm, and each PID level dashed).
+(``--plot``: every run's curve, one colour per algorithm, each algorithm's median curve, and
+each PID level dashed; ``--margin 0`` makes the margin column and summary "at or below").
 """
 
 from __future__ import annotations
