@@ -201,7 +201,8 @@ def main() -> None:
         if not (folder / "summary.json").is_file():
             print(f"{folder}: unfinished, skipped")
             continue
-        name = f"{label(folder)} (`{folder.name}`)"
+        algo, options, seed = run_label(folder)
+        name = f"{algo} seed {seed}: {options} (`{folder.name}`)"  # label(), read once
         source = folder
         if args.best:
             if not (folder / "best" / "best.json").is_file():
@@ -216,7 +217,6 @@ def main() -> None:
         print(lines[-1], flush=True)
         if args.paired:
             paired.append(paired_row(name, agent_scores[0], agent_scores[1], pid_scores[:2]))
-        algo, _, seed = run_label(folder)
         d = 1e3 * (agent_scores[0].mean(axis=1) - pid_scores[0].mean(axis=1))
         runs.append((algo, seed, d))
     count = len(lines) - 5

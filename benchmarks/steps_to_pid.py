@@ -50,9 +50,14 @@ def pid_rmse(folder: Path) -> float:
     return _pid_rmse(arm_task(config, evaluation=True), config.task.eval_seed)
 
 
+def _thousands(x: float) -> str:
+    """``x`` rounded, its thousands separated by spaces (12 500)."""
+    return f"{x:,.0f}".replace(",", " ")
+
+
 def _steps(steps: list[int]) -> str:
     """The first of ``steps`` with thin-space thousands, or "never"."""
-    return f"{steps[0]:,}".replace(",", " ") if steps else "never"
+    return _thousands(steps[0]) if steps else "never"
 
 
 def main() -> None:
@@ -128,7 +133,7 @@ def margin_summary(reached: dict[tuple[str, str], list[int | None]], margin: flo
     for algo in algos:
         runs = [(seed, s) for (a, seed), ss in sorted(reached.items()) if a == algo for s in ss]
         hit = [s for _, s in runs if s is not None]
-        median = f"{np.median(hit):,.0f}".replace(",", " ") if hit else "none"
+        median = _thousands(float(np.median(hit))) if hit else "none"
         listed = ", ".join(sorted({seed for seed, _ in runs}, key=int))
         out.append(f"| {algo} | {len(runs)} | {len(hit)} | {median} | {listed} |")
     if any(len(steps) > 1 for steps in reached.values()):
