@@ -317,6 +317,7 @@ def test_state_dict_round_trip_restores_everything(tmp_path):
         ({"xi_init": 1.5}, "xi_init=1.5"),
         ({"kappa": float("inf")}, "kappa=inf"),
         ({"model_input": "pixels"}, "model_input='pixels'"),
+        ({"real_only_until": -1}, "real_only_until=-1"),
     ],
 )
 def test_bad_cmpo_settings_are_rejected(kwargs, message):
@@ -395,7 +396,7 @@ class SumRewardModel:
         return mean, torch.ones_like(mean)
 
 
-def fake_world_and_run(model_buffer, seed):
+def fake_world_and_run(model_buffer, seed, real_only_until=0, env_steps=0):
     import types
 
     from cmpo.models.world import WorldModel
@@ -403,8 +404,11 @@ def fake_world_and_run(model_buffer, seed):
     world = types.SimpleNamespace(buffer=model_buffer, model=SumRewardModel())
     world.mixed_indices = types.MethodType(WorldModel.mixed_indices, world)
     world.mixed_batch = types.MethodType(WorldModel.mixed_batch, world)
-    config = types.SimpleNamespace(sac=types.SimpleNamespace(batch_size=64))
-    run = types.SimpleNamespace(config=config, rng=np.random.default_rng(seed))
+    config = types.SimpleNamespace(
+        sac=types.SimpleNamespace(batch_size=64),
+        cmpo=CMPOSettings(real_only_until=real_only_until),
+    )
+    run = types.SimpleNamespace(config=config, rng=np.random.default_rng(seed), env_steps=env_steps)
     return world, run
 
 
@@ -422,6 +426,21 @@ def test_a_share_that_rounds_to_no_rows_draws_only_from_the_other_buffer(xi):
     assert math.isnan(stats.ro_real if n_real == 0 else stats.ro_model)
     with pytest.raises(ValueError, match="n_real=65"):
         world.mixed_indices(run, real, 65)
+
+
+def test_batches_are_all_real_before_real_only_until_and_mixed_from_it():
+    from cmpo.algos.cmpo import ShapingMemo, curious_batch
+
+    lrn = learner(CMPOSettings(xi_init=0.25))
+    real, model = filled_buffer(300, seed=1), filled_buffer(500, seed=2)
+    real_rows = {tuple(row) for row in real.gather(np.arange(300)).obs.tolist()}
+    for env_steps, expected_real in ((99, 64), (100, 16)):
+        world, run = fake_world_and_run(model, seed=7, real_only_until=100, env_steps=env_steps)
+        batch, stats = curious_batch(run, lrn, world, real, ShapingMemo(real, model))
+        from_real = sum(tuple(row) in real_rows for row in batch.obs.tolist())
+        assert from_real == expected_real
+        assert math.isnan(stats.ro_model) == (expected_real == 64)
+    assert lrn.xi == 0.25  # the option leaves Eq. 26's ξ alone
 
 
 def test_memoised_shaping_equals_recomputed_shaping_and_goes_stale_on_invalidate():

@@ -128,11 +128,15 @@ def curious_batch(
 ) -> tuple[Batch, BatchStats]:
     """One agent batch: ``ξ·N`` real and ``(1 − ξ)·N`` model rows, rewards by Eq. 25.
 
+    Before ``cmpo.real_only_until`` env steps every row is real (spec-notes §79).
+
     Eq. 17's forward error and Eq. 20's ``r̂_t`` depend only on the transition and on networks
     that change at the model frequency, so ``memo`` keeps them per stored transition until the
     next retrain; the total reward is formed here with the current η.
     """
-    n_real = curiosity.real_count(run.config.sac.batch_size)
+    n = run.config.sac.batch_size
+    real_only = run.env_steps < run.config.cmpo.real_only_until
+    n_real = n if real_only else curiosity.real_count(n)
     idx_real, idx_model = world.mixed_indices(run, real, n_real)
     batch = concat_batches(real.gather(idx_real), world.buffer.gather(idx_model))
     real_rows = memo.real.get(idx_real, lambda rows: real_signals(curiosity, world, real, rows))

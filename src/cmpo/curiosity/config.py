@@ -79,6 +79,9 @@ class CMPOSettings:
     xi_init: float = 0.05
     """Real-data share before the first Eq. 26 evaluation; the fixed share when ``scheduler``
     is off (MBPO's real ratio)."""
+    real_only_until: int = 0
+    """Env steps before model samples enter agent batches: until then every batch is real, as
+    if ξ were 1 (Eq. 26's ξ is still computed and logged). 0 (SPEC): from the first batch."""
     novelty_samples: int = 1024
     """Fresh samples drawn from each buffer for Eq. 26's means."""
     model_input: Literal["state_features", "features"] = "state_features"
@@ -108,6 +111,8 @@ class CMPOSettings:
                 raise bad(name, "a float in [0, 1]")
         if self.xi_min > self.xi_max:
             raise bad("xi_min", f"a float <= xi_max={self.xi_max!r}")
+        if not is_int(self.real_only_until) or self.real_only_until < 0:
+            raise bad("real_only_until", "an int >= 0")
         if not is_int(self.novelty_samples) or self.novelty_samples < 1:
             raise bad("novelty_samples", "an int >= 1")
         if self.model_input not in ("state_features", "features"):
