@@ -9,7 +9,8 @@ rmse over seeds, the mean return, and the mean Kp, Ki and Kd the controller appl
 With ``--summary``, per algorithm over its runs: the mean rmse difference to the PID (mean over
 held-out seeds, then over runs) with a 95 % bootstrap interval over the runs, and how many runs
 are below the PID on average and on every held-out seed; then, for each pair of algorithms,
-the difference paired by training seed over their shared seeds.
+the difference paired by training seed over their shared seeds. ``--group variant`` takes an
+algorithm with its options as a group (two CMPO variants are then compared and paired).
 
 With ``--best`` each run's ``best/`` policy (the periodic evaluation with the highest return,
 ``train.keep_best``) is evaluated instead of its final agent.
@@ -26,7 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sac_variants import emit, run_folders_parser, run_label
+from sac_variants import emit, group_name, run_folders_parser, run_label
 
 from cmpo.cli import configure_torch
 from cmpo.evaluation.evaluate import build_controller, evaluation_config
@@ -218,7 +219,7 @@ def main() -> None:
         if args.paired:
             paired.append(paired_row(name, agent_scores[0], agent_scores[1], pid_scores[:2]))
         d = 1e3 * (agent_scores[0].mean(axis=1) - pid_scores[0].mean(axis=1))
-        runs.append((algo, seed, d))
+        runs.append((group_name(algo, options, args.group), seed, d))
     count = len(lines) - 5
     if args.paired:
         lines += paired

@@ -33,6 +33,21 @@ def run_label(folder: Path) -> tuple[str, str, str]:
     return config["algo"], ", ".join(options) or "defaults", str(config["seed"])
 
 
+def group_name(algo: str, options: str, by: str) -> str:
+    """The name a summary groups a run under (``--group``): its algorithm, or with its options.
+
+    >>> group_name("cmpo", "cmpo.eta_init=0.0", "variant")
+    'cmpo (cmpo.eta_init=0.0)'
+    """
+    if by not in GROUPS:
+        raise ValueError(f"group by {by!r}: expected one of {', '.join(GROUPS)}")
+    return algo if by == "algo" else f"{algo} ({options})"
+
+
+#: What ``--group`` accepts: group runs by algorithm, or by algorithm and options.
+GROUPS = ("algo", "variant")
+
+
 def eval_rows(folder: Path) -> list[dict[str, str]]:
     """The rows of a run folder's ``eval.csv`` (none without one)."""
     path = folder / "eval.csv"
@@ -52,6 +67,12 @@ def run_folders_parser(doc: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=(doc or "").splitlines()[0])
     parser.add_argument("folders", nargs="+", type=Path)
     parser.add_argument("--out", type=Path)
+    parser.add_argument(
+        "--group",
+        choices=GROUPS,
+        default="algo",
+        help="summaries per algorithm, or per algorithm and options (variant)",
+    )
     return parser
 
 

@@ -14,7 +14,8 @@ many shared seeds one reaches it first (a run that never does counts as later th
 
 ``.venv/bin/python benchmarks/steps_to_pid.py runs/s17/*-h1e90-s? [--out F.md] [--plot F.png]``
 (``--plot``: every run's curve, one colour per algorithm, each algorithm's median curve, and
-each PID level dashed; ``--margin 0`` makes the margin column and summary "at or below").
+each PID level dashed; ``--margin 0`` makes the margin column and summary "at or below";
+``--group variant`` summarises and colours per algorithm and options, e.g. two CMPO variants).
 """
 
 from __future__ import annotations
@@ -25,7 +26,14 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sac_variants import emit, eval_rows, joint_rmse_mrad, run_folders_parser, run_label
+from sac_variants import (
+    emit,
+    eval_rows,
+    group_name,
+    joint_rmse_mrad,
+    run_folders_parser,
+    run_label,
+)
 
 from cmpo.cli import configure_torch
 from cmpo.engine.run import arm_task, read_config
@@ -92,7 +100,8 @@ def main() -> None:
         pid = pid_rmse(folder)
         pairs = list(zip(steps, rmse, strict=True))
         below = [s for s, x in pairs if x <= pid]
-        algo, _, seed = run_label(folder)
+        algo, options, seed = run_label(folder)
+        group = group_name(algo, options, args.group)
         curve = ", ".join(f"{x:.3f}" for x in rmse)
         better = [s for s, x in pairs if x <= pid * (1 - args.margin / 100)]
         above = [s for s, x in pairs if x > pid]
@@ -102,8 +111,8 @@ def main() -> None:
             f"| {_steps(held)} | {_steps(better)} | {len(below)} / {len(rmse)} |"
         )
         print(lines[-1], flush=True)
-        curves.append((algo, steps, rmse, pid))
-        reached.setdefault((algo, seed), []).append(better[0] if better else None)
+        curves.append((group, steps, rmse, pid))
+        reached.setdefault((group, seed), []).append(better[0] if better else None)
     lines += ["", *margin_summary(reached, args.margin)]
     lines += ["", f"{time.perf_counter() - start:.0f} s."]
     emit("\n".join(lines) + "\n", args.out)
@@ -158,6 +167,9 @@ def margin_summary(reached: dict[tuple[str, str], list[int | None]], margin: flo
     return out
 
 
+ALGO_NAMES = ("sac", "mbpo", "ampo", "cmpo")
+
+
 def plot(curves: list[tuple[str, list[int], list[float], float]], out: Path, ylim: tuple) -> None:
     """Every run's evaluations (thin) and each algorithm's median (bold), PID level dashed.
 
@@ -168,18 +180,21 @@ def plot(curves: list[tuple[str, list[int], list[float], float]], out: Path, yli
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    groups = list(dict.fromkeys(algo for algo, *_ in curves))
     colours = {"sac": "tab:blue", "mbpo": "tab:green", "ampo": "tab:purple", "cmpo": "tab:red"}
+    if any(g not in colours for g in groups):  # variants (--group variant): one colour each
+        colours = {g: f"C{i % 10}" for i, g in enumerate(groups)}
     fig, ax = plt.subplots(figsize=(7, 4))
     for algo, steps, rmse, pid in curves:
-        ax.plot(steps, rmse, marker="o", ms=2, color=colours.get(algo, "k"), lw=0.6, alpha=0.35)
+        ax.plot(steps, rmse, marker="o", ms=2, color=colours[algo], lw=0.6, alpha=0.35)
         ax.axhline(pid, color="k", ls="--", lw=0.8)
-    for algo in dict.fromkeys(algo for algo, *_ in curves):
+    for algo in groups:
         grids = [tuple(steps) for a, steps, *_ in curves if a == algo]
         grid = max(set(grids), key=grids.count)  # the most common grid (finished runs)
         same = [rmse for a, steps, rmse, _ in curves if a == algo and tuple(steps) == grid]
         median = np.median(np.array(same), axis=0)
-        label = f"{algo.upper()} (median of {len(same)})"
-        ax.plot(grid, median, marker="o", ms=4, color=colours.get(algo, "k"), lw=2.2, label=label)
+        label = f"{algo.upper() if algo in ALGO_NAMES else algo} (median of {len(same)})"
+        ax.plot(grid, median, marker="o", ms=4, color=colours[algo], lw=2.2, label=label)
     ax.set_ylim(*ylim)
     ax.set_xlabel("env steps")
     ax.set_ylabel("eval rmse after 5 s, joint mean [mrad]")

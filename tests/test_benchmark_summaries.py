@@ -63,3 +63,18 @@ def test_heldout_summary_means_counts_and_paired_difference():
     # paired by seed: -0.03 - 0.01 and 0.0 - (-0.01): mean -0.015, CMPO lower on seed 0 only
     pair = _row(lines, "| cmpo minus sac")
     assert pair[:3] == ["cmpo minus sac", "2", "-0.0150"] and pair[4] == "1 / 2"
+
+
+def test_group_name_is_the_algorithm_or_the_algorithm_with_its_options():
+    sac_variants = importlib.import_module("sac_variants")
+    assert sac_variants.group_name("cmpo", "cmpo.real_only_until=5000", "algo") == "cmpo"
+    assert (
+        sac_variants.group_name("cmpo", "cmpo.real_only_until=5000", "variant")
+        == "cmpo (cmpo.real_only_until=5000)"
+    )
+    with pytest.raises(ValueError, match="'options'"):
+        sac_variants.group_name("cmpo", "defaults", "options")
+    parser = sac_variants.run_folders_parser("doc")
+    assert parser.parse_args(["r"]).group == "algo"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["r", "--group", "seed"])
