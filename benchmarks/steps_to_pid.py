@@ -182,9 +182,10 @@ def plot(curves: list[tuple[str, list[int], list[float], float]], out: Path, yli
 
     groups = list(dict.fromkeys(algo for algo, *_ in curves))
     colours = {"sac": "tab:blue", "mbpo": "tab:green", "ampo": "tab:purple", "cmpo": "tab:red"}
-    if any(g not in colours for g in groups):  # variants (--group variant): one colour each
+    variants = any(g not in colours for g in groups)
+    if variants:  # --group variant: one colour each, the long labels below the axes
         colours = {g: f"C{i % 10}" for i, g in enumerate(groups)}
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(7, 4 + 0.3 * len(groups) * variants))
     for algo, steps, rmse, pid in curves:
         ax.plot(steps, rmse, marker="o", ms=2, color=colours[algo], lw=0.6, alpha=0.35)
         ax.axhline(pid, color="k", ls="--", lw=0.8)
@@ -199,7 +200,10 @@ def plot(curves: list[tuple[str, list[int], list[float], float]], out: Path, yli
     ax.set_xlabel("env steps")
     ax.set_ylabel("eval rmse after 5 s, joint mean [mrad]")
     ax.set_title("periodic evaluations (dashed: the tuned PID)")
-    ax.legend()
+    if variants:
+        ax.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.15))
+    else:
+        ax.legend()
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
