@@ -33,6 +33,10 @@ def run_label(folder: Path) -> tuple[str, str, str]:
     return config["algo"], ", ".join(options) or "defaults", str(config["seed"])
 
 
+#: What ``--group`` accepts: group runs by algorithm, or by algorithm and options.
+GROUPS = ("algo", "variant")
+
+
 def group_name(algo: str, options: str, by: str) -> str:
     """The name a summary groups a run under (``--group``): its algorithm, or with its options.
 
@@ -42,10 +46,6 @@ def group_name(algo: str, options: str, by: str) -> str:
     if by not in GROUPS:
         raise ValueError(f"group by {by!r}: expected one of {', '.join(GROUPS)}")
     return algo if by == "algo" else f"{algo} ({options})"
-
-
-#: What ``--group`` accepts: group runs by algorithm, or by algorithm and options.
-GROUPS = ("algo", "variant")
 
 
 def eval_rows(folder: Path) -> list[dict[str, str]]:

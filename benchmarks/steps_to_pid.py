@@ -167,35 +167,32 @@ def margin_summary(reached: dict[tuple[str, str], list[int | None]], margin: flo
     return out
 
 
-ALGO_NAMES = ("sac", "mbpo", "ampo", "cmpo")
-
-
 def plot(curves: list[tuple[str, list[int], list[float], float]], out: Path, ylim: tuple) -> None:
-    """Every run's evaluations (thin) and each algorithm's median (bold), PID level dashed.
+    """Every run's evaluations (thin) and each group's median (bold), PID level dashed.
 
-    The median is over an algorithm's runs on its most common evaluation grid (finished runs).
+    The median is over a group's runs on its most common evaluation grid (finished runs).
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups = list(dict.fromkeys(algo for algo, *_ in curves))
+    groups = list(dict.fromkeys(group for group, *_ in curves))
     colours = {"sac": "tab:blue", "mbpo": "tab:green", "ampo": "tab:purple", "cmpo": "tab:red"}
     variants = any(g not in colours for g in groups)
     if variants:  # --group variant: one colour each, the long labels below the axes
         colours = {g: f"C{i % 10}" for i, g in enumerate(groups)}
     fig, ax = plt.subplots(figsize=(7, 4 + 0.3 * len(groups) * variants))
-    for algo, steps, rmse, pid in curves:
-        ax.plot(steps, rmse, marker="o", ms=2, color=colours[algo], lw=0.6, alpha=0.35)
+    for group, steps, rmse, pid in curves:
+        ax.plot(steps, rmse, marker="o", ms=2, color=colours[group], lw=0.6, alpha=0.35)
         ax.axhline(pid, color="k", ls="--", lw=0.8)
-    for algo in groups:
-        grids = [tuple(steps) for a, steps, *_ in curves if a == algo]
+    for group in groups:
+        grids = [tuple(steps) for g, steps, *_ in curves if g == group]
         grid = max(set(grids), key=grids.count)  # the most common grid (finished runs)
-        same = [rmse for a, steps, rmse, _ in curves if a == algo and tuple(steps) == grid]
+        same = [rmse for g, steps, rmse, _ in curves if g == group and tuple(steps) == grid]
         median = np.median(np.array(same), axis=0)
-        label = f"{algo.upper() if algo in ALGO_NAMES else algo} (median of {len(same)})"
-        ax.plot(grid, median, marker="o", ms=4, color=colours[algo], lw=2.2, label=label)
+        label = f"{group if variants else group.upper()} (median of {len(same)})"
+        ax.plot(grid, median, marker="o", ms=4, color=colours[group], lw=2.2, label=label)
     ax.set_ylim(*ylim)
     ax.set_xlabel("env steps")
     ax.set_ylabel("eval rmse after 5 s, joint mean [mrad]")
