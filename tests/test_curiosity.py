@@ -95,11 +95,26 @@ def test_update_eta_steps_along_eq24_and_never_leaves_its_bounds():
         assert 0.0 <= value <= 1.5
     with pytest.raises(ValueError, match="mean_curiosity=nan"):
         update_eta(0.5, float("nan"), 0.1, 0.1, 1.0)
+    # The step is eta_loss's own gradient: equal to the closed form mean r^o − R̄, also
+    # when called under no_grad (as the learner may be).
+    with torch.no_grad():
+        for _ in range(50):
+            eta, r_o, target, lr = rng.uniform(0, 1, 4)
+            assert update_eta(eta, r_o, target, lr, 10.0) == max(eta - lr * (r_o - target), 0.0)
+
+
+def test_normalize_action_maps_a_non_unit_box_to_the_unit_box():
+    lrn = CuriosityLearner(4, np.array([-2.0, 0.0]), np.array([2.0, 4.0]), SMALL, CMPOSettings(), 0)
+    a = torch.tensor([[-2.0, 0.0], [1.0, 3.0], [2.0, 4.0]])
+    assert lrn.normalize_action(a).tolist() == [[-1.0, -1.0], [0.5, 0.5], [1.0, 1.0]]
 
 
 def test_total_reward_eq25():
     out = total_reward(torch.tensor([0.25, -1.0]), torch.tensor([0.5, -2.0]), 0.5)
     assert out.tolist() == [0.5, -2.0]
+    # η ≠ 1 − η: r^e + 0.25·r^o, where (1 − η)·r^o would give 0.625 and −2.5
+    out = total_reward(torch.tensor([0.25, -1.0]), torch.tensor([0.5, -2.0]), 0.25)
+    assert out.tolist() == [0.375, -1.5]
 
 
 def test_novelty_ratio_eq26_value_and_clip_bounds():

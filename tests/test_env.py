@@ -64,6 +64,8 @@ def test_reward_hand_computed():
 
 def test_pid_and_antiwindup_hand_computed():
     assert trapezoid_integral(0.2, 0.1, 0.3, 0.01, 0.5) == pytest.approx(0.202)
+    # δ weighs e_{t−1}: 0.2 + 0.01·(0.25·0.1 + 0.75·0.3); swapped weights would give 0.2015.
+    assert trapezoid_integral(0.2, 0.1, 0.3, 0.01, 0.25) == pytest.approx(0.2025)
     # Kp·e + Ki·I + Kd·ė = 10 + 2 + 2: no two terms cancel, so each one is checked.
     assert pid_torque(100.0, 10.0, 5.0, 0.1, 0.2, 0.4) == pytest.approx(14.0)
     assert pid_torque(100.0, 10.0, 5.0, 0.1, 0.2, -0.4) == pytest.approx(10.0)

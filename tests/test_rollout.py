@@ -95,3 +95,45 @@ def test_world_model_stores_a_predicted_divergence_like_a_real_one(tmp_path):
     config = replace(config, train=replace(config.train, divergence="terminal"))
     term, alive = stored_rewards(tmp_path / "t", config)
     assert len(term) > 0 and np.allclose(term, 0.0) and np.allclose(alive, 1.0, atol=0.1)
+
+
+def test_model_data_builds_eq14_inputs_and_delta_targets_by_hand():
+    from cmpo.models.world import model_data
+    from cmpo.replay import ReplayBuffer
+
+    real = ReplayBuffer(4, (2,), (1,))
+    obs = np.array([[1.0, 2.0], [-1.0, 0.5]])
+    next_obs = np.array([[1.5, 1.0], [-1.0, 0.75]])
+    real.add(
+        obs, np.array([[0.25], [-0.5]]), np.array([3.0, -2.0]), next_obs, np.zeros(2), np.zeros(2)
+    )
+    inputs, targets = model_data(real)
+    assert inputs.tolist() == [[1.0, 2.0, 0.25], [-1.0, 0.5, -0.5]]  # (s, a)
+    assert targets.tolist() == [[0.5, -1.0, 3.0], [0.0, 0.25, -2.0]]  # (s' − s, r)
+
+
+def test_world_model_retrain_learns_a_known_delta_and_reward(tmp_path):
+    """Δs = 0.1·a₀ on every state dimension and r = s₀: the retrained elites predict both."""
+    from dataclasses import replace
+
+    from cmpo.engine.config import preset_config
+    from cmpo.engine.run import Run
+    from cmpo.models.world import WorldModel
+    from cmpo.replay import ReplayBuffer
+
+    quick = preset_config("quick")
+    config = replace(quick, model_trainer=replace(quick.model_trainer, max_epochs=60))
+    run = Run.start(tmp_path / "run", config)
+    world = WorldModel(run, run.make_env())
+    rng = np.random.default_rng(0)
+    n = 1024
+    obs = rng.normal(size=(n, 8)).astype(np.float32)
+    action = rng.uniform(-1, 1, size=(n, 6)).astype(np.float32)
+    next_obs = obs + 0.1 * action[:, :1]
+    real = ReplayBuffer(n, (8,), (6,))
+    real.add(obs, action, obs[:, 0], next_obs, np.zeros(n), np.zeros(n))
+    world.retrain(real)
+    x = torch.as_tensor(np.concatenate([obs[:64], action[:64]], axis=1))
+    mean, _ = world.model.predict(x, "mean")
+    assert torch.allclose(mean[:, :8], 0.1 * x[:, 8:9].expand(-1, 8), atol=0.02)
+    assert torch.allclose(mean[:, 8], x[:, 0], atol=0.1)

@@ -429,6 +429,20 @@ def test_update_returns_the_fixed_metric_names() -> None:
     assert agent.num_updates == 1
 
 
+def test_only_the_temperature_loss_reaches_log_alpha_in_the_fused_backward() -> None:
+    """Eqs. 8 and 9 use a detached alpha: log alpha's gradient is Eq. 10's alone.
+
+    ``d/d log alpha of -alpha (mean log pi + H)`` is the loss itself; an alpha left attached in
+    the actor's or critics' loss would add their terms to it through the one backward.
+    """
+    agent = SAC(_box(3), _box(2), dataclasses.replace(TINY, target_entropy=-0.5), seed=0)
+    metrics = agent.update(_filled_buffer().sample(32, np.random.default_rng(0)))
+    assert agent.log_alpha.grad is not None
+    expected = metrics["losses/alpha"] * (metrics["losses/entropy"] - (-0.5))
+    assert metrics["losses/temperature"] == pytest.approx(expected, rel=1e-5)
+    assert agent.log_alpha.grad.item() == pytest.approx(metrics["losses/temperature"], rel=1e-5)
+
+
 def test_update_moves_targets_by_polyak_after_the_step() -> None:
     cfg = dataclasses.replace(TINY, tau=0.1)
     agent = SAC(_box(3), _box(2), cfg, seed=0)

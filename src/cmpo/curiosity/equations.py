@@ -99,9 +99,10 @@ def eta_loss(eta: Tensor, curiosity: Tensor, target: float) -> Tensor:
 def update_eta(
     eta: float, mean_curiosity: float, target: float, lr: float, eta_max: float
 ) -> float:
-    """One gradient step on Eq. 24, clipped: ``η ← clip(η − λ_η·(mean r^o − R̄), 0, η_max)``.
+    """One gradient step on Eq. 24, clipped: ``η ← clip(η − λ_η·∂L_η/∂η, 0, η_max)``.
 
-    SPEC.md §7; η is a dual variable, so it never goes below 0.
+    SPEC.md §7; η is a dual variable, so it never goes below 0. The gradient is taken of
+    :func:`eta_loss` itself (``mean r^o − R̄``), so the step cannot drift from the loss.
 
     >>> update_eta(0.5, 0.375, 0.125, 1.0, 1.0)
     0.25
@@ -110,7 +111,11 @@ def update_eta(
     """
     if not math.isfinite(mean_curiosity):
         raise ValueError(f"mean_curiosity={mean_curiosity!r}; accepted: a finite float")
-    value = eta - lr * (mean_curiosity - target)
+    with torch.enable_grad():  # callers may sit in no_grad (η is not a network weight)
+        eta_t = torch.tensor(eta, dtype=torch.float64, requires_grad=True)
+        curiosity = torch.tensor(mean_curiosity, dtype=torch.float64)
+        (grad,) = torch.autograd.grad(eta_loss(eta_t, curiosity, target), eta_t)
+    value = eta - lr * float(grad)
     return float(min(max(value, 0.0), eta_max))
 
 
