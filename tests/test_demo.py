@@ -57,8 +57,11 @@ def test_demo_evaluates_the_shipped_agent_and_the_classical_controllers(tmp_path
     for name in ("CMPO (shipped)", "PID (tuned)", "SMC ε=0", "SMC ε=0.2"):
         assert f"| {name} |" in out
     assert (tmp_path / "tracking.png").stat().st_size > 0
-    metrics = json.loads((tmp_path / "cmpo" / "shipped" / "metrics.json").read_text())
+    metrics = json.loads((tmp_path / "cmpo-shipped" / "metrics.json").read_text())
     assert metrics["controller"] == "agent" and metrics["env"] == "basic"
+    for folder, controller in (("pid-tuned", "pid"), ("smc-eps0", "smc"), ("smc-eps0.2", "smc")):
+        written = json.loads((tmp_path / folder / "metrics.json").read_text())
+        assert written["controller"] == controller
     with pytest.raises(SystemExit) as exit_info:
         demo(["--out", str(tmp_path), "--train-steps", "-3"])
     # The demo's own check, not `cmpo train --total-steps -3` failing further down.

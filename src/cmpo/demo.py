@@ -93,16 +93,16 @@ def main(argv: list[str] | None = None) -> None:
 
     config = evaluation_config("basic")
     agent_dir = shipped_agent_path()
-    controllers: dict[str, Controller] = {
-        "CMPO (shipped)": load_agent_controller(agent_dir),
-        "PID (tuned)": FixedGainPID(),
-        "SMC ε=0": SlidingModeController(SlidingModeConfig(model_error=0.0)),
-        "SMC ε=0.2": SlidingModeController(SlidingModeConfig(model_error=0.2)),
+    # Table name -> (controller, evaluation folder under --out; plain ASCII for the shell).
+    controllers: dict[str, tuple[Controller, str]] = {
+        "CMPO (shipped)": (load_agent_controller(agent_dir), "cmpo-shipped"),
+        "PID (tuned)": (FixedGainPID(), "pid-tuned"),
+        "SMC ε=0": (SlidingModeController(SlidingModeConfig(model_error=0.0)), "smc-eps0"),
+        "SMC ε=0.2": (SlidingModeController(SlidingModeConfig(model_error=0.2)), "smc-eps0.2"),
     }
     rows, records = [], {}
-    for name, controller in controllers.items():
-        folder = args.out / name.split()[0].lower().replace("(", "") / name.split()[-1].strip("()")
-        rows.append((name, evaluate(controller, config, args.seed, folder, label=name)))
+    for name, (controller, folder) in controllers.items():
+        rows.append((name, evaluate(controller, config, args.seed, args.out / folder, label=name)))
         records[name] = rollout(controller, config, args.seed)
     plot_tracking(records, args.out / "tracking.png", title=f"basic, 30 s, seed {args.seed}")
     print(

@@ -59,8 +59,9 @@ class InverseModel(nn.Module):
 class ResidualForwardModel(nn.Module):
     """Eq. 17's forward network: residual blocks over ``φ(s_t)``, the action fed to each block.
 
-    ``h_0 = W φ(s_t)``, ``h_{i+1} = h_i + MLP_i([h_i, a_t])``, ``φ̂(s_{t+1}) = normalize(W' h)``:
-    the prediction is unit-norm like its target (Li et al. 2020's residual forward model).
+    ``h_0 = W [φ(s_t), a_t]``, ``h_{i+1} = h_i + MLP_i([h_i, a_t])``,
+    ``φ̂(s_{t+1}) = normalize(W' h)``: the prediction is unit-norm like its target (Li et al.
+    2020's residual forward model).
     """
 
     def __init__(self, feature_dim: int, act_dim: int, hidden: int, blocks: int) -> None:

@@ -186,7 +186,8 @@ class TrainSettings:
     reference), or samples of the untrained stochastic actor, which with ``init_policy="pid"``
     gathers its data around the tuned PID's gains (spec-notes §74)."""
     updates_per_step: int = 1
-    """Agent gradient steps per env step (the update-to-data ratio)."""
+    """Agent gradient steps per env step (the update-to-data ratio) of SAC; the model-based
+    loops (MBPO, AMPO, CMPO) read ``mbpo.updates_per_step`` instead."""
     eval_every: int = 2500
     """Env steps between periodic evaluations (one more runs at the end)."""
     buffer_size: int = 1_000_000
@@ -251,9 +252,11 @@ class MBPOSettings:
     retain_rollouts: int = 20
     """Rounds of rollouts the model buffer keeps (FIFO), across retrains."""
     real_ratio: float = 0.05
-    """Share of real transitions in every agent batch."""
+    """Share of real transitions in every agent batch of MBPO and AMPO; CMPO's share is ξ
+    (``cmpo.xi_init``, then Eq. 26)."""
     updates_per_step: int = 5
-    """Agent gradient steps per env step once model data exist (MBPO uses 20)."""
+    """Agent gradient steps per env step once model data exist (MBPO uses 20), for MBPO,
+    AMPO and CMPO (SAC reads ``train.updates_per_step``)."""
     propagation: Literal["ts1", "member", "mean"] = "ts1"
     """How rollouts pick members: a random elite per sample per step (TS1), one member, or the
     elite mean."""
