@@ -6,6 +6,7 @@ import json
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -23,9 +24,11 @@ from cmpo.engine.config import preset_config, to_dict
 from cmpo.experiments import EXPERIMENTS, get_experiment, run_experiment, stats
 from cmpo.experiments.base import eval_seed
 from cmpo.experiments.report import Condition, compare, verdict, verdict_table, within
+from cmpo.experiments.results import read_csv, read_json
 from cmpo.experiments.runner import (
     Outcome,
     RunnerError,
+    agent_digest,
     build_jobs,
     check_existing,
     job_state,
@@ -219,6 +222,7 @@ STUB = textwrap.dedent(
         if os.environ.get("STUB_HANG") == folder.name:
             time.sleep(120)
         (folder / "eval.csv").write_text("env_steps,return\\n100,1.0\\n200,2.0\\n")
+        (folder / "agent.pt").write_text(str(time.time_ns()))  # each training its own weights
         (folder / "summary.json").write_text(json.dumps({"env_steps": 200, "wall_time_s": 1.0}))
     else:
         folder = Path(opt("--out"))
@@ -302,6 +306,33 @@ def test_a_killed_experiment_finishes_only_what_is_missing(tmp_path, stub):
     again = run_jobs(jobs, workers=2, command=command)
     assert {o.status for o in again.values()} == {"skipped"}
     assert _calls(calls) == []
+
+
+def test_an_agent_evaluation_is_redone_when_its_run_is_trained_again(tmp_path, stub):
+    command, calls = stub
+    layout = Layout(tmp_path / "out")
+    plan = _stub_plan()
+    jobs = build_jobs(plan, layout)
+    assert all(o.ok for o in run_jobs(jobs, workers=2, command=command).values())
+    _calls(calls)
+    run = layout.run_folder(plan.runs[1])
+    agent_eval = next(j for j in jobs if j.kind == "evaluate" and "--run" in j.args)
+    source = json.loads((Path(agent_eval.folder) / "source.json").read_text())
+    assert source == {"run": str(run), "agent_sha256": agent_digest(run)}
+    # Deleted to be trained again: its evaluation is not done while the run is not.
+    shutil.rmtree(run)
+    assert job_state(agent_eval) == "missing"
+    outcomes = run_jobs(jobs, workers=2, command=command)
+    assert outcomes[agent_eval.key].status == "started"
+    assert _calls(calls) == [
+        f"evaluate {Path(agent_eval.folder).name}.partial",
+        f"start {run.name}",
+    ]
+    # Trained again by hand, finished before the evaluation ran: another agent.pt.
+    (run / "agent.pt").write_text("other weights")
+    assert job_state(agent_eval) == "missing"
+    assert run_jobs(jobs, workers=2, command=command)[agent_eval.key].status == "started"
+    assert all(job_state(j) == "done" for j in jobs)
 
 
 def test_failed_jobs_are_retried_then_reported_and_block_their_dependents(
@@ -551,6 +582,7 @@ def _write_fixture(out: Path, seeds: int) -> Layout:
         summary = {"env_steps": int(steps[-1]), "wall_time_s": 60.0, "machine": "fixture"}
         if spec.seed == 0:  # seed 0's runs record their code; the others predate the record
             summary["code"] = {"cmpo": "0.1.0", "commit": "f" * 40, "modified": False}
+        (folder / "agent.pt").write_bytes(b"fixture")
         (folder / "summary.json").write_text(json.dumps(summary))
     t = np.arange(1, 601) * 0.01
     for ev in plan.evals:
@@ -635,6 +667,24 @@ def test_figures_and_reports_from_a_fixture_of_csvs(tmp_path):
     assert verdicts["C4"] == "reproduced"
     assert verdicts["C7"] == "reproduced"
     assert verdicts["C5"] == "reproduced"
+    # Every condition of C2, C3, C6, C8 and C9 is decided by the fixture's construction:
+    statuses = {
+        c.claim: [cond.status for cond in c.conditions]
+        for claims in result.claims.values()
+        for c in claims
+    }
+    # C2: no env but large-change changes an rmse; agents' input cost 700 < the PID's 1 100.
+    assert statuses["C2"] == ["holds", "holds", "holds"]
+    # C3: on large-change the basic agent decays 4x slower and ends 3x higher, the fine-tuned
+    # one 1.3x, above the 1.25x bound.
+    assert statuses["C3"] == ["holds", "holds", "fails"]
+    # C6: η = 0.02 + 4e-5·step against the fixed 0.1: 0.024-0.036 early (below), >= 0.048
+    # late (at least 10 % of it).
+    assert statuses["C6"] == ["holds", "holds"]
+    # C8: SMC 0.0005 + 0.02ε against CMPO's 0.002; its input 1 500 against 700 (both measures).
+    assert statuses["C8"] == ["holds"] * 5
+    # C9: the agent's rmse does not depend on p_d; its input cost is 700 + 100·p_d.
+    assert statuses["C9"] == ["holds", "holds"]
     assert "not measured" not in verdicts.values()
     top = (out / "REPORT.md").read_text()
     for claim in verdicts:
@@ -847,3 +897,22 @@ def test_arm_overrides_that_would_merge_an_experiments_variants_are_refused(tmp_
     # A run's own overrides may not change the plant: its evaluations would not follow.
     with pytest.raises(ValueError, match="change the plant"):
         RunSpec("sac", "basic", 0, (("task.arm.m1", 3.0),))
+
+
+def test_result_readers_skip_only_a_half_written_last_row_and_reject_damaged_json(tmp_path):
+    path = tmp_path / "eval.csv"
+    path.write_text("env_steps,rmse_1\n100,0.5\n200,\n")  # an empty cell is NaN
+    table = read_csv(path)
+    assert table["env_steps"].tolist() == [100.0, 200.0] and np.isnan(table["rmse_1"][1])
+    path.write_text("env_steps,rmse_1\n100,0.5\n200")  # killed mid-line: the row is skipped
+    assert read_csv(path)["env_steps"].tolist() == [100.0]
+    path.write_text("env_steps,rmse_1\n100,x\n200,0.3\n")
+    with pytest.raises(ValueError, match=r"eval\.csv, line 2: not a row of numbers"):
+        read_csv(path)
+    assert read_json(tmp_path / "absent.json") is None
+    (tmp_path / "summary.json").write_text('{"env_steps": 1')
+    with pytest.raises(ValueError, match=r"summary\.json: not valid JSON"):
+        read_json(tmp_path / "summary.json")
+    (tmp_path / "summary.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="a JSON list; expected an object"):
+        read_json(tmp_path / "summary.json")

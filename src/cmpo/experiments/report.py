@@ -16,7 +16,6 @@ their numbers and the budget are written next to every verdict.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from collections.abc import Sequence
@@ -27,6 +26,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from cmpo.experiments.results import read_json
 from cmpo.experiments.stats import (
     bootstrap_ci,
     bootstrap_diff_ci,
@@ -509,11 +509,9 @@ def _claim_entries(out: Path) -> list[tuple[str, dict[str, Any], ClaimResult]]:
     """``(experiment, claims.json data, claim)`` of every ``out/*/claims.json``, in claim order."""
     entries: list[tuple[str, dict[str, Any], ClaimResult]] = []
     for path in sorted(out.glob("*/claims.json")):
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            continue
-        for claim in data.get("claims", []):
+        data = read_json(path)
+        assert data is not None  # globbed, so it exists
+        for claim in data["claims"]:
             entries.append((path.parent.name, data, ClaimResult.from_dict(claim)))
     entries.sort(key=lambda e: _claim_order(e[2].claim))
     return entries

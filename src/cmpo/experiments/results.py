@@ -43,35 +43,52 @@ JOINT_REDUCTION = {
 def read_csv(path: str | Path) -> dict[str, NDArray[np.float64]] | None:
     """The columns of a numeric CSV (empty cells as NaN), or None if the file is absent.
 
-    Rows that do not parse (a half-written last line of a killed run) are skipped.
+    A last row that does not parse (half written by a run killed mid-line, which its resume
+    truncates) is skipped; any other row that does not parse raises.
+
+    Raises:
+        ValueError: If a row other than the last has the wrong length or a non-number.
     """
     path = Path(path)
     if not path.is_file():
         return None
     with open(path, newline="") as f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if not header:
-            return None
-        rows: list[list[float]] = []
-        for row in reader:
+        lines = list(csv.reader(f))
+    if not lines or not lines[0]:
+        return None
+    header, body = lines[0], lines[1:]
+    rows: list[list[float]] = []
+    for number, row in enumerate(body, start=2):
+        try:
             if len(row) != len(header):
-                continue
-            try:
-                rows.append([float(v) if v != "" else math.nan for v in row])
-            except ValueError:
-                continue
+                raise ValueError(f"{len(row)} cells for {len(header)} columns")
+            rows.append([float(v) if v != "" else math.nan for v in row])
+        except ValueError as err:
+            if number == len(lines):  # the last line: a killed run's half-written row
+                break
+            raise ValueError(f"{path}, line {number}: not a row of numbers ({err})") from None
     table = np.asarray(rows, dtype=np.float64).reshape(len(rows), len(header))
     return {name: table[:, i] for i, name in enumerate(header)}
 
 
 def read_json(path: str | Path) -> dict[str, Any] | None:
-    """A JSON object from ``path``, or None if the file is absent or unreadable."""
+    """A JSON object from ``path``, or None if the file is absent.
+
+    Raises:
+        ValueError: If the file exists but is not a JSON object (the run and evaluation files
+            are written atomically, so it was damaged outside cmpo: delete it to redo its job).
+    """
     try:
-        data = json.loads(Path(path).read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
+        text = Path(path).read_text()
+    except FileNotFoundError:
         return None
-    return data if isinstance(data, dict) else None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err}); delete it to redo its job") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a JSON {type(data).__name__}; expected an object")
+    return data
 
 
 def _reduce(values: list[float], how: str) -> float:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fcntl
+import hashlib
 import os
 import shutil
 import subprocess
@@ -35,6 +36,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from cmpo.engine.config import UNREAD_SECTIONS, to_dict
+from cmpo.experiments.results import read_json
 from cmpo.experiments.spec import (
     Layout,
     Plan,
@@ -42,12 +44,14 @@ from cmpo.experiments.spec import (
     override_args,
     plant_args,
 )
+from cmpo.io import atomic_write_json
 
 __all__ = [
     "BACKENDS",
     "Job",
     "Outcome",
     "RunnerError",
+    "agent_digest",
     "blocked_by_failure",
     "build_jobs",
     "check_existing",
@@ -178,14 +182,47 @@ def build_jobs(plan: Plan, layout: Layout) -> list[Job]:
     return jobs
 
 
+#: Written into an agent's evaluation folder: the run and the hash of the ``agent.pt`` it read.
+SOURCE_FILE = "source.json"
+
+
+def _source_run(job: Job) -> Path | None:
+    """The run folder an evaluation job reads its agent from (``--run``), if any."""
+    args = list(job.args)
+    return Path(args[args.index("--run") + 1]) if "--run" in args else None
+
+
+def agent_digest(run: Path) -> str | None:
+    """SHA-256 of a finished run's ``agent.pt``, or None if the run has not finished."""
+    path = run / "agent.pt"
+    if not (run / "summary.json").is_file() or not path.is_file():
+        return None
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
 def job_state(job: Job) -> JobState:
-    """``done``, ``partial`` (a training to resume) or ``missing``, from the folder alone."""
+    """``done``, ``partial`` (a training to resume) or ``missing``, from the folders alone.
+
+    An agent's evaluation is ``missing`` again when its run is not finished (deleted to be
+    trained again) or its ``agent.pt`` is not the one evaluated (:data:`SOURCE_FILE`; an
+    evaluation written before that file existed counts as done while its run is finished).
+    """
     folder = Path(job.folder)
     if job.kind == "train":
         if (folder / "summary.json").is_file():
             return "done"
         return "partial" if (folder / "config.json").is_file() else "missing"
     done = (folder / "metrics.json").is_file() and (folder / "trajectory.csv").is_file()
+    run = _source_run(job)
+    if done and run is not None:
+        digest = agent_digest(run)
+        source = folder / SOURCE_FILE
+        if digest is None:
+            return "missing"
+        recorded = read_json(source)
+        if recorded is not None and recorded.get("agent_sha256") != digest:
+            return "missing"
     return "done" if done else "missing"
 
 
@@ -342,6 +379,10 @@ def execute_job(
             tail = _tail(log, start)
             return Outcome(job.key, "failed", seconds, 1, f"exit code {proc.returncode}: {tail}")
         if job.kind == "evaluate":
+            run = _source_run(job)
+            if run is not None:
+                source = {"run": str(run), "agent_sha256": agent_digest(run)}
+                atomic_write_json(target / SOURCE_FILE, source)
             shutil.rmtree(folder, ignore_errors=True)
             os.replace(target, folder)
         if job_state(job) != "done":
