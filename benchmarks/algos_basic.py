@@ -20,13 +20,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+import steps_to_pid
 
-from cmpo.control.fixed_pid import FixedGainPID
-from cmpo.engine.config import TaskSettings
 from cmpo.engine.run import read_config, worst_eval_return
-from cmpo.evaluation.evaluate import evaluation_config
-from cmpo.evaluation.metrics import tracking_metrics
-from cmpo.evaluation.rollout import rollout
 from cmpo.experiments.stats import area_under_curve, score_diverged, summarize
 
 COLORS = {"sac": "C0", "mbpo": "C1", "ampo": "C4", "cmpo": "C2"}
@@ -61,13 +57,16 @@ def first_reach(steps: np.ndarray, rmse: np.ndarray, level: float) -> int | None
     return int(steps[hits[0]]) if len(hits) else None
 
 
-def pid_rmse() -> float:
-    """Joint-mean RMSE of the tuned PID on the periodic evaluation's task and seed."""
-    task = TaskSettings()
-    config = evaluation_config("basic", task.eval_duration, task.disturbance_prob)
-    r = rollout(FixedGainPID(), config, task.eval_seed)
-    metrics = tracking_metrics(r.t, r.error, r.torque, r.saturated, r.reward, config.dt)
-    return float(metrics["rmse"].mean())
+def pid_rmse(folders: list[Path]) -> float:
+    """Joint-mean RMSE [rad] of the tuned PID on the runs' own periodic evaluation.
+
+    Raises:
+        SystemExit: If the runs do not share one evaluation task and seed.
+    """
+    levels = {round(steps_to_pid.pid_rmse(f), 9) for f in folders}
+    if len(levels) != 1:
+        raise SystemExit(f"the runs evaluate on different tasks (PID levels {sorted(levels)} mrad)")
+    return levels.pop() / 1e3
 
 
 def main() -> None:
@@ -108,11 +107,13 @@ def main() -> None:
     folders.setdefault("cmpo", {})
     folders.setdefault("ampo", {})
     suffix = "" if args.name == "algos_basic" else f"_{args.name}"
-    pid = pid_rmse()
+    pid = pid_rmse([f for runs in folders.values() for f in runs.values() if f.is_dir()])
     sac_curves = [eval_curve(f)[1] for f in folders["sac"].values() if (f / "eval.csv").exists()]
     # SAC degrades on this task, so its best level is the meaningful bar besides its final one
-    sac_level = float(np.exp(np.mean(np.log([c[-1] for c in sac_curves])))) if sac_curves else 0
-    sac_best = float(np.exp(np.mean(np.log([c.min() for c in sac_curves])))) if sac_curves else 0
+    if not sac_curves:
+        raise SystemExit("no SAC run with an eval.csv among the folders: SAC's level is the bar")
+    sac_level = float(np.exp(np.mean(np.log([c[-1] for c in sac_curves]))))
+    sac_best = float(np.exp(np.mean(np.log([c.min() for c in sac_curves]))))
 
     fig, (ax_rmse, ax_ret) = plt.subplots(1, 2, figsize=(12, 4.2))
     lines = [

@@ -51,7 +51,6 @@ from cmpo.evaluation.rollout import rollout
 EVAL_SEED = 10_000
 SEARCH_SEEDS = (10_000, 10_001)
 HELD_OUT_SEEDS = (20_000, 20_001, 20_002, 20_003, 20_004)
-WORST = -1.0  # the reward's lower bound per step (SPEC §1): a diverged arm's remaining steps
 DIVERGED_RMSE = 1e4  # mrad: what a diverged candidate scores under ``--objective rmse``
 
 
@@ -135,7 +134,8 @@ def search_scores(
             squared += np.where(alive[:, None], info["error"] ** 2, 0.0)
             counted += 1
         dead = alive & terminated
-        total[dead] += WORST * (steps - i - 1)
+        # a diverged arm's remaining steps score the reward's lower bound (SPEC §1)
+        total[dead] += config.reward_lower_bound * (steps - i - 1)
         alive &= ~terminated
     if objective == "rmse":
         rmse = 1e3 * np.sqrt(squared / max(counted, 1)).mean(axis=1)

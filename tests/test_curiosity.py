@@ -127,6 +127,9 @@ def test_novelty_ratio_eq26_value_and_clip_bounds():
     assert novelty_ratio(torch.tensor([0.1]), torch.tensor([0.1])) == 0.5  # clipped at max
     with pytest.raises(ValueError, match=r"xi_min=0\.6"):
         novelty_ratio(torch.tensor([0.1]), torch.tensor([0.1]), 1.0, 0.6, 0.5)
+    for bad in (float("nan"), float("inf")):  # not a silent ξ_min or a NaN row count
+        with pytest.raises(ValueError, match=f"distance is {bad}"):
+            novelty_ratio(torch.tensor([bad]), torch.tensor([0.1]))
 
 
 # ----------------------------------------------------------------------- the networks

@@ -257,6 +257,11 @@ def test_resume_errors(tmp_path, capsys):
     train(run, "--total-steps", "400")
     (run / "summary.json").unlink()
     ckpt = latest_checkpoint(run / "checkpoint")
+    state = json.loads((ckpt / "state.json").read_text())
+    (ckpt / "state.json").write_text(json.dumps({k: v for k, v in state.items() if k != "rows"}))
+    with pytest.raises(SystemExit):  # not a resume that silently empties every CSV
+        main(["train", "--resume", str(run)])
+    assert "lacks rows" in capsys.readouterr().err
     (ckpt / "state.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(SystemExit):
         main(["train", "--resume", str(run)])

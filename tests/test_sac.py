@@ -443,6 +443,16 @@ def test_only_the_temperature_loss_reaches_log_alpha_in_the_fused_backward() -> 
     assert agent.log_alpha.grad.item() == pytest.approx(metrics["losses/temperature"], rel=1e-5)
 
 
+def test_a_non_finite_loss_stops_the_update_naming_it() -> None:
+    batch = _filled_buffer().sample(32, np.random.default_rng(0))
+    batch.reward[3] = float("nan")
+    agent = SAC(_box(3), _box(2), TINY, seed=0)
+    with pytest.raises(
+        FloatingPointError, match=r"SAC update 1: a non-finite loss \(losses/critic=nan"
+    ):
+        agent.update(batch)
+
+
 def test_update_moves_targets_by_polyak_after_the_step() -> None:
     cfg = dataclasses.replace(TINY, tau=0.1)
     agent = SAC(_box(3), _box(2), cfg, seed=0)

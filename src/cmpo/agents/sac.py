@@ -693,6 +693,9 @@ class SAC:
         Returns:
             ``losses/critic``, ``losses/actor``, ``losses/temperature``, ``losses/alpha`` (the
             alpha used in this step), ``losses/entropy`` (``-mean log pi``) and ``losses/q_mean``.
+
+        Raises:
+            FloatingPointError: If any of them is not finite (e.g. a NaN reward in the batch).
         """
         cfg = self.config
         batch_size = batch.obs.shape[0]
@@ -745,6 +748,12 @@ class SAC:
                 info_q["q_mean"],
             ]
         ).tolist()
+        if not all(math.isfinite(v) for v in values):  # stop at the source, not an env later
+            bad = ", ".join(f"{k}={v}" for k, v in zip(METRIC_KEYS, values, strict=True))
+            raise FloatingPointError(
+                f"SAC update {self.num_updates}: a non-finite loss ({bad}); the weights are "
+                "no longer usable. Check the batch's rewards and the learning rates."
+            )
         return dict(zip(METRIC_KEYS, values, strict=True))
 
     def state_dict(self) -> dict[str, Any]:

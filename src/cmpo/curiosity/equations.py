@@ -172,5 +172,7 @@ def novelty_ratio(
     if not 0.0 <= xi_min <= xi_max <= 1.0:
         raise ValueError(f"xi_min={xi_min!r}, xi_max={xi_max!r}; accepted: 0 <= min <= max <= 1")
     distance = novelty_distance(env_curiosity, model_curiosity)
+    if not math.isfinite(distance):
+        raise ValueError(f"Eq. 26's distance is {distance}; accepted: finite forward errors")
     value = math.exp(-kappa * distance**2)
     return float(min(max(value, xi_min), xi_max))

@@ -56,6 +56,10 @@ class RunError(ValueError):
     """A run folder cannot be created, resumed or read."""
 
 
+#: What every checkpoint's ``state.json`` of a run holds (see :meth:`Run.save`).
+RUN_STATE_KEYS = ("env_steps", "episode", "next_eval", "wall_time", "rng", "rows")
+
+
 def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
     """The arm task of ``config`` (its training or its evaluation episode)."""
     task = config.task
@@ -252,6 +256,12 @@ class Run:
         self.config = config
         self.checkpoint = checkpoint
         state = checkpoint.state if checkpoint is not None else {}
+        missing = [key for key in RUN_STATE_KEYS if checkpoint is not None and key not in state]
+        if missing:
+            raise RunError(
+                f"the checkpoint of {str(folder)!r} lacks {', '.join(missing)}: it is damaged; "
+                "delete the run folder to train the run again"
+            )
         # Read now, while the working tree is the code this process has loaded; a resumed run
         # keeps the versions of its earlier segments.
         self.code = code_version()

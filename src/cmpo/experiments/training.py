@@ -224,15 +224,24 @@ class Training(Experiment):
         intrinsic = ctx.curves(runs, "intrinsic", "curiosity.csv")
         fixed = ctx.curves(runs, "intrinsic_fixed", "curiosity.csv")
         slopes = np.array([slope(x, y) * PER_STEPS for x, y in xi_curves if len(np.unique(x)) > 1])
-        early, late = [], []
-        for (_, yi), (_, yf) in zip(intrinsic, fixed, strict=False):
-            if len(yi) != len(yf) or len(yi) == 0:
+        early, late, nonpositive = [], [], 0
+        for spec in runs:  # both columns of the same run, row by row
+            ci = ctx.curve(spec, "intrinsic", "curiosity.csv")
+            cf = ctx.curve(spec, "intrinsic_fixed", "curiosity.csv")
+            if ci is None or cf is None or len(ci[1]) == 0:
                 continue
-            ei, li = _thirds(yi)
-            ef, lf = _thirds(yf)
+            if not np.array_equal(ci[0], cf[0]):
+                raise ValueError(
+                    f"{ctx.layout.run_folder(spec) / 'curiosity.csv'}: intrinsic and "
+                    "intrinsic_fixed are not logged at the same env steps"
+                )
+            ei, li = _thirds(ci[1])
+            ef, lf = _thirds(cf[1])
             early.append(float(ei.mean() - ef.mean()))
             if lf.mean() > 0:
                 late.append(float(li.mean() / lf.mean()))
+            else:  # the signed r^o's late mean is not positive: no ratio to take
+                nonpositive += 1
         path_cd = ctx.folder / "fig7cd_curiosity.png"
         returns = ctx.curves(runs, "return")
         xi_series = band_series("ξ (real-data share)", xi_curves)
@@ -318,7 +327,13 @@ class Training(Experiment):
             "Both columns come from the same CMPO runs: `intrinsic` is η·r^o, `intrinsic_fixed` "
             "is η₀·r^o on the same fresh batches (curiosity.csv), so their ratio is η/η₀: "
             "these conditions test η's trajectory (below η₀ early, not vanishing late), not an "
-            "independent effect of the adaptation.",
+            "independent effect of the adaptation."
+            + (
+                f" {nonpositive} run(s) left out of the late ratio: their fixed-ratio mean of "
+                "the last third is not positive (r^o is signed)."
+                if nonpositive
+                else ""
+            ),
         )
         return [c5, c6]
 
