@@ -422,3 +422,36 @@ def test_worst_eval_return_is_the_reward_bound_times_the_evaluation_steps():
     held = dataclasses.replace(config, task=dataclasses.replace(config.task, action_hold=10))
     assert worst_eval_return(held) == -3000.0  # the evaluation scores every plant step
     assert worst_eval_return(dataclasses.replace(config, env="Pendulum-v1")) is None
+
+
+# ----------------------------------------------------------- bad input never loses a run
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--seed", "-1"], "seed=-1: expected an integer in [0, 2**32)"),
+        (["--seed", "99999999999999999999"], "seed=99999999999999999999: expected an integer"),
+        (["--task.eval-seed", "-1"], "eval_seed=-1"),
+    ],
+)
+def test_bad_seeds_are_refused_before_any_folder(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as err:
+        train(tmp_path / "run", *argv)
+    assert err.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_seed_fields_are_validated_in_the_config():
+    from cmpo.engine.config import TaskSettings
+
+    assert RunConfig(seed=2**32 - 1).seed == 2**32 - 1 and RunConfig(seed=None).seed is None
+    for bad in (-1, 2**32, True, 1.0):
+        with pytest.raises(ValueError, match=r"RunConfig.seed=.*expected an integer in \[0"):
+            RunConfig(seed=bad)
+    with pytest.raises(ValueError, match=r"TaskSettings.eval_seed=-1: expected an integer"):
+        TaskSettings(eval_seed=-1)
+    # every seed the periodic evaluation uses (eval_seed … eval_seed + n − 1) is checked
+    top = TaskSettings(eval_seed=2**32 - 2, arm_eval_runs=3)
+    with pytest.raises(ValueError, match=r"eval_seed=4294967294 with task.arm_eval_runs=3"):
+        RunConfig(task=top)
+    assert RunConfig(task=TaskSettings(eval_seed=2**32 - 3, arm_eval_runs=3))

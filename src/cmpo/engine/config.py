@@ -23,11 +23,13 @@ from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
 from cmpo.models.adaptation import AdaptationConfig
 from cmpo.models.ensemble import EnsembleConfig
 from cmpo.models.trainer import TrainerConfig
-from cmpo.validation import is_real
+from cmpo.validation import is_int, is_real
 
 ALGORITHMS = ("sac", "mbpo", "ampo", "cmpo")
 Algo = Literal["sac", "mbpo", "ampo", "cmpo"]
 Preset = Literal["quick", "paper", "pid-start"]
+#: Seeds are integers in ``[0, SEED_LIMIT)``: what every generator the run seeds accepts.
+SEED_LIMIT = 2**32
 #: Config sections an algorithm's loop never reads: two runs that differ only there compute
 #: the same thing (the experiment runner compares folders without them).
 UNREAD_SECTIONS: dict[str, frozenset[str]] = {
@@ -147,6 +149,7 @@ class TaskSettings:
     symmetric log scale."""
 
     def __post_init__(self) -> None:
+        _check(self, "eval_seed", is_seed(self.eval_seed), "an integer in [0, 2**32)")
         _check(self, "disturbance_prob", 0.0 <= self.disturbance_prob <= 1.0, "in [0, 1]")
         _check(self, "train_duration", self.train_duration > 0, "> 0 seconds")
         _check(self, "eval_duration", self.eval_duration > 5.0, "> 5 s (metrics skip 5 s)")
@@ -314,6 +317,10 @@ class RunConfig:
     def __post_init__(self) -> None:
         _check(self, "algo", self.algo in ALGORITHMS, f"one of {', '.join(ALGORITHMS)}")
         _check(self, "preset", self.preset in PRESETS, f"one of {', '.join(PRESETS)}")
+        _check(
+            self, "seed", self.seed is None or is_seed(self.seed),
+            "an integer in [0, 2**32) (or None: draw one)",
+        )  # fmt: skip
         _check(self, "total_steps", self.total_steps >= 1, "an integer >= 1")
         if self.train.init_policy == "pid":
             clash = [
@@ -331,6 +338,15 @@ class RunConfig:
                     f"cannot go with {', '.join(clash)} (an arm variant, no init_from and no "
                     "sac.init_action)"
                 )
+        # The periodic evaluation uses the seeds eval_seed … eval_seed + n − 1.
+        runs = "arm_eval_runs" if self.is_arm else "eval_episodes"
+        last = self.task.eval_seed + getattr(self.task, runs) - 1
+        if not is_seed(last):
+            raise ValueError(
+                f"task.eval_seed={self.task.eval_seed} with task.{runs}="
+                f"{getattr(self.task, runs)}: the evaluations would use the seeds up to {last}; "
+                "expected every seed in [0, 2**32)"
+            )
         if self.is_arm:
             self.task.arm.params(self.env)  # raises on a bad value, before any run folder
         elif (
@@ -351,6 +367,11 @@ class RunConfig:
         from cmpo.envs.presets import VARIANTS
 
         return self.env in VARIANTS
+
+
+def is_seed(value: object) -> bool:
+    """Whether ``value`` is a seed: an integer in ``[0, 2**32)`` (:data:`SEED_LIMIT`)."""
+    return is_int(value) and 0 <= value < SEED_LIMIT  # type: ignore[operator]
 
 
 def _check(obj: object, name: str, ok: bool, accepted: str) -> None:
