@@ -425,6 +425,51 @@ def test_worst_eval_return_is_the_reward_bound_times_the_evaluation_steps():
 
 
 # ----------------------------------------------------------- bad input never loses a run
+def test_overwrite_checks_everything_before_it_deletes_the_old_run(tmp_path, capsys):
+    old = tmp_path / "old"
+    train(old, "--total-steps", "200")
+    files = {p: p.read_bytes() for p in old.rglob("*") if p.is_file()}
+    for argv, message in [
+        (["--init-from", str(tmp_path / "nonexistent")], "does not exist"),
+        (["--env", "Foo-v9"], "neither an arm variant"),
+        (["--init-from", str(old)], "the folder that --overwrite would delete"),
+        (["--init-from", f"{tmp_path}/./old/best/"], "the folder that --overwrite would delete"),
+        (["--sac.init-action", "0", "0"], "init_action=(0.0, 0.0) has 2 values"),
+        (["--seed", "-1"], "seed=-1"),
+    ]:
+        with pytest.raises(SystemExit) as err:
+            train(old, "--total-steps", "200", "--overwrite", *argv)
+        assert err.value.code == 2
+        assert message in capsys.readouterr().err, argv
+        assert {p: p.read_bytes() for p in old.rglob("*") if p.is_file()} == files, argv
+
+
+def test_overwrite_replaces_only_a_run_folder(tmp_path, capsys):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "precious.txt").write_text("keep me")
+    with pytest.raises(SystemExit) as err:
+        train(mine, "--total-steps", "50", "--overwrite")
+    assert err.value.code == 2
+    message = capsys.readouterr().err
+    assert str(mine) in message and "no config.json" in message and "precious.txt" in message
+    assert (mine / "precious.txt").read_text() == "keep me"
+    # A run folder with a file no run writes is not replaced either.
+    run = tmp_path / "run"
+    train(run, "--total-steps", "50")
+    (run / "notes.md").write_text("my notes")
+    with pytest.raises(SystemExit):
+        train(run, "--total-steps", "50", "--overwrite")
+    assert "notes.md" in capsys.readouterr().err and (run / "notes.md").exists()
+    # The debris of a killed start (the experiment runner overwrites it) is replaced.
+    debris = tmp_path / "debris"
+    (debris / "tb").mkdir(parents=True)
+    (debris / "tb" / "events.out.tfevents.1.host.1").write_bytes(b"")
+    (debris / ".config.json.abc123.tmp").write_text("{")
+    train(debris, "--total-steps", "50", "--overwrite")
+    assert (debris / "summary.json").is_file() and not (debris / ".config.json.abc123.tmp").exists()
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
@@ -455,3 +500,45 @@ def test_seed_fields_are_validated_in_the_config():
     with pytest.raises(ValueError, match=r"eval_seed=4294967294 with task.arm_eval_runs=3"):
         RunConfig(task=top)
     assert RunConfig(task=TaskSettings(eval_seed=2**32 - 3, arm_eval_runs=3))
+
+
+@pytest.mark.parametrize(
+    ("kind", "message"),
+    [
+        ("pendulum", "networks do not fit this env"),
+        ("other-sizes", "networks do not fit this env"),
+        ("corrupt", "agent.pt cannot be loaded"),
+        ("no-agent", "has no trained agent yet"),
+    ],
+)
+def test_an_init_from_that_cannot_start_leaves_no_folder(tmp_path, capsys, kind, message):
+    source = tmp_path / "source"
+    if kind == "pendulum":
+        main(["train", "--env", "Pendulum-v1", "--total-steps", "50", "--sac.hidden-sizes",
+              "16", "16", "--task.eval-episodes", "1", "--out", str(source)])  # fmt: skip
+    elif kind == "other-sizes":
+        train(source, "--total-steps", "50", "--sac.hidden-sizes", "8", "8")
+    else:
+        train(source, "--total-steps", "50")  # 50 steps: no checkpoint, only agent.pt
+        if kind == "corrupt":
+            (source / "agent.pt").write_bytes(b"not a torch file")
+        else:
+            (source / "agent.pt").unlink()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as err:
+        train(tmp_path / "tuned", "--total-steps", "50", "--init-from", str(source))
+    assert err.value.code == 2
+    got = capsys.readouterr().err
+    assert f"--init-from {source}" in got and message in got
+    assert not (tmp_path / "tuned").exists()
+
+
+def test_an_out_that_is_a_file_is_a_clear_error(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("hi")
+    for out, message in [(afile, "is a file"), (afile / "sub", f"{str(afile)!r} is a file")]:
+        with pytest.raises(SystemExit) as err:
+            train(out, "--total-steps", "50")
+        assert err.value.code == 2
+        assert message in capsys.readouterr().err
+    assert afile.read_text() == "hi"

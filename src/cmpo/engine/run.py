@@ -59,6 +59,29 @@ class RunError(ValueError):
 #: What every checkpoint's ``state.json`` of a run holds (see :meth:`Run.save`).
 RUN_STATE_KEYS = ("env_steps", "episode", "next_eval", "wall_time", "rng", "rows")
 
+#: Every name a run writes in its folder: :class:`Run` (``config.json``, ``checkpoint/``,
+#: ``best/``, ``agent.pt``, ``summary.json``), its :class:`~cmpo.engine.logger.Logger` (one CSV
+#: per namespace: train, eval, model, curiosity, adapt; ``tb/``) and :func:`export_policy` /
+#: ``best/`` (``best.json``, ``SOURCE.md``). ``--overwrite`` replaces only a folder that holds
+#: nothing else (and the temporary files of an interrupted atomic write).
+RUN_FOLDER_NAMES = frozenset(
+    {
+        "config.json",
+        "metrics.csv",
+        "eval.csv",
+        "model.csv",
+        "curiosity.csv",
+        "adapt.csv",
+        "tb",
+        "checkpoint",
+        "best",
+        "agent.pt",
+        "summary.json",
+        "best.json",
+        "SOURCE.md",
+    }
+)
+
 
 def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
     """The arm task of ``config`` (its training or its evaluation episode)."""
@@ -233,13 +256,125 @@ def _write_agent(folder: Path, state: dict[str, Any]) -> None:
     atomic_write(folder / "agent.pt", functools.partial(_save_torch, state))
 
 
+def written_by_a_run(name: str) -> bool:
+    """Whether an entry ``name`` of a folder is one a run writes (:data:`RUN_FOLDER_NAMES`).
+
+    Also the temporary file ``.NAME.XXXX.tmp`` that a killed atomic write leaves.
+    """
+    if name in RUN_FOLDER_NAMES:
+        return True
+    return any(
+        name.startswith(f".{known}.") and name.endswith(".tmp") for known in RUN_FOLDER_NAMES
+    )
+
+
+def check_out_folder(folder: Path, overwrite: bool) -> bool:
+    """Refuse a ``--out`` that cannot become a new run's folder; deletes nothing.
+
+    A file (or a file among its parents) is refused; so is an existing non-empty folder,
+    unless ``overwrite`` and it is a run's (:func:`written_by_a_run` for every entry, as the
+    debris of a killed run is too). Returns whether the folder is to be replaced.
+    """
+    for path in (folder, *folder.parents):
+        if path.exists() and not path.is_dir():
+            where = "" if path == folder else f": {str(path)!r}"
+            raise RunError(f"run folder {str(folder)!r}{where} is a file, not a folder")
+    if not (folder.is_dir() and any(folder.iterdir())):
+        return False
+    if not overwrite:
+        raise RunError(
+            f"run folder {str(folder)!r} already exists: pass --overwrite to replace "
+            f"it, or continue it with --resume {folder}"
+        )
+    foreign = sorted(entry.name for entry in folder.iterdir() if not written_by_a_run(entry.name))
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (
+            f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
+        )
+        if (folder / "config.json").is_file():
+            what = f"beside a run's files it holds {shown}, which no run writes"
+        else:
+            what = f"it is not a run folder: it has no config.json, and it holds {shown}"
+        raise RunError(
+            f"--overwrite refuses {str(folder)!r}: {what}; nothing was deleted: remove it "
+            "yourself or choose another --out"
+        )
+    return True
+
+
+def check_start(config: RunConfig, replacing: Path | None = None) -> None:
+    """Raise now what would make a new run of ``config`` fail before its first env step.
+
+    The source run of ``init_from`` (it must be a run folder, act in this run's gain box
+    with the same PID loop, have an agent that loads and whose networks fit this env, and
+    must not be ``replacing``, the folder ``--overwrite`` is about to delete, or lie inside
+    it), the env, and the agent itself (e.g. the length of ``sac.init_action``).
+    :meth:`Run.start` calls it before it deletes or creates anything. It builds throwaway
+    envs and agents only; the run's own generators are seeded later, so training is the same.
+    """
+    if config.init_from is not None:
+        source = Path(config.init_from)
+        if replacing is not None:
+            inside = replacing.resolve()
+            if source.resolve() == inside or inside in source.resolve().parents:
+                raise RunError(
+                    f"--init-from {config.init_from} lies in {str(replacing)!r}, the folder that "
+                    "--overwrite would delete: a run cannot start from the run it replaces; "
+                    "copy the source elsewhere (or export it) first"
+                )
+        theirs_config = read_config(source)
+        if theirs_config.task.gain_ranges != config.task.gain_ranges:
+            raise RunError(
+                f"--init-from {config.init_from}: its agent acts in the gain box "
+                f"{theirs_config.task.gain_ranges}, this run's is {config.task.gain_ranges}; an "
+                "agent's actions mean gains only in its own box"
+            )
+        for name in ("pid_integral", "observe_integral"):
+            theirs, ours = getattr(theirs_config.task, name), getattr(config.task, name)
+            if theirs != ours:
+                raise RunError(
+                    f"--init-from {config.init_from}: its agent was trained with "
+                    f"task.{name}={theirs!r}, this run has {ours!r}; its policy means the "
+                    "same only in the loop it learned (docs/spec-notes.md §68, §69)"
+                )
+    env = make_env(config)  # a wrong --env fails here
+    try:
+        if config.seed is None:
+            config = _replace(config, seed=0)
+        agent = build_agent(config, env)
+        if config.init_from is not None:
+            start_from(agent, Path(config.init_from))
+    finally:
+        env.close()
+
+
+def start_from(agent: SAC, source: Path) -> None:
+    """Put the trained networks and temperature of run ``source`` into ``agent`` (fine-tuning).
+
+    The optimiser moments stay ``agent``'s own (fresh).
+    """
+    try:
+        _, trained = load_agent(source)
+    except ValueError as err:  # RunError, CheckpointError: a missing or damaged agent
+        raise RunError(f"--init-from {source}: {err}") from None
+    state = trained.state_dict()
+    fresh = agent.state_dict()
+    for key in ("actor", "critic", "critic_target", "log_alpha"):
+        fresh[key] = state[key]
+    try:
+        agent.load_state_dict(fresh)
+    except RuntimeError as err:
+        raise RunError(f"--init-from {source}: networks do not fit this env: {err}") from None
+
+
 def load_agent(folder: str | Path) -> tuple[RunConfig, SAC]:
     """The config and trained agent of a run folder (for evaluation and fine-tuning)."""
     folder = Path(folder)
     config = read_config(folder)
     agent = build_agent(config, make_env(config))
+    state = trained_agent_state(folder)  # its own clear errors: missing or damaged
     try:
-        agent.load_state_dict(trained_agent_state(folder))
+        agent.load_state_dict(state)
     except (KeyError, RuntimeError, ValueError) as err:
         raise RunError(f"the agent of {str(folder)!r} does not match its config: {err}") from None
     return config, agent
@@ -292,37 +427,28 @@ class Run:
     # ----------------------------------------------------------------- creation
     @classmethod
     def start(cls, folder: str | Path, config: RunConfig, overwrite: bool = False) -> Run:
-        """Create a new run folder (an existing one only with ``overwrite``)."""
+        """Create a new run folder (an existing one only with ``overwrite``, if it is a run's).
+
+        Everything that can be checked before the first env step is checked first
+        (:func:`check_out_folder`, :func:`check_start`): a refused start deletes nothing and
+        leaves no folder behind.
+        """
         folder = Path(folder)
-        if folder.exists() and any(folder.iterdir()):
-            if not overwrite:
-                raise RunError(
-                    f"run folder {str(folder)!r} already exists: pass --overwrite to replace "
-                    f"it, or continue it with --resume {folder}"
-                )
-            shutil.rmtree(folder)
+        replace = check_out_folder(folder, overwrite)
         if config.seed is None:  # resolve a random seed once; config.json records it
             config = _replace(config, seed=secrets.randbelow(2**31))
-        if config.init_from is not None:
-            source = read_config(Path(config.init_from))  # fail now, not after the folder exists
-            if source.task.gain_ranges != config.task.gain_ranges:
-                raise RunError(
-                    f"--init-from {config.init_from}: its agent acts in the gain box "
-                    f"{source.task.gain_ranges}, this run's is {config.task.gain_ranges}; an "
-                    "agent's actions mean gains only in its own box"
-                )
-            for name in ("pid_integral", "observe_integral"):
-                theirs, ours = getattr(source.task, name), getattr(config.task, name)
-                if theirs != ours:
-                    raise RunError(
-                        f"--init-from {config.init_from}: its agent was trained with "
-                        f"task.{name}={theirs!r}, this run has {ours!r}; its policy means the "
-                        "same only in the loop it learned (docs/spec-notes.md §68, §69)"
-                    )
-        make_env(config).close()  # a wrong --env fails now, not after the folder exists
+        check_start(config, replacing=folder if replace else None)
+        if replace:
+            shutil.rmtree(folder)
+        created = not folder.exists()
         folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(folder / "config.json", to_dict(config))
-        return cls(folder, config, None)
+        try:
+            atomic_write_json(folder / "config.json", to_dict(config))
+            return cls(folder, config, None)
+        except BaseException:
+            if created:  # only what this call made: an existing (empty) folder stays
+                shutil.rmtree(folder, ignore_errors=True)
+            raise
 
     @classmethod
     def resume(cls, folder: str | Path) -> Run:
@@ -354,19 +480,8 @@ class Run:
         if self.checkpoint is not None:
             agent.load_state_dict(self.checkpoint.tensors["agent"])
         elif self.config.init_from is not None:
-            source = Path(self.config.init_from)
-            _, trained = load_agent(source)
-            state = trained.state_dict()
             # Fine-tuning keeps the networks and temperature, not the optimiser moments.
-            fresh = agent.state_dict()
-            for key in ("actor", "critic", "critic_target", "log_alpha"):
-                fresh[key] = state[key]
-            try:
-                agent.load_state_dict(fresh)
-            except RuntimeError as err:
-                raise RunError(
-                    f"--init-from {source}: networks do not fit this env: {err}"
-                ) from None
+            start_from(agent, Path(self.config.init_from))
         return agent
 
     def real_buffer(self, env: gym.Env[Any, Any]) -> ReplayBuffer:
