@@ -147,3 +147,37 @@ def test_configure_torch_uses_one_thread_and_flushes_subnormals():
     finally:
         torch.set_flush_denormal(True)  # conftest's setting, the same as every command's
         torch.set_num_threads(threads)
+
+
+def test_options_an_algorithm_never_reads_are_noted(tmp_path, capsys):
+    from cmpo.cli import unread_option_notes
+    from cmpo.engine.config import RunConfig
+
+    argv = ["--cmpo.kappa", "2", "--curiosity.beta=0.2", "--mbpo.real-ratio", "0.1",
+            "--model.lr", "1e-3", "--cmpo.no-expansion", "--cmpo.kappa", "3",
+            "--sac.gamma", "0.9", "--train.updates-per-step", "2"]  # fmt: skip
+    unread = ("--cmpo.kappa", "--curiosity.beta", "--mbpo.real-ratio", "--model.lr")
+    assert unread_option_notes(RunConfig(algo="sac"), argv) == [
+        f"{option} is not read by --algo sac" for option in (*unread, "--cmpo.no-expansion")
+    ]
+    cmpo_notes = unread_option_notes(RunConfig(algo="cmpo"), argv)
+    assert len(cmpo_notes) == 2
+    assert cmpo_notes[0].startswith("--mbpo.real-ratio is not read by --algo cmpo")
+    assert cmpo_notes[1].startswith("--train.updates-per-step is not read by --algo cmpo")
+    assert "--mbpo.updates-per-step" in cmpo_notes[1]
+    assert unread_option_notes(RunConfig(algo="mbpo"), ["--mbpo.real-ratio", "0.1"]) == []
+    # A budget that ends before learning starts takes no gradient step (at learning_starts
+    # itself the last env step still updates).
+    short = RunConfig(total_steps=999)
+    assert unread_option_notes(short, []) == [
+        "--total-steps 999 is below --train.learning-starts 1000: no gradient step will be taken"
+    ]
+    assert unread_option_notes(RunConfig(total_steps=1000), []) == []
+    # printed, one line each, and the run goes on
+    main(["train", "--task.train-duration", "2", "--task.eval-duration", "5.5",
+          "--sac.hidden-sizes", "16", "16", "--total-steps", "20", "--no-expansion",
+          "--out", str(tmp_path / "run")])  # fmt: skip
+    err = capsys.readouterr().err.splitlines()
+    assert "cmpo: note: --cmpo.no-expansion is not read by --algo sac" in err
+    assert sum("no gradient step" in line for line in err) == 1
+    assert (tmp_path / "run" / "summary.json").is_file()

@@ -502,6 +502,29 @@ def test_seed_fields_are_validated_in_the_config():
     assert RunConfig(task=TaskSettings(eval_seed=2**32 - 3, arm_eval_runs=3))
 
 
+def test_resume_takes_the_folder_however_it_is_spelled(tmp_path, capsys, monkeypatch):
+    run = tmp_path / "run"
+    train(run, "--total-steps", "50")
+    monkeypatch.chdir(tmp_path)
+    for spelled in (f"{run}/", "./run", "run/", f"{tmp_path}//run", f"{tmp_path}/./run"):
+        for argv in (["--resume", spelled], [f"--resume={spelled}"]):
+            with pytest.raises(SystemExit):
+                main(["train", *argv])
+            err = capsys.readouterr().err
+            assert "has finished" in err and "drop the other options" not in err, spelled
+
+
+def test_a_non_finite_loss_is_a_clear_error_and_the_checkpoint_stays(tmp_path, capsys):
+    run = tmp_path / "run"
+    with pytest.raises(SystemExit) as err:
+        train(run, "--total-steps", "600", "--train.learning-starts", "250",
+              "--sac.lr-actor", "1e8", "--sac.lr-critic", "1e8")  # fmt: skip
+    assert err.value.code == 2
+    message = capsys.readouterr().err
+    assert message.startswith("cmpo: error: SAC update") and "non-finite loss" in message
+    assert latest_checkpoint(run / "checkpoint") is not None  # the first episode's (200 steps)
+
+
 @pytest.mark.parametrize(
     ("kind", "message"),
     [
@@ -531,6 +554,27 @@ def test_an_init_from_that_cannot_start_leaves_no_folder(tmp_path, capsys, kind,
     got = capsys.readouterr().err
     assert f"--init-from {source}" in got and message in got
     assert not (tmp_path / "tuned").exists()
+
+
+def test_a_start_that_fails_before_its_first_step_removes_only_its_own_folder(
+    tmp_path, capsys, monkeypatch
+):
+    import cmpo.algos.sac
+
+    def broken(run):
+        run.make_env()
+        raise ValueError("a set-up failure of the loop")
+
+    monkeypatch.setattr(cmpo.algos.sac, "train", broken)
+    with pytest.raises(SystemExit):
+        train(tmp_path / "new", "--total-steps", "50")
+    err = capsys.readouterr().err
+    assert "a set-up failure of the loop" in err and "removed" in err
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "mine").mkdir()  # a folder that existed before the command stays
+    with pytest.raises(SystemExit):
+        train(tmp_path / "mine", "--total-steps", "50")
+    assert (tmp_path / "mine").is_dir() and "removed" not in capsys.readouterr().err
 
 
 def test_an_out_that_is_a_file_is_a_clear_error(tmp_path, capsys):

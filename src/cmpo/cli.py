@@ -140,32 +140,99 @@ class Train:
     resume: Path | None = None
     """Continue the run in this folder from its latest checkpoint."""
     overwrite: bool = False
-    """Replace an existing run folder at --out."""
+    """Replace an existing run folder at --out (only a run's: a folder holding nothing but what
+    a run writes; it is deleted only once the new run's options have been checked)."""
+
+
+#: Options that a loop never reads although their section is read (beyond UNREAD_SECTIONS):
+#: ``(section, field) -> {algorithm: what it reads instead}``.
+UNREAD_OPTIONS = {
+    ("train", "updates_per_step"): {
+        algo: "the model-based loops read --mbpo.updates-per-step"
+        for algo in ("mbpo", "ampo", "cmpo")
+    },
+    ("mbpo", "real_ratio"): {
+        "cmpo": "CMPO's real share is xi: --cmpo.xi-init, then Eq. 26",
+    },
+}
+
+
+def unread_option_notes(config: RunConfig, argv: list[str]) -> list[str]:
+    """One note per option of ``argv`` that ``config``'s algorithm never reads.
+
+    Options of a section in :data:`~cmpo.engine.config.UNREAD_SECTIONS` (e.g. ``--cmpo.kappa``
+    with ``--algo sac``) and those of :data:`UNREAD_OPTIONS`; also a budget under which no
+    gradient step is taken. They are notes, not errors: experiments pass whole configs.
+    """
+    from cmpo.engine.config import UNREAD_SECTIONS
+
+    unread = UNREAD_SECTIONS.get(config.algo, frozenset())
+    notes: list[str] = []
+    seen: set[str] = set()
+    for arg in argv:
+        option = arg.split("=")[0]
+        if not option.startswith("--") or "." not in option or option in seen:
+            continue
+        seen.add(option)
+        section, _, name = option[2:].replace("-", "_").partition(".")
+        name = name.removeprefix("no_")  # a flag's negative form, e.g. --cmpo.no-expansion
+        instead = UNREAD_OPTIONS.get((section, name), {}).get(config.algo)
+        if section in unread:
+            notes.append(f"{option} is not read by --algo {config.algo}")
+        elif instead is not None:
+            notes.append(f"{option} is not read by --algo {config.algo} ({instead})")
+    if config.total_steps < config.train.learning_starts:
+        notes.append(
+            f"--total-steps {config.total_steps} is below --train.learning-starts "
+            f"{config.train.learning_starts}: no gradient step will be taken"
+        )
+    return notes
 
 
 def run_train(args: Train, argv: list[str]) -> None:
     """Run ``cmpo train``."""
+    import shutil
+
     from cmpo.algos import training_loop
     from cmpo.engine.run import Run
 
     if args.resume is not None:
-        # Only an option's name is split at "=": a run folder's own name may hold one.
+        # Only an option's name is split at "=": a run folder's own name may hold one. The
+        # folder is compared as a path: DIR/, ./DIR and DIR name the same folder.
         extra = [
             a
             for a in argv
-            if (a.split("=")[0] if a.startswith("--") else a) not in ("--resume", str(args.resume))
+            if not (
+                (a.startswith("--") and a.split("=")[0] == "--resume")
+                or (not a.startswith("--") and Path(a) == args.resume)
+            )
         ]
         if extra:
             raise ValueError(
                 f"--resume takes the run's own config.json; drop the other options {extra}"
             )
         run = Run.resume(args.resume)
+        fresh = False
     else:
         if args.out is None:
             raise ValueError("cmpo train needs --out RUN_DIR (or --resume RUN_DIR)")
         training_loop(args.config.algo)  # an unavailable algorithm fails before any folder
+        fresh = not args.out.exists()
         run = Run.start(args.out, args.config, overwrite=args.overwrite)
-    training_loop(run.config.algo)(run)
+        for note in unread_option_notes(run.config, argv):
+            print(f"cmpo: note: {note}", file=sys.stderr)
+    try:
+        training_loop(run.config.algo)(run)
+    except Exception:
+        if fresh and run.env_steps == 0:  # failed in its set-up: no folder to block a retry
+            run.logger.close()
+            shutil.rmtree(run.folder, ignore_errors=True)
+            print(
+                f"cmpo: note: removed {run.folder}/, which this command created: the run "
+                "failed before its first env step",
+                file=sys.stderr,
+            )
+        raise
     final = ", ".join(f"{k}={v:.4g}" for k, v in run.last_eval.items() if k.startswith("rmse"))
     print(
         f"{run.config.algo} on {run.config.env}: {run.env_steps} env steps in "
@@ -370,7 +437,8 @@ def main(argv: list[str] | None = None) -> None:
             run_tune_pid(command)
         elif isinstance(command, RunExperiment):
             run_experiment_command(command)
-    except ValueError as err:
+    except (ValueError, FloatingPointError) as err:
+        # FloatingPointError: a non-finite loss (SAC.update); the last checkpoint stays.
         print(f"cmpo: error: {err}", file=sys.stderr)
         raise SystemExit(2) from None
 
