@@ -181,3 +181,15 @@ def test_options_an_algorithm_never_reads_are_noted(tmp_path, capsys):
     assert "cmpo: note: --cmpo.no-expansion is not read by --algo sac" in err
     assert sum("no gradient step" in line for line in err) == 1
     assert (tmp_path / "run" / "summary.json").is_file()
+
+
+def test_a_bad_experiment_override_fails_before_any_run_starts(tmp_path, capsys):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as err:
+        main(["experiment", "ablation", "--seeds", "1", "--out", str(out),
+              "--override", "sac.init_action=0,0", "total_steps=50"])  # fmt: skip
+    assert err.value.code == 2
+    message = capsys.readouterr().err
+    assert "cannot start" in message and "sac.init_action=0.0,0.0" in message
+    assert "has 2 values" in message and "nothing was started" in message
+    assert not (out / "runs").exists()

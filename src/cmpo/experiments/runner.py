@@ -55,6 +55,7 @@ __all__ = [
     "blocked_by_failure",
     "build_jobs",
     "check_existing",
+    "check_startable",
     "default_command",
     "execute_job",
     "job_state",
@@ -289,6 +290,42 @@ def check_existing(plan: Plan, layout: Layout) -> None:
                 f"({'; '.join(diff[:5])}{' …' if len(diff) > 5 else ''}); delete the folder "
                 "to train it again, or use another --out"
             )
+    check_startable(plan, layout)
+
+
+def check_startable(plan: Plan, layout: Layout) -> None:
+    """Fail now if a run that is still to start would fail at its start.
+
+    Each distinct run config (algorithm, variant and overrides) of a run without a
+    ``config.json`` is checked as ``cmpo train`` checks it before its first env step
+    (:func:`~cmpo.engine.run.check_start`: env and agent; the source run of a fine-tuning is
+    left out, it may not exist yet), so that a bad ``--override`` (e.g. ``sac.init_action``
+    of the wrong length) is reported once, before any job starts, instead of by every run.
+    """
+    from cmpo.engine.run import check_start
+
+    checked: set[tuple[str, str, Any]] = set()
+    for spec in plan.runs:
+        key = (spec.algo, spec.env, spec.overrides)
+        if key in checked or (layout.run_folder(spec) / "config.json").is_file():
+            continue
+        checked.add(key)
+        source = layout.run_folder(spec.init_from) if spec.init_from is not None else None
+        config = dataclasses.replace(spec.config(layout.budget, source), init_from=None)
+        try:
+            check_start(config)
+        except ValueError as err:
+            given = " ".join(f"{k}={_override_text(v)}" for k, v in layout.budget.overrides)
+            raise RunnerError(
+                f"run {spec.name} cannot start: {err}"
+                + (f" (with --override {given})" if given else "")
+                + "; nothing was started"
+            ) from None
+
+
+def _override_text(value: Any) -> str:
+    """An override's value as ``--override KEY=VALUE`` takes it (tuples comma-separated)."""
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
 
 
 # ----------------------------------------------------------------------------- execution
