@@ -451,3 +451,17 @@ def test_train_rejects_bad_data() -> None:
         trainer.train(np.zeros((10, 3)), np.zeros((10, 3)))
     with pytest.raises(ValueError, match="non-finite"):
         trainer.train(np.full((10, 3), np.inf), np.zeros((10, 2)))
+
+
+def test_diverging_training_raises_naming_epoch_loss_and_learning_rate() -> None:
+    # lr=1e8 sends the weights to NaN at once; without the check the best-weights restore
+    # hid it (pre-training weights, train_nll=nan) and MBPO ran on.
+    from cmpo.models.trainer import ModelTrainingError
+
+    x, y = _toy_data(300)
+    model = GaussianEnsemble(3, 2, dataclasses.replace(SMALL, lr=1e8), seed=0)
+    trainer = ModelTrainer(model, TrainerConfig(batch_size=64, max_epochs=5), seed=0)
+    with pytest.raises(ModelTrainingError, match=r"epoch 1 .*nan.*--model\.lr, now 1e\+08"):
+        trainer.train(x, y)
+    assert issubclass(ModelTrainingError, FloatingPointError)
+    assert issubclass(ModelTrainingError, ValueError)  # the CLI prints it as `cmpo: error:`

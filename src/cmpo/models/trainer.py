@@ -20,7 +20,15 @@ from torch import Tensor
 
 from cmpo.models.ensemble import GaussianEnsemble, gaussian_nll
 
-__all__ = ["ModelTrainer", "TrainReport", "TrainerConfig"]
+__all__ = ["ModelTrainer", "ModelTrainingError", "TrainReport", "TrainerConfig"]
+
+
+class ModelTrainingError(FloatingPointError, ValueError):
+    """The ensemble's training diverged: a non-finite loss or NaN predictions.
+
+    A :class:`FloatingPointError` like SAC's non-finite loss, and a :class:`ValueError` so that
+    the command line reports it as ``cmpo: error: ...`` (the settings are what to change).
+    """
 
 
 @dataclass(frozen=True)
@@ -145,6 +153,8 @@ class ModelTrainer:
 
         Raises:
             ValueError: On mismatched shapes, fewer than 2 rows or non-finite values.
+            ModelTrainingError: If an epoch's training loss is not finite or a member's hold-out
+                MSE is NaN (the weights diverged, e.g. from too large a learning rate).
         """
         start = time.perf_counter()
         cfg, model = self.config, self.model
@@ -218,6 +228,15 @@ class ModelTrainer:
             epochs += 1
 
             mse, _ = self._holdout_scores(x_hold, y_hold)
+            # Stop at the source: NaN scores never count as improvements, so the restore below
+            # would hide the divergence behind the pre-training weights and a NaN train_nll.
+            if not math.isfinite(train_nll) or bool(mse.isnan().any()):
+                raise ModelTrainingError(
+                    f"world-model training diverged at epoch {epochs} of this call: training "
+                    f"loss (Eq. 15 NLL) {train_nll}, hold-out MSE per member {mse.tolist()}; "
+                    f"check the model's learning rate (--model.lr, now {model.config.lr:g}) "
+                    "and weight decay (--model.weight-decay)"
+                )
             history.append(mse.tolist())
             # (best - mse) / best >= min_improvement, written without dividing by a zero best.
             improved = mse <= best_mse * (1.0 - cfg.min_improvement)
