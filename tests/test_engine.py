@@ -422,3 +422,42 @@ def test_worst_eval_return_is_the_reward_bound_times_the_evaluation_steps():
     held = dataclasses.replace(config, task=dataclasses.replace(config.task, action_hold=10))
     assert worst_eval_return(held) == -3000.0  # the evaluation scores every plant step
     assert worst_eval_return(dataclasses.replace(config, env="Pendulum-v1")) is None
+
+
+def _saved_checkpoint(folder: Path) -> Path:
+    """A checkpoint with one real buffer of 3 transitions, as ``Run.save`` writes it."""
+    from cmpo.engine.checkpoint import save_checkpoint
+    from cmpo.replay import ReplayBuffer
+
+    buffer = ReplayBuffer(8, obs_shape=(3,), action_shape=(2,))
+    for _ in range(3):
+        buffer.add(np.zeros(3), np.zeros(2), 0.0, np.zeros(3), False, False)
+    tensors = {"agent": {"w": torch.zeros(2)}}
+    return save_checkpoint(folder, "ckpt-3", tensors, {"real": buffer}, {"env_steps": 3})
+
+
+def test_damaged_checkpoint_buffers_raise_checkpoint_errors_naming_the_file(tmp_path):
+    from cmpo.engine.checkpoint import CheckpointError, load_checkpoint
+    from cmpo.replay import ReplayBuffer
+
+    ckpt = _saved_checkpoint(tmp_path)
+    loaded = load_checkpoint(ckpt)
+    assert len(ReplayBuffer.load(loaded.buffers["real"])) == 3
+    with pytest.raises(CheckpointError, match=r"ckpt-3 has no model\.npz: incomplete"):
+        loaded.buffers["model"]  # what MBPO's resume asks for (a KeyError before)
+    real = ckpt / "real.npz"
+    real.write_bytes(real.read_bytes()[:2000])  # a truncated write: BadZipFile before
+    with pytest.raises(CheckpointError, match=r"real\.npz cannot be read, it is truncated"):
+        load_checkpoint(ckpt)
+    real.unlink()
+    with pytest.raises(CheckpointError, match=r"has no real\.npz"):
+        load_checkpoint(ckpt).buffers["real"]
+
+
+def test_empty_checkpoint_state_says_why_it_cannot_be_loaded(tmp_path):
+    from cmpo.engine.checkpoint import CheckpointError, load_checkpoint
+
+    ckpt = _saved_checkpoint(tmp_path)
+    (ckpt / "state.pt").write_bytes(b"")
+    with pytest.raises(CheckpointError, match=r"state\.pt cannot be loaded: the file is empty"):
+        load_checkpoint(ckpt)

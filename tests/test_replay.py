@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import re
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -274,3 +276,35 @@ def test_row_memo_recomputes_overwritten_rows_and_round_trips(tmp_path):
     half.add([1.0], [0.0], 0.0, [0.0], terminated=False, truncated=False)
     with pytest.raises(ValueError, match=r"rows 0…7 requested: expected rows in \[0, 1\)"):
         RowMemo(half, width=1).get(np.array([0, 7]), obs_of)
+
+
+@pytest.mark.parametrize(
+    ("damage", "reason"),
+    [
+        (lambda data: data[: len(data) // 2], "BadZipFile"),  # a truncated write
+        (lambda data: b"", "the file is empty"),
+        (lambda data: b"not a buffer", "ValueError"),
+        (lambda data: data[:600] + bytes(200) + data[800:], "BadZipFile"),  # inside an array
+    ],
+    ids=["truncated", "empty", "foreign", "corrupted"],
+)
+def test_load_of_a_damaged_file_names_it(
+    tmp_path: Path, damage: Callable[[bytes], bytes], reason: str
+) -> None:
+    buf = ReplayBuffer(5, obs_shape=(3,), action_shape=(2,))
+    buf.add(**_batch_of(range(5)))
+    path = tmp_path / "real.npz"
+    buf.save(path)
+    path.write_bytes(damage(path.read_bytes()))
+    with pytest.raises(
+        ValueError, match=rf"replay buffer {re.escape(str(path))} cannot be read: .*{reason}"
+    ):
+        ReplayBuffer.load(path)
+
+
+def test_load_of_a_missing_file_or_a_single_array_names_it(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"replay buffer .*none\.npz does not exist"):
+        ReplayBuffer.load(tmp_path / "none.npz")
+    np.save(tmp_path / "one.npy", np.zeros(3))
+    with pytest.raises(ValueError, match=r"one\.npy is not a ReplayBuffer file: a single array"):
+        ReplayBuffer.load(tmp_path / "one.npy")

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 import tempfile
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -311,36 +313,61 @@ class ReplayBuffer:
             A buffer with the same capacity, contents, write position and counters.
 
         Raises:
-            ValueError: If the file is not a buffer of a known format or is inconsistent.
+            ValueError: If the file cannot be read (missing, truncated, damaged, not an
+                ``.npz``), is not a buffer of a known format or is inconsistent; the message
+                names the file.
         """
-        with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in (*_ARRAY_KEYS, "capacity", "pos", "size") if k not in data]
-            if missing:
-                raise ValueError(f"{path} is not a ReplayBuffer file: missing {missing}")
-            version = int(data["format_version"]) if "format_version" in data else 0
-            if version != _FORMAT_VERSION:
-                raise ValueError(
-                    f"{path}: buffer format_version {version}, expected {_FORMAT_VERSION}"
-                )
-            buf = cls(
-                int(data["capacity"]),
-                obs_shape=tuple(int(d) for d in data["obs_shape"]),
-                action_shape=tuple(int(d) for d in data["action_shape"]),
+        try:
+            data = np.load(path, allow_pickle=False)
+        except FileNotFoundError:
+            raise ValueError(f"replay buffer {path} does not exist") from None
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile) as err:
+            raise ValueError(_unreadable(path, err)) from None
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError(f"{path} is not a ReplayBuffer file: a single array, not an .npz")
+        try:
+            return cls._from_npz(path, data)
+        except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as err:  # read lazily
+            raise ValueError(_unreadable(path, err)) from None
+        finally:
+            data.close()
+
+    @classmethod
+    def _from_npz(cls, path: str | os.PathLike[str], data: Any) -> ReplayBuffer:
+        """The buffer held by the opened ``.npz`` ``data`` of ``path`` (see :meth:`load`)."""
+        missing = [k for k in (*_ARRAY_KEYS, "capacity", "pos", "size") if k not in data]
+        if missing:
+            raise ValueError(f"{path} is not a ReplayBuffer file: missing {missing}")
+        version = int(data["format_version"]) if "format_version" in data else 0
+        if version != _FORMAT_VERSION:
+            raise ValueError(f"{path}: buffer format_version {version}, expected {_FORMAT_VERSION}")
+        buf = cls(
+            int(data["capacity"]),
+            obs_shape=tuple(int(d) for d in data["obs_shape"]),
+            action_shape=tuple(int(d) for d in data["action_shape"]),
+        )
+        size, pos = int(data["size"]), int(data["pos"])
+        if not 0 <= size <= buf.capacity or not 0 <= pos < buf.capacity:
+            raise ValueError(
+                f"{path}: size={size}, pos={pos} inconsistent with capacity={buf.capacity}"
             )
-            size, pos = int(data["size"]), int(data["pos"])
-            if not 0 <= size <= buf.capacity or not 0 <= pos < buf.capacity:
-                raise ValueError(
-                    f"{path}: size={size}, pos={pos} inconsistent with capacity={buf.capacity}"
-                )
-            for key in _ARRAY_KEYS:
-                arr = data[key]
-                if arr.shape[0] != size:
-                    raise ValueError(f"{path}: {key} holds {arr.shape[0]} rows, size is {size}")
-                getattr(buf, f"_{key}")[:size] = arr
-            buf._size = size
-            buf._pos = pos
-            buf._total_added = int(data["total_added"]) if "total_added" in data else size
+        for key in _ARRAY_KEYS:
+            arr = data[key]
+            if arr.shape[0] != size:
+                raise ValueError(f"{path}: {key} holds {arr.shape[0]} rows, size is {size}")
+            getattr(buf, f"_{key}")[:size] = arr
+        buf._size = size
+        buf._pos = pos
+        buf._total_added = int(data["total_added"]) if "total_added" in data else size
         return buf
+
+
+def _unreadable(path: str | os.PathLike[str], err: BaseException) -> str:
+    """The message for a buffer file that numpy cannot read."""
+    reason = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+    if Path(path).is_file() and Path(path).stat().st_size == 0:
+        reason = "the file is empty (0 bytes)"
+    return f"replay buffer {path} cannot be read: truncated, damaged or not an .npz ({reason})"
 
 
 def concat_batches(*batches: Batch) -> Batch:

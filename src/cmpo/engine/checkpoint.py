@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import tempfile
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,21 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, incomplete or corrupted."""
 
 
+class CheckpointBuffers(dict[str, Path]):
+    """A checkpoint's ``.npz`` buffers by name; a missing one raises :class:`CheckpointError`.
+
+    Which buffers a checkpoint must hold depends on the algorithm that reads it (``real`` for
+    every one, ``model`` for MBPO and CMPO), so the lookup, not the load, finds one missing.
+    """
+
+    def __init__(self, folder: Path, buffers: dict[str, Path]) -> None:
+        super().__init__(buffers)
+        self.folder = folder
+
+    def __missing__(self, name: str) -> Path:
+        raise CheckpointError(f"checkpoint {self.folder} has no {name}.npz: incomplete")
+
+
 @dataclass
 class Checkpoint:
     """What a checkpoint holds once loaded."""
@@ -35,7 +51,8 @@ class Checkpoint:
     tensors: dict[str, Any]
     """State dicts by component name (``agent``, ``model`` …)."""
     buffers: dict[str, Path]
-    """Paths of the saved ``.npz`` buffers by name."""
+    """Paths of the saved ``.npz`` buffers by name (a :class:`CheckpointBuffers` once loaded:
+    looking up a missing one raises :class:`CheckpointError`)."""
     state: dict[str, Any]
     """Counters and generator states (JSON)."""
 
@@ -114,6 +131,33 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     except FileNotFoundError:
         raise CheckpointError(f"checkpoint {path} has no state.pt: incomplete") from None
     except Exception as err:  # torch raises many types on a damaged file
-        raise CheckpointError(f"checkpoint {path}/state.pt cannot be loaded: {err}") from None
-    buffers = {p.stem: p for p in path.glob("*.npz")}
-    return Checkpoint(tensors=tensors, buffers=buffers, state=state)
+        raise CheckpointError(
+            f"checkpoint {path}/state.pt cannot be loaded: {_damage(path / 'state.pt', err)}"
+        ) from None
+    buffers = {p.stem: p for p in sorted(path.glob("*.npz"))}
+    for buffer in buffers.values():
+        _check_zip(buffer)
+    return Checkpoint(tensors=tensors, buffers=CheckpointBuffers(path, buffers), state=state)
+
+
+def _damage(file: Path, err: BaseException) -> str:
+    """Why ``file`` could not be read: empty, or the error's type and message."""
+    if file.is_file() and file.stat().st_size == 0:
+        return "the file is empty (0 bytes)"
+    return f"{type(err).__name__}: {err}" if str(err) else f"{type(err).__name__} (truncated?)"
+
+
+def _check_zip(file: Path) -> None:
+    """Refuse a buffer ``.npz`` whose zip directory cannot be read (a truncated write).
+
+    Only the directory at the file's end is read; damage inside an array is found when the
+    buffer is loaded (:meth:`cmpo.replay.ReplayBuffer.load` names the file).
+    """
+    try:
+        with zipfile.ZipFile(file):
+            pass
+    except (OSError, zipfile.BadZipFile) as err:
+        raise CheckpointError(
+            f"checkpoint buffer {file} cannot be read, it is truncated or damaged: "
+            f"{_damage(file, err)}"
+        ) from None
