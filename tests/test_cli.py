@@ -147,3 +147,86 @@ def test_configure_torch_uses_one_thread_and_flushes_subnormals():
     finally:
         torch.set_flush_denormal(True)  # conftest's setting, the same as every command's
         torch.set_num_threads(threads)
+
+
+TUNE_QUICK = ["tune-pid", "--population", "4", "--iterations", "1", "--starts", "1"]
+
+
+def _run_folder(folder):
+    """A run folder with a valid config.json and nothing trained (no agent.pt, no checkpoint)."""
+    import dataclasses
+
+    from cmpo.engine.config import preset_config, to_dict
+
+    folder.mkdir()
+    config = dataclasses.replace(preset_config("quick"), seed=0)
+    (folder / "config.json").write_text(json.dumps(to_dict(config)))
+    return folder
+
+
+def test_tune_pid_refuses_a_duration_that_ends_inside_the_transient(tmp_path, capsys):
+    # Nothing is measured before t = 5 s: gains.json had objective 0, rmse 0, "feasible": true.
+    with pytest.raises(SystemExit) as err:
+        main([*TUNE_QUICK, "--duration", "2", "--out", str(tmp_path)])
+    assert err.value.code == 2
+    message = capsys.readouterr().err
+    assert "duration=2.0" in message and "at least 5 s" in message
+    assert not (tmp_path / "gains.json").exists()
+
+
+@pytest.mark.parametrize(
+    "command", [["evaluate", "--duration", "6"], [*TUNE_QUICK, "--duration", "6"]]
+)
+@pytest.mark.parametrize("seed", ["-1", "4294967296"])
+def test_a_seed_outside_32_bits_is_refused(tmp_path, capsys, command, seed):
+    with pytest.raises(SystemExit) as err:
+        main([*command, "--seed", seed, "--out", str(tmp_path / "x")])
+    assert err.value.code == 2
+    assert f"--seed {seed}: expected an integer in [0, 2**32)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "command", [["evaluate", "--duration", "6"], [*TUNE_QUICK, "--duration", "6"]]
+)
+def test_an_output_folder_that_is_a_file_is_refused(tmp_path, capsys, command):
+    file = tmp_path / "afile"
+    file.write_text("keep")
+    for out, what in ((file, "is a file"), (file / "sub", "lies under the file")):
+        with pytest.raises(SystemExit) as err:
+            main([*command, "--out", str(out)])
+        assert err.value.code == 2
+        assert f"output folder {str(out)!r} {what}" in capsys.readouterr().err
+    assert file.read_text() == "keep"
+
+
+def test_evaluate_refuses_to_write_into_a_training_run(tmp_path, capsys):
+    run = _run_folder(tmp_path / "run")
+    with pytest.raises(SystemExit) as err:
+        main(["evaluate", "--duration", "6", "--out", str(run)])
+    assert err.value.code == 2
+    assert "is a training run's folder (it has config.json)" in capsys.readouterr().err
+    assert sorted(p.name for p in run.iterdir()) == ["config.json"]
+    # An earlier evaluation's folder is replaced, as the experiments rely on.
+    main(["evaluate", "--duration", "6", "--out", str(tmp_path / "ev")])
+    main(["evaluate", "--duration", "6", "--seed", "3", "--out", str(tmp_path / "ev")])
+    assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["seed"] == 3
+
+
+def test_evaluate_gains_that_name_a_folder(tmp_path, capsys):
+    (tmp_path / "tuned").mkdir()
+    (tmp_path / "tuned" / "gains.json").write_text("{}")
+    with pytest.raises(SystemExit) as err:
+        main(["evaluate", "--gains", str(tmp_path / "tuned"), "--out", str(tmp_path / "x")])
+    assert err.value.code == 2
+    message = capsys.readouterr().err
+    assert "is a folder: expected a gains.json file" in message
+    assert f"did you mean {str(tmp_path / 'tuned' / 'gains.json')!r}" in message
+
+
+@pytest.mark.parametrize("command", [["evaluate"], TUNE_QUICK])
+def test_an_arm_whose_dynamics_overflow_is_refused(tmp_path, capsys, command):
+    with pytest.raises(SystemExit) as err:  # an OverflowError traceback before
+        main([*command, "--arm.l1", "1e300", "--duration", "6", "--out", str(tmp_path / "x")])
+    assert err.value.code == 2
+    message = capsys.readouterr().err
+    assert "the arm's parameters (l1 1e+300) overflow" in message and "basic has l1 1" in message

@@ -139,3 +139,11 @@ def test_tuning_improves_on_its_start():
     assert set(result) >= {"Kp", "Ki", "Kd", "objective", "tuning"}
     with pytest.raises(ValueError, match="elites=9 > population=8"):
         TuneConfig(population=8, elites=9)
+
+
+def test_tuning_refuses_an_episode_that_ends_inside_the_transient():
+    from cmpo.control.tuning import check_tuning_duration
+
+    check_tuning_duration(TrackingConfig(duration=5.0))  # its last step ends at t = 5 s
+    with pytest.raises(ValueError, match=r"duration=4\.99: a run of 4\.99 s has no samples"):
+        tune_pid(TrackingConfig(duration=4.99), TuneConfig(population=2, elites=1, iterations=1))

@@ -177,11 +177,15 @@ def run_evaluate(args: Evaluate) -> None:
     """Run ``cmpo evaluate``."""
     from cmpo.evaluation.evaluate import (
         build_controller,
+        check_evaluation_folder,
+        check_seed,
         evaluate,
         evaluation_config,
         plant_label,
     )
 
+    check_seed(args.seed)
+    check_evaluation_folder(args.out)
     ranges = args.gain_ranges
     if args.controller == "agent" and args.run is not None:
         ranges = _agent_gain_ranges(args.run, ranges)
@@ -252,9 +256,11 @@ def _note_other_task(run: Path, config: TrackingConfig) -> None:
 def run_tune_pid(args: TunePid) -> None:
     """Run ``cmpo tune-pid``."""
     from cmpo.control.tuning import TuneConfig, tune_pid
-    from cmpo.evaluation.evaluate import evaluation_config
+    from cmpo.evaluation.evaluate import check_output_folder, check_seed, evaluation_config
     from cmpo.io import atomic_write_json
 
+    check_seed(args.seed)
+    check_output_folder(args.out)  # before the tuning's minutes, not after
     tune = TuneConfig(
         population=args.population,
         elites=max(1, args.population // 6),

@@ -98,6 +98,22 @@ def score_actions(
     }
 
 
+def check_tuning_duration(config: TrackingConfig) -> None:
+    """Refuse an episode with no step after the transient, where nothing would be measured.
+
+    The rule of ``cmpo evaluate`` (:func:`~cmpo.evaluation.metrics.tracking_metrics`): some
+    step must end at ``t >= 5 s``. Without one every candidate scored rmse 0 and saturation 0,
+    and any gains came out "feasible" with objective 0.
+    """
+    last = config.episode_steps * config.dt
+    if last < TRANSIENT:
+        raise ValueError(
+            f"duration={config.duration!r}: a run of {last:.2f} s has no samples after the "
+            f"{TRANSIENT:g} s transient, where tuning measures rmse and saturation: expected "
+            f"a duration of at least {TRANSIENT:g} s"
+        )
+
+
 def objective(scores: dict[str, NDArray[Any]], max_saturation: float) -> NDArray[np.float64]:
     """Mean rmse; +1 plus the excess saturation if infeasible; +inf if any seed diverged."""
     value = scores["rmse"].mean(axis=(1, 2))
@@ -111,7 +127,13 @@ def tune_pid(
     tune: TuneConfig | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Tune the six PID gains on ``config``; returns the ``gains.json`` content."""
+    """Tune the six PID gains on ``config``; returns the ``gains.json`` content.
+
+    Raises:
+        ValueError: If ``config``'s episode ends before the transient does
+            (:func:`check_tuning_duration`).
+    """
+    check_tuning_duration(config)
     tune = tune or TuneConfig()
     rng = np.random.default_rng(tune.seed)
     best_action, best_value = np.zeros(6), np.inf

@@ -15,7 +15,7 @@ from cmpo.control.fixed_pid import FixedGainPID
 from cmpo.control.gains import ACTION_LABELS, GainRanges, gains_dict, load_gains
 from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
-from cmpo.envs.dynamics import ArmParams
+from cmpo.envs.dynamics import ArmParams, arm_coefficients
 from cmpo.envs.presets import BASIC, arm_params
 from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
@@ -23,6 +23,47 @@ from cmpo.evaluation.rollout import Controller, EpisodeRecord, loop_options, rol
 from cmpo.io import atomic_write_json, atomic_write_text
 
 CONTROLLERS = ("pid", "smc", "agent")
+
+#: Disturbance seeds ``cmpo evaluate`` and ``cmpo tune-pid`` accept: ``[0, SEED_LIMIT)``.
+SEED_LIMIT = 2**32
+
+
+def check_seed(seed: int, option: str = "--seed") -> None:
+    """Refuse a seed outside ``[0, 2**32)`` (or not an integer), naming ``option``."""
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < SEED_LIMIT:
+        raise ValueError(f"{option} {seed!r}: expected an integer in [0, 2**32)")
+
+
+def check_output_folder(out: Path) -> None:
+    """Refuse an output folder that is, or lies under, an existing file.
+
+    A folder that does not exist yet is fine (it is created); one that exists is written into.
+    """
+    for folder in (out, *out.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                what = "is a file" if folder == out else f"lies under the file {str(folder)!r}"
+                raise ValueError(
+                    f"output folder {str(out)!r} {what}: expected a folder (an existing one, "
+                    "or a new one to create)"
+                )
+            return
+
+
+def check_evaluation_folder(out: Path) -> None:
+    """Refuse to write an evaluation into a folder that is not one (see :func:`evaluate`).
+
+    A file, or a training run's folder (it has ``config.json``): ``metrics.json``,
+    ``trajectory.csv`` and ``tracking.png`` would land among the run's files. An earlier
+    evaluation's folder is fine: its files are replaced.
+    """
+    check_output_folder(out)
+    if (out / "config.json").is_file():
+        raise ValueError(
+            f"output folder {str(out)!r} is a training run's folder (it has config.json): an "
+            "evaluation writes metrics.json, trajectory.csv and tracking.png, so give it a "
+            "folder of its own (a new one, or an earlier evaluation's)"
+        )
 
 
 def build_controller(
@@ -44,6 +85,13 @@ def build_controller(
     if run is not None and kind != "agent":
         raise ValueError(f"--run applies only to the controller 'agent', not {kind!r}")
     if kind == "pid":
+        if gains is not None and Path(gains).is_dir():
+            inside = Path(gains) / "gains.json"
+            hint = f" (did you mean {str(inside)!r}?)" if inside.is_file() else ""
+            raise ValueError(
+                f"--gains {str(gains)!r} is a folder: expected a gains.json file, as written "
+                f"by `cmpo tune-pid --out FOLDER` into FOLDER/gains.json{hint}"
+            )
         return FixedGainPID(None if gains is None else load_gains(gains), config.gains)
     if kind == "smc":
         return SlidingModeController(
@@ -128,8 +176,13 @@ def evaluate(
     """Run ``controller`` once and write ``metrics.json``, ``trajectory.csv``, ``tracking.png``.
 
     Returns the metrics dictionary written to ``metrics.json``.
+
+    Raises:
+        ValueError: If ``out`` is a file or a training run's folder
+            (:func:`check_evaluation_folder`).
     """
     out = Path(out)
+    check_evaluation_folder(out)
     out.mkdir(parents=True, exist_ok=True)
     record = rollout(controller, config, seed)
     metrics = to_jsonable(record_metrics(record, config.dt))
@@ -179,7 +232,7 @@ def evaluation_config(
     """
     if not (math.isfinite(torque_limit) and torque_limit > 0):
         raise ValueError(f"torque_limit={torque_limit!r}: expected a finite number > 0 N·m")
-    return TrackingConfig(
+    config = TrackingConfig(
         variant=env,
         params=params,
         duration=duration,
@@ -188,3 +241,26 @@ def evaluation_config(
         tau_max=torque_limit,
         gains=gain_ranges if gain_ranges is not None else GainRanges(),
     )
+    check_arm_dynamics(config)
+    return config
+
+
+def check_arm_dynamics(config: TrackingConfig) -> None:
+    """Refuse an arm whose dynamics' coefficients (SPEC §1's ``p``) overflow a float.
+
+    Each physical parameter is finite on its own, but e.g. ``l1 = 1e300`` squares to more
+    than a float holds: the plant cannot be simulated.
+    """
+    try:
+        finite = all(math.isfinite(v) for v in arm_coefficients(config.arm.p(), config.arm.g))
+    except OverflowError:
+        finite = False
+    if not finite:
+        variant = arm_differences(arm_params(config.variant), config.arm)
+        given = ", ".join(f"{name} {new:g}" for name, (_, new) in variant.items())
+        usual = ", ".join(f"{name} {old:g}" for name, (old, _) in variant.items())
+        raise ValueError(
+            f"the arm's parameters ({given or config.variant}) overflow its dynamics' "
+            "coefficients (SPEC §1's p1..p5, products like m2·l1², must be finite floats): "
+            f"expected physically sized values ({config.variant} has {usual or 'them'})"
+        )
