@@ -230,3 +230,24 @@ def test_an_arm_whose_dynamics_overflow_is_refused(tmp_path, capsys, command):
     assert err.value.code == 2
     message = capsys.readouterr().err
     assert "the arm's parameters (l1 1e+300) overflow" in message and "basic has l1 1" in message
+
+
+def test_evaluate_says_when_the_run_diverged(tmp_path, capsys):
+    out = tmp_path / "smc"
+    main(["evaluate", "--controller", "smc", "--arm.m2", "100000", "--duration", "6",
+          "--out", str(out)])  # fmt: skip
+    assert json.loads((out / "metrics.json").read_text())["diverged"] is True
+    assert "DIVERGED" in capsys.readouterr().out
+    main(["evaluate", "--duration", "6", "--out", str(tmp_path / "pid")])
+    assert "DIVERGED" not in capsys.readouterr().out
+
+
+def test_a_gain_box_does_not_label_the_sliding_mode(tmp_path, capsys):
+    box = ["--gain-ranges.kp", "10", "4000", "5", "2000"]  # holds the shipped gains
+    main(["evaluate", "--controller", "smc", *box, "--duration", "6", "--out", str(tmp_path)])
+    captured = capsys.readouterr()
+    assert "--gain-ranges.* has no effect on --controller smc" in captured.err
+    assert "own gain box" not in captured.out and "smc on basic:" in captured.out
+    main(["evaluate", "--controller", "pid", *box, "--duration", "6", "--out", str(tmp_path)])
+    captured = capsys.readouterr()
+    assert "own gain box" in captured.out and "no effect" not in captured.err

@@ -202,10 +202,24 @@ def run_evaluate(args: Evaluate) -> None:
     controller = build_controller(args.controller, config, args.run, args.gains, args.model_error)
     if args.run is not None:
         _note_other_task(args.run, config)
+    if controller.mode != "gains" and args.gain_ranges != GainRanges():
+        print(
+            f"cmpo: note: --gain-ranges.* has no effect on --controller {args.controller}: it "
+            "sets torques, not gains (the box is only recorded in metrics.json)",
+            file=sys.stderr,
+        )
     metrics = evaluate(controller, config, args.seed, args.out)
     rmse = ", ".join(f"{1e3 * v:.3f}" for v in metrics["rmse"])
-    plant = plant_label(config)
-    print(f"{args.controller} on {plant}: rmse (t>=5 s) = [{rmse}] mrad; wrote {args.out}/")
+    plant = plant_label(config, gain_box=controller.mode == "gains")
+    diverged = (
+        "; DIVERGED: the arm left its bounds and the episode ended early, the metrics cover "
+        "it up to then"
+        if metrics["diverged"]
+        else ""
+    )
+    print(
+        f"{args.controller} on {plant}: rmse (t>=5 s) = [{rmse}] mrad{diverged}; wrote {args.out}/"
+    )
 
 
 def _agent_gain_ranges(run: Path, given: GainRanges) -> GainRanges:

@@ -132,12 +132,16 @@ def smc_model(config: TrackingConfig) -> ArmParams:
     return dataclasses.replace(BASIC, **arm_changes(config))
 
 
-def plant_label(config: TrackingConfig) -> str:
-    """``basic``, or e.g. ``basic (payload 0.5, torque limit 80 N·m)`` for your own arm."""
+def plant_label(config: TrackingConfig, gain_box: bool = True) -> str:
+    """``basic``, or e.g. ``basic (payload 0.5, torque limit 80 N·m)`` for your own arm.
+
+    ``gain_box``: whether the controller acts in the gain box (a torque controller, the
+    sliding mode, does not: its label never says "own gain box").
+    """
     changes = [f"{name} {value:g}" for name, value in arm_changes(config).items()]
     if (config.tau_min, config.tau_max) != (SPEC_TASK.tau_min, SPEC_TASK.tau_max):
         changes.append(f"torque limit {config.tau_max:g} N·m")
-    if config.gains != SPEC_TASK.gains:
+    if gain_box and config.gains != SPEC_TASK.gains:
         changes.append("own gain box")
     return config.variant + (f" ({', '.join(changes)})" if changes else "")
 
@@ -212,7 +216,9 @@ def evaluate(
     atomic_write_text(out / "trajectory.csv", trajectory_csv(record, with_gains=scheduled))
     name = label or controller.name
     plot_tracking(
-        {name: record}, out / "tracking.png", title=f"{name} on {plant_label(config)}, seed {seed}"
+        {name: record},
+        out / "tracking.png",
+        title=f"{name} on {plant_label(config, controller.mode == 'gains')}, seed {seed}",
     )
     return metrics
 
