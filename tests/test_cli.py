@@ -251,3 +251,17 @@ def test_a_gain_box_does_not_label_the_sliding_mode(tmp_path, capsys):
     main(["evaluate", "--controller", "pid", *box, "--duration", "6", "--out", str(tmp_path)])
     captured = capsys.readouterr()
     assert "own gain box" in captured.out and "no effect" not in captured.err
+
+
+def test_evaluate_says_what_is_wrong_with_a_runs_agent(tmp_path, capsys):
+    run = _run_folder(tmp_path / "run")
+    argv = ["evaluate", "--controller", "agent", "--run", str(run), "--out", str(tmp_path / "x")]
+    with pytest.raises(SystemExit):
+        main(argv)
+    message = capsys.readouterr().err
+    assert "has no trained agent yet" in message and "does not match" not in message
+    (run / "agent.pt").write_bytes(b"not a state dict")
+    with pytest.raises(SystemExit):
+        main(argv)
+    message = capsys.readouterr().err
+    assert "agent.pt cannot be loaded" in message and "does not match" not in message
