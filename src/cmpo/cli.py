@@ -244,11 +244,15 @@ def run_evaluate(args: Evaluate) -> None:
     """Run ``cmpo evaluate``."""
     from cmpo.evaluation.evaluate import (
         build_controller,
+        check_evaluation_folder,
+        check_seed,
         evaluate,
         evaluation_config,
         plant_label,
     )
 
+    check_seed(args.seed)
+    check_evaluation_folder(args.out)
     ranges = args.gain_ranges
     if args.controller == "agent" and args.run is not None:
         ranges = _agent_gain_ranges(args.run, ranges)
@@ -265,10 +269,24 @@ def run_evaluate(args: Evaluate) -> None:
     controller = build_controller(args.controller, config, args.run, args.gains, args.model_error)
     if args.run is not None:
         _note_other_task(args.run, config)
+    if controller.mode != "gains" and args.gain_ranges != GainRanges():
+        print(
+            f"cmpo: note: --gain-ranges.* has no effect on --controller {args.controller}: it "
+            "sets torques, not gains (the box is only recorded in metrics.json)",
+            file=sys.stderr,
+        )
     metrics = evaluate(controller, config, args.seed, args.out)
     rmse = ", ".join(f"{1e3 * v:.3f}" for v in metrics["rmse"])
-    plant = plant_label(config)
-    print(f"{args.controller} on {plant}: rmse (t>=5 s) = [{rmse}] mrad; wrote {args.out}/")
+    plant = plant_label(config, gain_box=controller.mode == "gains")
+    diverged = (
+        "; DIVERGED: the arm left its bounds and the episode ended early, the metrics cover "
+        "it up to then"
+        if metrics["diverged"]
+        else ""
+    )
+    print(
+        f"{args.controller} on {plant}: rmse (t>=5 s) = [{rmse}] mrad{diverged}; wrote {args.out}/"
+    )
 
 
 def _agent_gain_ranges(run: Path, given: GainRanges) -> GainRanges:
@@ -319,9 +337,11 @@ def _note_other_task(run: Path, config: TrackingConfig) -> None:
 def run_tune_pid(args: TunePid) -> None:
     """Run ``cmpo tune-pid``."""
     from cmpo.control.tuning import TuneConfig, tune_pid
-    from cmpo.evaluation.evaluate import evaluation_config
+    from cmpo.evaluation.evaluate import check_output_folder, check_seed, evaluation_config
     from cmpo.io import atomic_write_json
 
+    check_seed(args.seed)
+    check_output_folder(args.out)  # before the tuning's minutes, not after
     tune = TuneConfig(
         population=args.population,
         elites=max(1, args.population // 6),
