@@ -115,7 +115,7 @@ def test_bad_gains_file_and_unknown_variant(tmp_path, capsys):
     bad.write_text('{"Kp": [1, 2]}')
     with pytest.raises(SystemExit):
         main(["evaluate", "--gains", str(bad), "--out", str(tmp_path / "x")])
-    assert "gains file" in capsys.readouterr().err
+    assert "has no Ki, Kd: expected" in capsys.readouterr().err  # names what is missing
     with pytest.raises(SystemExit):
         main(["evaluate", "--env", "medium", "--out", str(tmp_path / "x")])
     assert "medium" in capsys.readouterr().err
@@ -193,6 +193,10 @@ def test_a_bad_experiment_override_fails_before_any_run_starts(tmp_path, capsys)
     assert "cannot start" in message and "sac.init_action=0.0,0.0" in message
     assert "has 2 values" in message and "nothing was started" in message
     assert not (out / "runs").exists()
+    with pytest.raises(SystemExit):  # given twice, the parser would keep only the last one
+        main(["experiment", "ablation", "--out", str(out), "--override", "total_steps=50",
+              "--override=sac.batch_size=8"])  # fmt: skip
+    assert "--override is given 2 times: give it once" in capsys.readouterr().err
 
 
 TUNE_QUICK = ["tune-pid", "--population", "4", "--iterations", "1", "--starts", "1"]

@@ -103,6 +103,14 @@ def test_update_eta_steps_along_eq24_and_never_leaves_its_bounds():
             assert update_eta(eta, r_o, target, lr, 10.0) == max(eta - lr * (r_o - target), 0.0)
 
 
+def test_a_non_finite_curiosity_loss_stops_the_update_naming_the_learning_rate():
+    lrn = learner()
+    batch = Batch(*(torch.zeros(8, *shape) for shape in ((4,), (2,), (), (4,), (), ())))
+    batch.next_obs[0, 0] = float("nan")
+    with pytest.raises(FloatingPointError, match=r"non-finite loss .*\(--curiosity\.lr, now"):
+        lrn.update(batch)
+
+
 def test_normalize_action_maps_a_non_unit_box_to_the_unit_box():
     lrn = CuriosityLearner(4, np.array([-2.0, 0.0]), np.array([2.0, 4.0]), SMALL, CMPOSettings(), 0)
     a = torch.tensor([[-2.0, 0.0], [1.0, 3.0], [2.0, 4.0]])

@@ -249,6 +249,10 @@ def test_resume_errors(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["train", "--resume", str(tmp_path / "missing")])
     assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "file").write_text("")
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(tmp_path / "file")])
+    assert "is a file, not a folder" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit):
         main(["train", "--resume", str(tmp_path / "empty")])

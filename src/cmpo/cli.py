@@ -432,6 +432,12 @@ def main(argv: list[str] | None = None) -> None:
     if argv[:1] == ["train"]:  # the paper's ablation names (Fig. 11) as short flags
         argv = [ABLATION_FLAGS.get(a, a) for a in argv]
     try:
+        given = [a for a in argv if a.split("=")[0] == "--override"]
+        if argv[:1] == ["experiment"] and len(given) > 1:  # the parser would keep the last only
+            raise ValueError(
+                f"--override is given {len(given)} times: give it once, followed by every "
+                "KEY=VALUE (e.g. --override total_steps=2000 sac.batch-size=128)"
+            )
         # Presets are plain values: the chosen one supplies the defaults of `cmpo train`.
         pre = argparse.ArgumentParser(add_help=False)
         pre.add_argument("--preset", default="quick")

@@ -111,8 +111,12 @@ def load_gains(path: str | Path) -> NDArray[np.float64]:
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"gains file {str(path)!r} is not valid JSON: {err}") from None
     expected = '{"Kp": [k1, k2], "Ki": [k1, k2], "Kd": [k1, k2]} with positive finite numbers'
-    if not isinstance(data, dict) or any(name not in data for name in GAIN_NAMES):
+    if not isinstance(data, dict):
         raise ValueError(f"gains file {str(path)!r}: expected {expected}")
+    missing = [name for name in GAIN_NAMES if name not in data]
+    if missing:
+        names = ", ".join(missing)
+        raise ValueError(f"gains file {str(path)!r} has no {names}: expected {expected}")
     gains: list[float] = []
     for name in GAIN_NAMES:
         values = data[name]

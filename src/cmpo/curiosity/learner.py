@@ -10,6 +10,7 @@ step.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -141,6 +142,12 @@ class CuriosityLearner:
         fwd = errors.mean()
         inv = inverse_loss(action, module.inverse(phi, phi_next))
         loss = curiosity_loss(fwd, inv, self.config.beta)
+        if not math.isfinite(float(loss.detach())):  # stop at the source, not at η's NaN later
+            raise FloatingPointError(
+                f"curiosity update: a non-finite loss (Eq. 18 {float(loss.detach())}: forward "
+                f"{float(fwd.detach())}, inverse {float(inv.detach())}); check the curiosity's "
+                f"learning rate (--curiosity.lr, now {self.config.lr:g})"
+            )
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

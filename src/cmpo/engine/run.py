@@ -187,6 +187,8 @@ def build_agent(config: RunConfig, env: gym.Env[Any, Any]) -> SAC:
 def read_config(folder: Path) -> RunConfig:
     """The :class:`RunConfig` of a run folder, with clear errors."""
     path = folder / "config.json"
+    if folder.exists() and not folder.is_dir():
+        raise RunError(f"run folder {str(folder)!r} is a file, not a folder")
     if not folder.is_dir():
         raise RunError(f"run folder {str(folder)!r} does not exist")
     try:
