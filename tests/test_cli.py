@@ -193,6 +193,10 @@ def test_a_bad_experiment_override_fails_before_any_run_starts(tmp_path, capsys)
     assert "cannot start" in message and "sac.init_action=0.0,0.0" in message
     assert "has 2 values" in message and "nothing was started" in message
     assert not (out / "runs").exists()
+    # --report-only and --dry-run start nothing, so they build no run to check
+    main(["experiment", "ablation", "--seeds", "1", "--out", str(out), "--report-only",
+          "--override", "sac.init_action=0,0", "total_steps=50"])  # fmt: skip
+    assert "not measured" in (out / "REPORT.md").read_text()
     with pytest.raises(SystemExit):  # given twice, the parser would keep only the last one
         main(["experiment", "ablation", "--out", str(out), "--override", "total_steps=50",
               "--override=sac.batch_size=8"])  # fmt: skip

@@ -448,7 +448,8 @@ def test_a_non_finite_loss_stops_the_update_naming_it() -> None:
     batch.reward[3] = float("nan")
     agent = SAC(_box(3), _box(2), TINY, seed=0)
     with pytest.raises(
-        FloatingPointError, match=r"SAC update 1: a non-finite loss \(losses/critic=nan"
+        FloatingPointError,
+        match=r"SAC update 1: a non-finite loss \(losses/critic=nan.*--sac\.lr-actor 0\.0003,",
     ):
         agent.update(batch)
 

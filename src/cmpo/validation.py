@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["is_finite_real", "is_int", "is_real"]
+__all__ = ["SEED_LIMIT", "is_finite_real", "is_int", "is_real", "is_seed"]
+
+#: Seeds are integers in ``[0, SEED_LIMIT)``: what every generator a run or evaluation seeds
+#: accepts (numpy's and Gymnasium's).
+SEED_LIMIT = 2**32
 
 
 def is_int(value: object) -> bool:
@@ -20,3 +24,8 @@ def is_real(value: object) -> bool:
 def is_finite_real(value: object) -> bool:
     """Whether ``value`` is a finite ``int`` or ``float``."""
     return is_real(value) and math.isfinite(value)  # type: ignore[arg-type]
+
+
+def is_seed(value: object) -> bool:
+    """Whether ``value`` is a seed: an integer in ``[0, 2**32)`` (:data:`SEED_LIMIT`)."""
+    return is_int(value) and 0 <= value < SEED_LIMIT  # type: ignore[operator]

@@ -752,7 +752,9 @@ class SAC:
             bad = ", ".join(f"{k}={v}" for k, v in zip(METRIC_KEYS, values, strict=True))
             raise FloatingPointError(
                 f"SAC update {self.num_updates}: a non-finite loss ({bad}); the weights are "
-                "no longer usable. Check the batch's rewards and the learning rates."
+                "no longer usable. Check the batch's rewards and the learning rates "
+                f"(--sac.lr-actor {cfg.lr_actor:g}, --sac.lr-critic {cfg.lr_critic:g}, "
+                f"--sac.lr-alpha {cfg.lr_alpha:g})."
             )
         return dict(zip(METRIC_KEYS, values, strict=True))
 

@@ -23,13 +23,11 @@ from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
 from cmpo.models.adaptation import AdaptationConfig
 from cmpo.models.ensemble import EnsembleConfig
 from cmpo.models.trainer import TrainerConfig
-from cmpo.validation import is_int, is_real
+from cmpo.validation import is_real, is_seed
 
 ALGORITHMS = ("sac", "mbpo", "ampo", "cmpo")
 Algo = Literal["sac", "mbpo", "ampo", "cmpo"]
 Preset = Literal["quick", "paper", "pid-start"]
-#: Seeds are integers in ``[0, SEED_LIMIT)``: what every generator the run seeds accepts.
-SEED_LIMIT = 2**32
 #: Config sections an algorithm's loop never reads: two runs that differ only there compute
 #: the same thing (the experiment runner compares folders without them).
 UNREAD_SECTIONS: dict[str, frozenset[str]] = {
@@ -367,11 +365,6 @@ class RunConfig:
         from cmpo.envs.presets import VARIANTS
 
         return self.env in VARIANTS
-
-
-def is_seed(value: object) -> bool:
-    """Whether ``value`` is a seed: an integer in ``[0, 2**32)`` (:data:`SEED_LIMIT`)."""
-    return is_int(value) and 0 <= value < SEED_LIMIT  # type: ignore[operator]
 
 
 def _check(obj: object, name: str, ok: bool, accepted: str) -> None:

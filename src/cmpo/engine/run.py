@@ -217,7 +217,10 @@ def trained_agent_state(folder: Path) -> dict[str, Any]:
     path = latest_checkpoint(folder / "checkpoint")
     if path is None:
         raise RunError(f"run {str(folder)!r} has no trained agent yet (no checkpoint)")
-    return load_checkpoint(path).tensors["agent"]
+    tensors = load_checkpoint(path).tensors
+    if "agent" not in tensors:
+        raise RunError(f"checkpoint {path} holds no agent state: it is damaged")
+    return tensors["agent"]
 
 
 def export_policy(folder: str | Path, dest: str | Path, note: str = "") -> Path:

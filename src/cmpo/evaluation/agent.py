@@ -36,11 +36,8 @@ def load_agent_controller(run: Path, gains: GainRanges | None = None) -> Control
     ``gains`` is the gain box of the task it will act in: it must be the run's own, since an
     agent's actions mean gains only in the box it was trained in.
     """
-    from cmpo.engine.run import RunError, arm_controller, load_agent, trained_agent_state
+    from cmpo.engine.run import RunError, arm_controller, load_agent
 
-    # load_agent reports any failure to load the state as the agent "not matching its config";
-    # reading the state first lets a missing or unreadable agent.pt (or checkpoint) say so.
-    trained_agent_state(run)
     config, agent = load_agent(run)
     if not config.is_arm:
         raise RunError(

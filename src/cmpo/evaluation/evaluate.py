@@ -21,16 +21,14 @@ from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, EpisodeRecord, loop_options, rollout
 from cmpo.io import atomic_write_json, atomic_write_text
+from cmpo.validation import is_seed
 
 CONTROLLERS = ("pid", "smc", "agent")
-
-#: Disturbance seeds ``cmpo evaluate`` and ``cmpo tune-pid`` accept: ``[0, SEED_LIMIT)``.
-SEED_LIMIT = 2**32
 
 
 def check_seed(seed: int, option: str = "--seed") -> None:
     """Refuse a seed outside ``[0, 2**32)`` (or not an integer), naming ``option``."""
-    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < SEED_LIMIT:
+    if not is_seed(seed):
         raise ValueError(f"{option} {seed!r}: expected an integer in [0, 2**32)")
 
 

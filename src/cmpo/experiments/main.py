@@ -23,6 +23,7 @@ from cmpo.experiments.runner import (
     Outcome,
     build_jobs,
     check_existing,
+    check_startable,
     plan_states,
     run_jobs,
 )
@@ -143,6 +144,7 @@ def run_experiment(
         return result
     begin = time.perf_counter()
     if not report_only:
+        check_startable(plan, layout)  # a bad --override fails here, before any job
         result.outcomes = run_jobs(
             jobs_list, backend, jobs, retries, command, say, storage=layout.out / "ray"
         )

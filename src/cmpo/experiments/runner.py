@@ -290,7 +290,6 @@ def check_existing(plan: Plan, layout: Layout) -> None:
                 f"({'; '.join(diff[:5])}{' …' if len(diff) > 5 else ''}); delete the folder "
                 "to train it again, or use another --out"
             )
-    check_startable(plan, layout)
 
 
 def check_startable(plan: Plan, layout: Layout) -> None:
