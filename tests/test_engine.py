@@ -584,7 +584,10 @@ def test_a_start_that_fails_before_its_first_step_removes_only_its_own_folder(
 def test_an_out_that_is_a_file_is_a_clear_error(tmp_path, capsys):
     afile = tmp_path / "afile"
     afile.write_text("hi")
-    for out, message in [(afile, "is a file"), (afile / "sub", f"{str(afile)!r} is a file")]:
+    for out, message in [
+        (afile, "is a file"),
+        (afile / "sub", f"lies under the file {str(afile)!r}"),
+    ]:
         with pytest.raises(SystemExit) as err:
             train(out, "--total-steps", "50")
         assert err.value.code == 2

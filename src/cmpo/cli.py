@@ -337,8 +337,8 @@ def _note_other_task(run: Path, config: TrackingConfig) -> None:
 def run_tune_pid(args: TunePid) -> None:
     """Run ``cmpo tune-pid``."""
     from cmpo.control.tuning import TuneConfig, tune_pid
-    from cmpo.evaluation.evaluate import check_output_folder, check_seed, evaluation_config
-    from cmpo.io import atomic_write_json
+    from cmpo.evaluation.evaluate import check_seed, evaluation_config
+    from cmpo.io import atomic_write_json, check_output_folder
 
     check_seed(args.seed)
     check_output_folder(args.out)  # before the tuning's minutes, not after

@@ -50,3 +50,35 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 def atomic_write_json(path: str | Path, data: Any) -> Path:
     """Write ``data`` as indented JSON to ``path`` atomically."""
     return atomic_write_text(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def check_output_folder(out: str | Path) -> None:
+    """Refuse an output folder that is, or lies under, an existing file.
+
+    A folder that does not exist yet is fine (it is created); one that exists is written into.
+
+    Raises:
+        ValueError: Naming the folder and the file.
+    """
+    out = Path(out)
+    for folder in (out, *out.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                what = "is a file" if folder == out else f"lies under the file {str(folder)!r}"
+                raise ValueError(
+                    f"output folder {str(out)!r} {what}: expected a folder (an existing one, "
+                    "or a new one to create)"
+                )
+            return
+
+
+def read_failure(path: str | os.PathLike[str], err: BaseException) -> str:
+    """Why a file could not be read, for an error message: empty, or the error's type and text.
+
+    >>> read_failure("/nonexistent", OSError("bad header"))
+    'OSError: bad header'
+    """
+    file = Path(path)
+    if file.is_file() and file.stat().st_size == 0:
+        return "the file is empty (0 bytes)"
+    return f"{type(err).__name__}: {err}" if str(err) else f"{type(err).__name__} (truncated?)"

@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from cmpo.io import read_failure
+
 __all__ = ["Batch", "ReplayBuffer", "concat_batches"]
 
 # Keys of the arrays written by ``ReplayBuffer.save``; the counters travel beside them.
@@ -364,9 +366,7 @@ class ReplayBuffer:
 
 def _unreadable(path: str | os.PathLike[str], err: BaseException) -> str:
     """The message for a buffer file that numpy cannot read."""
-    reason = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
-    if Path(path).is_file() and Path(path).stat().st_size == 0:
-        reason = "the file is empty (0 bytes)"
+    reason = read_failure(path, err)
     return f"replay buffer {path} cannot be read: truncated, damaged or not an .npz ({reason})"
 
 

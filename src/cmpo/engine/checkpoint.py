@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from cmpo.io import atomic_write_json
+from cmpo.io import atomic_write_json, read_failure
 
 FORMAT_VERSION = 1
 
@@ -132,19 +132,12 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         raise CheckpointError(f"checkpoint {path} has no state.pt: incomplete") from None
     except Exception as err:  # torch raises many types on a damaged file
         raise CheckpointError(
-            f"checkpoint {path}/state.pt cannot be loaded: {_damage(path / 'state.pt', err)}"
+            f"checkpoint {path}/state.pt cannot be loaded: {read_failure(path / 'state.pt', err)}"
         ) from None
     buffers = {p.stem: p for p in sorted(path.glob("*.npz"))}
     for buffer in buffers.values():
         _check_zip(buffer)
     return Checkpoint(tensors=tensors, buffers=CheckpointBuffers(path, buffers), state=state)
-
-
-def _damage(file: Path, err: BaseException) -> str:
-    """Why ``file`` could not be read: empty, or the error's type and message."""
-    if file.is_file() and file.stat().st_size == 0:
-        return "the file is empty (0 bytes)"
-    return f"{type(err).__name__}: {err}" if str(err) else f"{type(err).__name__} (truncated?)"
 
 
 def _check_zip(file: Path) -> None:
@@ -159,5 +152,5 @@ def _check_zip(file: Path) -> None:
     except (OSError, zipfile.BadZipFile) as err:
         raise CheckpointError(
             f"checkpoint buffer {file} cannot be read, it is truncated or damaged: "
-            f"{_damage(file, err)}"
+            f"{read_failure(file, err)}"
         ) from None

@@ -45,7 +45,7 @@ from cmpo.envs.hold import ActionHold, HeldController
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.evaluation.metrics import flat_metrics, mean_metrics, record_metrics
 from cmpo.evaluation.rollout import LoopOptions, rollout
-from cmpo.io import atomic_write, atomic_write_json, atomic_write_text
+from cmpo.io import atomic_write, atomic_write_json, atomic_write_text, check_output_folder
 from cmpo.provenance import code_version
 from cmpo.replay import ReplayBuffer
 
@@ -280,10 +280,7 @@ def check_out_folder(folder: Path, overwrite: bool) -> bool:
     unless ``overwrite`` and it is a run's (:func:`written_by_a_run` for every entry, as the
     debris of a killed run is too). Returns whether the folder is to be replaced.
     """
-    for path in (folder, *folder.parents):
-        if path.exists() and not path.is_dir():
-            where = "" if path == folder else f": {str(path)!r}"
-            raise RunError(f"run folder {str(folder)!r}{where} is a file, not a folder")
+    check_output_folder(folder)
     if not (folder.is_dir() and any(folder.iterdir())):
         return False
     if not overwrite:

@@ -20,7 +20,7 @@ from cmpo.envs.presets import BASIC, arm_params
 from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, EpisodeRecord, loop_options, rollout
-from cmpo.io import atomic_write_json, atomic_write_text
+from cmpo.io import atomic_write_json, atomic_write_text, check_output_folder
 from cmpo.validation import is_seed
 
 CONTROLLERS = ("pid", "smc", "agent")
@@ -30,22 +30,6 @@ def check_seed(seed: int, option: str = "--seed") -> None:
     """Refuse a seed outside ``[0, 2**32)`` (or not an integer), naming ``option``."""
     if not is_seed(seed):
         raise ValueError(f"{option} {seed!r}: expected an integer in [0, 2**32)")
-
-
-def check_output_folder(out: Path) -> None:
-    """Refuse an output folder that is, or lies under, an existing file.
-
-    A folder that does not exist yet is fine (it is created); one that exists is written into.
-    """
-    for folder in (out, *out.parents):
-        if folder.exists():
-            if not folder.is_dir():
-                what = "is a file" if folder == out else f"lies under the file {str(folder)!r}"
-                raise ValueError(
-                    f"output folder {str(out)!r} {what}: expected a folder (an existing one, "
-                    "or a new one to create)"
-                )
-            return
 
 
 def check_evaluation_folder(out: Path) -> None:
