@@ -63,6 +63,8 @@ def pid_rmse(folders: list[Path]) -> float:
     Raises:
         SystemExit: If the runs do not share one evaluation task and seed.
     """
+    if not folders:
+        raise SystemExit("no run folder found: nothing to compare with the PID")
     levels = {round(steps_to_pid.pid_rmse(f), 9) for f in folders}
     if len(levels) != 1:
         raise SystemExit(f"the runs evaluate on different tasks (PID levels {sorted(levels)} mrad)")

@@ -236,7 +236,8 @@ def test_run_folders_are_never_overwritten_silently(tmp_path, capsys):
     before = (run / "metrics.csv").read_text()
     with pytest.raises(SystemExit):
         train(run, "--total-steps", "200", "--seed", "7")
-    assert "already exists" in capsys.readouterr().err
+    message = capsys.readouterr().err  # a finished run: --resume would be refused, so not it
+    assert "already exists" in message and f"fine-tune from it with --init-from {run}" in message
     assert (run / "metrics.csv").read_text() == before
     with pytest.raises(SystemExit):
         main(["train", "--resume", str(run)])
@@ -458,6 +459,10 @@ def test_overwrite_replaces_only_a_run_folder(tmp_path, capsys):
     message = capsys.readouterr().err
     assert str(mine) in message and "no config.json" in message and "precious.txt" in message
     assert (mine / "precious.txt").read_text() == "keep me"
+    with pytest.raises(SystemExit):  # without --overwrite: no advice that would fail
+        train(mine, "--total-steps", "50")
+    message = capsys.readouterr().err
+    assert "cannot start a run in" in message and "--resume" not in message
     # A run folder with a file no run writes is not replaced either.
     run = tmp_path / "run"
     train(run, "--total-steps", "50")

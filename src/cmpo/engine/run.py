@@ -283,12 +283,19 @@ def check_out_folder(folder: Path, overwrite: bool) -> bool:
     check_output_folder(folder)
     if not (folder.is_dir() and any(folder.iterdir())):
         return False
-    if not overwrite:
-        raise RunError(
-            f"run folder {str(folder)!r} already exists: pass --overwrite to replace "
-            f"it, or continue it with --resume {folder}"
-        )
     foreign = sorted(entry.name for entry in folder.iterdir() if not written_by_a_run(entry.name))
+    if not overwrite:
+        if (folder / "summary.json").is_file():
+            then = f"or fine-tune from it with --init-from {folder}"
+        elif (folder / "config.json").is_file():
+            then = f"or continue it with --resume {folder}"
+        else:
+            then = "or choose another --out"
+        if not foreign:
+            raise RunError(
+                f"run folder {str(folder)!r} already exists: pass --overwrite to replace it, "
+                + then
+            )
     if foreign:
         shown = ", ".join(foreign[:5]) + (
             f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
@@ -297,9 +304,10 @@ def check_out_folder(folder: Path, overwrite: bool) -> bool:
             what = f"beside a run's files it holds {shown}, which no run writes"
         else:
             what = f"it is not a run folder: it has no config.json, and it holds {shown}"
+        refusal = "--overwrite refuses" if overwrite else "cannot start a run in"
         raise RunError(
-            f"--overwrite refuses {str(folder)!r}: {what}; nothing was deleted: remove it "
-            "yourself or choose another --out"
+            f"{refusal} {str(folder)!r}: {what}; nothing was deleted: remove it yourself or "
+            "choose another --out"
         )
     return True
 
