@@ -46,6 +46,7 @@ def test_branched_rollout_stops_terminated_samples_and_uses_the_policy():
     # 5 samples at step 1, one of them terminated; 4 continue for steps 2 and 3.
     assert len(batch) == 5 + 4 + 4
     assert np.isfinite(batch.next_obs).all() and batch.terminated.sum() == 1
+    assert batch.nonfinite == 1  # sample 0's NaN prediction is counted, not hidden
     np.testing.assert_allclose(batch.next_obs[5:9, 2], 0.1)  # Δs = 0.1·a, twice
     assert set(model.calls) == {"ts1"}
     assert len(branched_rollout(env, lambda o: o[:, :6], start[:0], 3)) == 0
@@ -72,6 +73,8 @@ def test_world_model_stores_a_predicted_divergence_like_a_real_one(tmp_path):
     from cmpo.models.world import WorldModel
     from cmpo.replay import ReplayBuffer
 
+    world_nonfinite: list[int] = []
+
     def stored_rewards(folder, config: RunConfig) -> tuple[np.ndarray, np.ndarray]:
         run = Run.start(folder, config)
         env = run.make_env()
@@ -82,6 +85,7 @@ def test_world_model_stores_a_predicted_divergence_like_a_real_one(tmp_path):
         obs[1, 1] = 1.0  # FakeModel's prediction turns NaN there: a terminal model step
         real.add(obs, np.zeros((4, 6)), np.zeros(4), obs, np.zeros(4), np.zeros(4))
         world.rollout(run, real, lambda o: np.zeros((len(o), 6), dtype=np.float32))
+        world_nonfinite.append(world.rollout_nonfinite)
         data = world.buffer.data()
         return data["reward"][data["terminated"].astype(bool)], data["reward"][
             ~data["terminated"].astype(bool)
@@ -90,6 +94,8 @@ def test_world_model_stores_a_predicted_divergence_like_a_real_one(tmp_path):
     quick = preset_config("quick")
     config = replace(quick, mbpo=replace(quick.mbpo, rollout_batch_size=8))
     term, alive = stored_rewards(tmp_path / "a", config)
+    # Every terminal row here is a NaN prediction (at obs[1]): counted, for model.csv
+    assert world_nonfinite == [len(term)]
     # Absorbing (the default): r_min/(1−γ) = −100, as `learning_reward` stores a real divergence.
     assert len(term) > 0 and np.allclose(term, -100.0) and np.allclose(alive, 1.0, atol=0.1)
     config = replace(config, train=replace(config.train, divergence="terminal"))

@@ -40,6 +40,8 @@ class ModelStep:
     next_obs: Tensor
     reward: Tensor
     terminated: Tensor
+    nonfinite: Tensor
+    """Samples whose prediction was not finite (also ``terminated``; their state is kept)."""
 
 
 class ModelEnv:
@@ -84,7 +86,7 @@ class ModelEnv:
         terminated = self.termination(next_obs) | ~finite
         next_obs = torch.where(finite[:, None], next_obs, obs)
         reward = torch.where(finite, reward, torch.zeros_like(reward))
-        return ModelStep(next_obs, reward, terminated)
+        return ModelStep(next_obs, reward, terminated, ~finite)
 
 
 def rollout_length(env_steps: int, schedule: tuple[int, int, int, int]) -> int:
@@ -112,6 +114,8 @@ class RolloutBatch:
     reward: np.ndarray
     next_obs: np.ndarray
     terminated: np.ndarray
+    nonfinite: int = 0
+    """Transitions that ended at a non-finite prediction (counted in ``terminated``)."""
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -125,10 +129,12 @@ def branched_rollout(
 ) -> RolloutBatch:
     """Roll ``length`` steps from real start states with ``policy`` (MBPO's branches).
 
-    Samples that terminate stop there; every transition produced is returned.
+    Samples that terminate stop there; every transition produced is returned, with the count
+    of those that ended at a non-finite prediction.
     """
     obs = torch.as_tensor(start_obs, dtype=torch.float32)
     out: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "action", "reward", "next", "term")}
+    nonfinite = 0
     for _ in range(length):
         if len(obs) == 0:
             break
@@ -139,6 +145,7 @@ def branched_rollout(
         out["reward"].append(step.reward.numpy())
         out["next"].append(step.next_obs.numpy())
         out["term"].append(step.terminated.numpy())
+        nonfinite += int(step.nonfinite.sum())
         obs = step.next_obs[~step.terminated]
     if not out["obs"]:
         dim = start_obs.shape[-1]
@@ -155,4 +162,5 @@ def branched_rollout(
         reward=np.concatenate(out["reward"]),
         next_obs=np.concatenate(out["next"]),
         terminated=np.concatenate(out["term"]),
+        nonfinite=nonfinite,
     )

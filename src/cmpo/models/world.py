@@ -59,6 +59,8 @@ class RetrainLog:
     rollout_transitions: int
     train_time_s: float
     rollout_time_s: float
+    rollout_nonfinite: int = 0
+    """Rollout transitions that ended at a non-finite prediction (stored as divergences)."""
 
 
 class WorldModel:
@@ -111,6 +113,7 @@ class WorldModel:
         )
         # A predicted divergence is stored like a real one (docs/spec-notes.md §21 and §24).
         self.divergence_value = run.divergence_value(env, cfg.sac.gamma)
+        self.rollout_nonfinite = 0  # of the latest rollout (model.csv's rollout_nonfinite)
 
     def due(self, run: Run) -> bool:
         """Whether the model is retrained at this env step (every ``model_train_freq``)."""
@@ -135,6 +138,7 @@ class WorldModel:
         start_obs = real.sample(m.rollout_batch_size, run.rng).obs.numpy()
         start = time.perf_counter()
         rollouts = branched_rollout(self.env, policy, start_obs, k)
+        self.rollout_nonfinite = rollouts.nonfinite
         reward = rollouts.reward
         if self.divergence_value is not None:
             reward = np.where(rollouts.terminated, self.divergence_value, reward)
@@ -158,7 +162,7 @@ class WorldModel:
         """:meth:`retrain`, then :meth:`rollout`; one ``model.csv`` row unless ``log=False``."""
         report, fit_time = self.retrain(real)
         k, count, rollout_time = self.rollout(run, real, policy)
-        result = RetrainLog(report, k, count, fit_time, rollout_time)
+        result = RetrainLog(report, k, count, fit_time, rollout_time, self.rollout_nonfinite)
         if log:
             self.record(run, result)
             run.logger.dump(run.env_steps)
@@ -178,6 +182,7 @@ class WorldModel:
         record("model/epochs", report.epochs)
         record("model/rollout_length", result.rollout_length)
         record("model/rollout_transitions", result.rollout_transitions)
+        record("model/rollout_nonfinite", result.rollout_nonfinite)
         record("model/buffer_size", len(self.buffer))
         record("model/train_time_s", result.train_time_s)
         record("model/rollout_time_s", result.rollout_time_s)
