@@ -228,6 +228,8 @@ STUB = textwrap.dedent(
         folder = Path(opt("--out"))
         record("evaluate", folder)
         maybe_fail(folder.name)
+        if os.environ.get("STUB_TOUCH_AGENT") and "--run" in args:  # retrained meanwhile
+            (Path(opt("--run")) / "agent.pt").write_text(str(time.time_ns()))
         folder.mkdir(parents=True)
         (folder / "metrics.json").write_text(json.dumps({"rmse": [0.01, 0.02]}))
         (folder / "trajectory.csv").write_text("t\\n0.01\\n")
@@ -242,7 +244,7 @@ def stub(tmp_path, monkeypatch):
     script.write_text(STUB)
     calls = tmp_path / "calls.txt"
     monkeypatch.setenv("STUB_CALLS", str(calls))
-    for name in ("STUB_FAIL", "STUB_FAIL_ALWAYS", "STUB_HANG"):
+    for name in ("STUB_FAIL", "STUB_FAIL_ALWAYS", "STUB_HANG", "STUB_TOUCH_AGENT"):
         monkeypatch.delenv(name, raising=False)
     return (sys.executable, str(script)), calls
 
@@ -333,6 +335,17 @@ def test_an_agent_evaluation_is_redone_when_its_run_is_trained_again(tmp_path, s
     assert job_state(agent_eval) == "missing"
     assert run_jobs(jobs, workers=2, command=command)[agent_eval.key].status == "started"
     assert all(job_state(j) == "done" for j in jobs)
+
+
+def test_an_evaluation_whose_agent_changes_while_it_runs_is_not_kept(tmp_path, stub, monkeypatch):
+    command, _ = stub
+    layout = Layout(tmp_path / "out")
+    jobs = build_jobs(_stub_plan(), layout)
+    agent_eval = next(j for j in jobs if j.kind == "evaluate" and "--run" in j.args)
+    monkeypatch.setenv("STUB_TOUCH_AGENT", "1")  # another runner retrains the run meanwhile
+    outcome = run_jobs(jobs, workers=2, retries=0, command=command)[agent_eval.key]
+    assert outcome.status == "failed" and "agent.pt changed during it" in outcome.message
+    assert job_state(agent_eval) == "missing" and not Path(agent_eval.folder).exists()
 
 
 def test_failed_jobs_are_retried_then_reported_and_block_their_dependents(

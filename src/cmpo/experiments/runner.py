@@ -394,6 +394,8 @@ def execute_job(
             target = folder.with_name(folder.name + ".partial")
             shutil.rmtree(target, ignore_errors=True)
             argv = ["evaluate", *job.args, "--out", str(target)]
+            run = _source_run(job)
+            evaluated = agent_digest(run) if run is not None else None  # the agent it reads
         log.parent.mkdir(parents=True, exist_ok=True)
         start = log.stat().st_size if log.exists() else 0
         begin = time.perf_counter()
@@ -417,7 +419,12 @@ def execute_job(
         if job.kind == "evaluate":
             run = _source_run(job)
             if run is not None:
-                source = {"run": str(run), "agent_sha256": agent_digest(run)}
+                if agent_digest(run) != evaluated:  # retrained meanwhile (another runner)
+                    shutil.rmtree(target, ignore_errors=True)
+                    return Outcome(
+                        job.key, "failed", seconds, 1, f"{run}'s agent.pt changed during it"
+                    )
+                source = {"run": str(run), "agent_sha256": evaluated}
                 atomic_write_json(target / SOURCE_FILE, source)
             shutil.rmtree(folder, ignore_errors=True)
             os.replace(target, folder)
