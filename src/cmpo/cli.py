@@ -244,7 +244,6 @@ def run_evaluate(args: Evaluate) -> None:
     """Run ``cmpo evaluate``."""
     from cmpo.evaluation.evaluate import (
         build_controller,
-        check_evaluation_folder,
         check_seed,
         evaluate,
         evaluation_config,
@@ -252,7 +251,6 @@ def run_evaluate(args: Evaluate) -> None:
     )
 
     check_seed(args.seed)
-    check_evaluation_folder(args.out)
     ranges = args.gain_ranges
     if args.controller == "agent" and args.run is not None:
         ranges = _agent_gain_ranges(args.run, ranges)

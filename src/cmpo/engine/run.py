@@ -264,7 +264,7 @@ def _write_agent(folder: Path, state: dict[str, Any]) -> None:
 def written_by_a_run(name: str) -> bool:
     """Whether an entry ``name`` of a folder is one a run writes (:data:`RUN_FOLDER_NAMES`).
 
-    Also the temporary file ``.NAME.XXXX.tmp`` that a killed atomic write leaves.
+    Also the temporary file ``.NAME.<random>.tmp`` that a killed atomic write leaves.
     """
     if name in RUN_FOLDER_NAMES:
         return True
