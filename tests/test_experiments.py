@@ -793,6 +793,38 @@ def test_a_diverged_evaluation_scores_the_worst_return(tmp_path):
     assert x.tolist() == [100, 200, 300] and y.tolist() == [500.0, -550.0, 600.0]
 
 
+def test_a_non_finite_evaluation_stops_the_report_instead_of_dropping_a_seed(tmp_path):
+    from cmpo.experiments.base import Context
+
+    layout = Layout(tmp_path, TINY_BUDGET)
+    spec = TINY_BUDGET.run("cmpo", "basic", 0)
+    folder = layout.run_folder(spec)
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps(to_dict(spec.config(TINY_BUDGET))))
+    (folder / "summary.json").write_text(json.dumps({"env_steps": 300}))
+    ctx = Context(layout, 1, tmp_path)
+    _write_curve(folder, [100, 200, 300], [500.0, math.nan, 600.0])
+    line_3 = r"eval.csv: column 'return' is not finite on line\(s\) \[3\]"
+    with pytest.raises(ValueError, match=line_3):
+        ctx.curve(spec)
+    # The other files log NaN for "not measured yet": those rows are left out, as before.
+    (folder / "curiosity.csv").write_text("env_steps,xi\n100,nan\n200,0.5\n")
+    x, y = ctx.curve(spec, "xi", "curiosity.csv")
+    assert x.tolist() == [200] and y.tolist() == [0.5]
+
+    evaluation = EvalSpec("agent", "basic", 1000, run=spec)
+    eval_folder = layout.eval_folder(evaluation)
+    eval_folder.mkdir(parents=True)
+    (eval_folder / "metrics.json").write_text(json.dumps({"rmse": [0.001, 0.002], "return": 9.0}))
+    assert ctx.eval_values([evaluation], "rmse").tolist() == [0.0015]
+    for bad in ({"rmse": [0.001, math.inf]}, {"rmse": [0.001, 0.002], "return": math.nan}):
+        (eval_folder / "metrics.json").write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match=r"metrics.json: metric '(rmse|return)' is not finite"):
+            ctx.eval_values([evaluation], "rmse")
+        with pytest.raises(ValueError, match="is not finite"):
+            ctx.eval_value(evaluation, "return")
+
+
 def test_sensitivity_compares_spreads_in_return_units_with_a_near_zero_default(tmp_path):
     from cmpo.experiments.base import Context
     from cmpo.experiments.sensitivity import default_rate, sensitivity_runs

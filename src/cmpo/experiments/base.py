@@ -27,7 +27,13 @@ from numpy.typing import NDArray
 from cmpo.engine.run import worst_eval_return
 from cmpo.experiments.figures import tracking_from_files
 from cmpo.experiments.report import ClaimResult, fmt, markdown_table
-from cmpo.experiments.results import joint_column, joint_metric, read_csv, read_json
+from cmpo.experiments.results import (
+    check_finite_metrics,
+    joint_column,
+    joint_metric,
+    read_csv,
+    read_json,
+)
 from cmpo.experiments.spec import Budget, EvalSpec, Layout, Plan, RunSpec, apply_overrides
 from cmpo.experiments.stats import interquartile_mean, score_diverged, summarize
 from cmpo.provenance import describe
@@ -152,8 +158,19 @@ class Context:
 
     # ---------------------------------------------------------------- evaluations
     def eval_metrics(self, spec: EvalSpec) -> dict[str, Any] | None:
-        """``metrics.json`` of a finished evaluation, else None."""
-        return read_json(self.layout.eval_folder(spec) / "metrics.json")
+        """``metrics.json`` of a finished evaluation, else None.
+
+        Raises:
+            ValueError: If a metric in it is not finite. A finished evaluation's metrics are
+                finite (a diverged one scores its errors up to the divergence), and the
+                reports read NaN as "not finished": a non-finite value would be dropped as a
+                missing seed, so it stops the report instead.
+        """
+        path = self.layout.eval_folder(spec) / "metrics.json"
+        metrics = read_json(path)
+        if metrics is not None:
+            check_finite_metrics(metrics, path)
+        return metrics
 
     def eval_values(
         self, specs: Sequence[EvalSpec], key: str, joint: int | None = None
@@ -213,7 +230,16 @@ class Context:
             # The declared config (the runner checked config.json against it).
             worst = worst_eval_return(apply_overrides(self.budget.config(), spec.overrides))
             y = score_diverged(y, table["diverged"], worst)
-        keep = np.isfinite(y)
+        if file == "eval.csv" and not np.all(np.isfinite(y)):
+            # Every evaluation writes finite metrics; a NaN here would otherwise be dropped
+            # like a not-yet-logged value of the other files and shorten the curve silently.
+            rows = (np.flatnonzero(~np.isfinite(y)) + 2).tolist()
+            raise ValueError(
+                f"{self.layout.run_folder(spec) / file}: column {column!r} is not finite on "
+                f"line(s) {rows}; an evaluation writes finite metrics, so the file was damaged"
+                " or written by a bug: delete the run's folder to train it again"
+            )
+        keep = np.isfinite(y)  # the other files log NaN for "not measured yet"
         return table["env_steps"][keep], y[keep]
 
     def curves(

@@ -23,6 +23,7 @@ from cmpo.evaluation.rollout import EpisodeRecord
 
 __all__ = [
     "JOINT_REDUCTION",
+    "check_finite_metrics",
     "joint_column",
     "joint_metric",
     "read_csv",
@@ -89,6 +90,35 @@ def read_json(path: str | Path) -> dict[str, Any] | None:
     if not isinstance(data, dict):
         raise ValueError(f"{path}: a JSON {type(data).__name__}; expected an object")
     return data
+
+
+def check_finite_metrics(metrics: Mapping[str, Any], path: str | Path) -> None:
+    """Raise if a metric of an evaluation's ``metrics.json`` (SPEC §4) is not finite.
+
+    Checks the per-joint metrics of :data:`JOINT_REDUCTION`, ``saturation_fraction`` and
+    ``return``, where present; the other entries describe the set-up.
+
+    >>> check_finite_metrics({"rmse": [0.1, 0.2], "return": 900.0}, "m.json")
+    >>> check_finite_metrics({"rmse": [0.1, float("nan")]}, "m.json")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: m.json: metric 'rmse' is not finite ([0.1, nan]); ...
+    """
+    for key in (*JOINT_REDUCTION, "saturation_fraction", "return"):
+        if key not in metrics:
+            continue
+        value = metrics[key]
+        values = value if isinstance(value, list | tuple) else [value]
+        try:
+            finite = all(math.isfinite(float(v)) for v in values)
+        except (TypeError, ValueError):
+            finite = False
+        if not finite:
+            raise ValueError(
+                f"{path}: metric {key!r} is not finite ({value}); an evaluation writes finite"
+                " metrics, so the file was damaged or written by a bug: delete its folder to"
+                " redo the evaluation"
+            )
 
 
 def _reduce(values: list[float], how: str) -> float:
