@@ -89,7 +89,8 @@ def test_tune_pid_writes_gains_json(tmp_path):
         ]
     )
     written = json.loads((tmp_path / "ev" / "metrics.json").read_text())["gains"]
-    np.testing.assert_allclose(written["Kp"], gains["Kp"])
+    for key in ("Kp", "Ki", "Kd"):
+        np.testing.assert_allclose(written[key], gains[key], err_msg=key)
 
 
 @pytest.mark.parametrize(

@@ -115,6 +115,7 @@ def test_compiled_kernel_blown_up_arms_errors_and_info_ownership():
             assert all(np.all(np.isfinite(v)) for v in info.values())
             if term.any():
                 break
+        assert term[1:].all(), term  # the arms at the largest Kd blow up (arm 0 may not)
         assert info["diverged"][term].all() and np.all(r[term] == -1.0)
         assert np.all(np.abs(info["error"][term]) < 1e300)  # the last finite state's error
     # Until the blow-up amplifies the kernels' last-bit differences, they agree.

@@ -1,5 +1,6 @@
 """CMPO's curiosity: every equation on hand-computed tensors, the networks, η, ξ, ablations."""
 
+import copy
 import dataclasses
 import math
 
@@ -159,8 +160,19 @@ def test_features_are_unit_norm_and_curiosity_in_0_4():
     module = CuriosityModule(4, 2, SMALL, seed=1)
     x = torch.randn(64, 4) * 10
     assert torch.allclose(module.phi(x).norm(dim=-1), torch.ones(64), atol=1e-5)
-    err = learner().error(x, torch.rand(64, 2) * 2 - 1, torch.randn(64, 4))
-    assert bool(((err >= 0) & (err <= 4 + 1e-5)).all())
+    action = torch.rand(64, 2) * 2 - 1
+    # The forward model's prediction is unit-norm too (Li et al.'s residual model), even when
+    # its last layer's raw output is far from the sphere.
+    with torch.no_grad():
+        module.forward_model.out.weight.mul_(100.0)
+    predicted = module.forward_model(module.phi(x), action)
+    assert torch.allclose(predicted.norm(dim=-1), torch.ones(64), atol=1e-5)
+    # So Eq. 17's error of two unit vectors is at most 4, reached at opposite ones.
+    lrn = learner()
+    with torch.no_grad():
+        lrn.module.forward_model.out.weight.mul_(100.0)
+    err = lrn.error(x, action, torch.randn(64, 4))
+    assert bool((err <= 4 + 1e-5).all()) and err.max() > 1.0
 
 
 def test_forward_model_feeds_the_action_to_every_block():
@@ -235,6 +247,36 @@ def test_feature_gradient_flows_only_through_phi_of_s_t():
         assert torch.equal(g_live, g_frozen)
 
 
+def test_the_curiosity_update_detaches_the_feature_target():
+    # The gradient CuriosityLearner.update gives phi equals that of Eq. 17's loss with the
+    # target phi(s_{t+1}) from a frozen copy, and differs from the undetached loss's.
+    s, a, s_next = toy_linear_data(64)
+    lrn = learner(config=dataclasses.replace(SMALL, beta=1.0))
+    module = lrn.module
+    frozen = copy.deepcopy(module.phi).requires_grad_(False)
+
+    def phi_grad(target_net):
+        module.zero_grad()
+        pred = module.forward_model(module.phi(s), a)
+        ((pred - target_net(s_next)) ** 2).sum(-1).mean().backward()
+        return [p.grad.clone() for p in module.phi.parameters()]
+
+    detached, undetached = phi_grad(frozen), phi_grad(module.phi)
+    seen: list[torch.Tensor] = []
+    step = lrn.optimizer.step
+
+    def capture(*args, **kwargs):
+        seen.extend(p.grad.clone() for p in module.phi.parameters())
+        return step(*args, **kwargs)
+
+    lrn.optimizer.step = capture
+    lrn.update(batch_of(s, a, s_next))
+    assert len(seen) == len(detached) > 0
+    for got, want in zip(seen, detached, strict=True):
+        assert torch.allclose(got, want, atol=1e-7)
+    assert any(not torch.allclose(g, u, atol=1e-6) for g, u in zip(seen, undetached, strict=True))
+
+
 def test_snapshot_is_what_the_world_model_reads_until_refreshed():
     lrn = learner()
     s, a, s_next = toy_linear_data(32)
@@ -269,14 +311,20 @@ def shaped_rewards(lrn, n_real=3):
 
 def test_shape_batch_gives_eq25_with_signed_curiosity_on_real_rows():
     lrn = learner(CMPOSettings(eta_init=0.5))
+    lrn.eta = 0.3  # as after some Eq. 24 steps: the fixed-ratio column keeps eta_init
     s, a, s_next = toy_linear_data(8, seed=3)
     error = lrn.error(s, a, s_next)
     out, stats = shaped_rewards(lrn)
+    # real rows: r - r_hat = 0.1, -0.2, -0.2 (r_hat 0, 0, 0.5); model rows: sign +1
     sign = torch.tensor([1.0, -1.0, -1.0, 1, 1, 1, 1, 1])
     base = torch.tensor([0.1, -0.2, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
-    assert torch.allclose(out.reward, base + 0.5 * sign * error)
+    assert torch.allclose(out.reward, base + 0.3 * sign * error)
     assert stats.negative_share == pytest.approx(2 / 3)
-    assert stats.intrinsic == pytest.approx(stats.intrinsic_fixed)  # eta == eta_init here
+    signed = sign * error
+    assert stats.ro_real == pytest.approx(float(signed[:3].mean()), rel=1e-6)
+    assert stats.ro_model == pytest.approx(float(error[3:].mean()), rel=1e-6)
+    assert stats.intrinsic == pytest.approx(float((0.3 * signed).mean()), rel=1e-6)
+    assert stats.intrinsic_fixed == pytest.approx(float((0.5 * signed).mean()), rel=1e-6)
 
 
 def run_one_update(settings):

@@ -14,6 +14,7 @@ from conftest import kill_after_first_checkpoint
 
 import cmpo
 from cmpo.cli import main
+from cmpo.control.gains import GainRanges
 from cmpo.engine.checkpoint import latest_checkpoint
 from cmpo.engine.config import (
     PRESETS,
@@ -25,6 +26,7 @@ from cmpo.engine.config import (
 )
 from cmpo.engine.logger import Logger
 from cmpo.engine.tensorboard import crc32c, read_scalars
+from cmpo.experiments.results import read_csv as read_table
 
 TINY = [
     "--env",
@@ -174,8 +176,15 @@ def test_init_from_starts_with_the_trained_networks(tmp_path):
     )
     base = torch.load(tmp_path / "base" / "agent.pt", weights_only=True)
     tuned = torch.load(tmp_path / "tuned" / "agent.pt", weights_only=True)
-    for key, tensor in base["actor"].items():
-        assert torch.equal(tensor, tuned["actor"][key])
+    for net in ("actor", "critic", "critic_target"):
+        assert base[net].keys() == tuned[net].keys()
+        for key, tensor in base[net].items():
+            assert torch.equal(tensor, tuned[net][key]), (net, key)
+    assert torch.equal(base["log_alpha"], tuned["log_alpha"])
+    # The optimisers start fresh: the base run's Adam moments are not carried over.
+    assert base["num_updates"] > 0 and tuned["num_updates"] == 0
+    for opt in ("actor_optimizer", "critic_optimizer", "alpha_optimizer"):
+        assert base[opt]["state"] and not tuned[opt]["state"], opt
     fresh = tmp_path / "fresh"
     train(fresh, "--total-steps", "200", "--train.learning-starts", "1000", "--seed", "9")
     other = torch.load(fresh / "agent.pt", weights_only=True)
@@ -198,8 +207,17 @@ def test_agent_evaluation_writes_scheduled_gains(tmp_path):
             str(tmp_path / "ev"),
         ]
     )
-    header = (tmp_path / "ev" / "trajectory.csv").read_text().splitlines()[0].split(",")
-    assert {"Kp1", "Kp2", "Ki1", "Ki2", "Kd1", "Kd2"} <= set(header)
+    table = read_table(tmp_path / "ev" / "trajectory.csv")
+    labels = ("Kp1", "Kp2", "Ki1", "Ki2", "Kd1", "Kd2")
+    assert set(labels) <= set(table)
+    # Gains scheduled per step: inside the box, and changing as the state changes.
+    box = GainRanges()
+    lows = [box.kp[0][0], box.kp[1][0], box.ki[0][0], box.ki[1][0], box.kd[0][0], box.kd[1][0]]
+    highs = [box.kp[0][1], box.kp[1][1], box.ki[0][1], box.ki[1][1], box.kd[0][1], box.kd[1][1]]
+    for label, low, high in zip(labels, lows, highs, strict=True):
+        column = table[label]
+        assert len(column) == 600 and np.all((column >= low) & (column <= high)), label
+        assert np.ptp(column) > 0, label
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert metrics["controller"] == "agent" and metrics["run"] == str(tmp_path / "run")
 

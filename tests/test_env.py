@@ -56,7 +56,7 @@ def test_reward_hand_computed():
     assert tracking_reward(0.35, -0.35, 0, 0, 0.35, 2.0, zero) == pytest.approx(0.0, abs=1e-15)
     assert tracking_reward(0, 0, 0, 0, 0.35, 2.0, zero) == pytest.approx(math.tanh(0.35))
     assert -1.0 < tracking_reward(2.0, 2.0, 0, 0, 0.35, 2.0, zero) < -0.9
-    assert tracking_reward(50.0, 50.0, 0, 0, 0.35, 2.0, zero) >= -1.0
+    assert tracking_reward(50.0, 50.0, 0, 0, 0.35, 2.0, zero) == pytest.approx(-1.0, abs=1e-12)
     # Velocity term ėᵀAė with A = [[1, 0.5], [0.5, 2]], ė = (0.1, 0.2): 0.01 + 0.02 + 0.08.
     a = ((1.0, 0.5), (0.5, 2.0))
     assert tracking_reward(0.1, -0.2, 0.1, 0.2, 0.35, 2.0, a) == pytest.approx(expected - 0.11)
@@ -92,6 +92,33 @@ def test_first_step_torque_hand_computed(basic_env_factory):
     expected = [k[0] * 0.5 + k[2] * 0.5 + k[4], k[1] * 1.5 + k[3] * 1.5]
     np.testing.assert_allclose(info["torque_unclipped"], expected, atol=1e-9)
     np.testing.assert_allclose(info["torque"], np.clip(expected, -60, 60), atol=1e-9)
+
+
+@pytest.mark.parametrize("integral", ["trapezoid", "literal"])
+def test_delta_weighs_the_previous_error_over_several_steps(basic_env_factory, integral):
+    # Eq. 29 with δ = 0.25, rebuilt from the errors the env reports: the previous error gets
+    # weight δ and the current one 1 − δ (swapped weights, or δ = 0.5, give other torques).
+    delta, dt = 0.25, 0.01
+    env = basic_env_factory(disturbance_prob=0.0, delta=delta, integral=integral)
+    gains = np.array([20.0, 10.0, 20.0, 4.0, 30.0, 8.0])  # no torque saturates
+    action = gains_to_action(gains, env.config.gains).astype(np.float32)
+    env.reset(seed=0)
+    e, e_rate = np.array([0.5, 1.5]), np.array([1.0, 0.0])  # e_0, ė_0 (see above)
+    e_prev, state = e.copy(), np.zeros(2)  # e_{-1} = e_0; the integral starts at 0
+    for _ in range(5):
+        _, _, _, _, info = env.step(action)
+        k = info["gains"]
+        weighted = delta * e_prev + (1 - delta) * e
+        if integral == "trapezoid":
+            state = state + dt * weighted
+            term = state
+        else:
+            term = weighted
+        expected = k[:2] * e + k[2:4] * term + k[4:] * e_rate
+        np.testing.assert_allclose(info["torque_unclipped"], expected, rtol=1e-9, atol=1e-12)
+        assert not info["saturated"].any() and not info["integral_frozen"].any()
+        e_prev, e, e_rate = e, info["error"], info["error_rate"]
+    assert not np.allclose(e_prev, e)  # the errors changed, so the weighting mattered
 
 
 def test_saturation_freezes_integral_and_is_never_exceeded(basic_env_factory):

@@ -222,8 +222,10 @@ def test_input_transform_is_applied_and_not_registered() -> None:
     with torch.no_grad():
         ref, _ = model(model.normalizer.normalize(phi(x)))
     torch.testing.assert_close(mean, ref[1])
+    # Without the hook the model reads x itself (a 2-D input to a 3-D normaliser fails).
     model.input_transform = None
-    assert model.input_transform is None
+    with pytest.raises(RuntimeError):
+        model.predict(x, "member", member=1)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -290,6 +292,24 @@ def test_bootstrap_makes_members_differ_and_without_it_they_stay_identical() -> 
     same = _identical_members(SMALL, 3, 2)
     ModelTrainer(same, dataclasses.replace(tcfg, bootstrap=False), seed=0).train(x, y)
     assert _max_member_spread(same) < 1e-6
+
+
+def test_logvar_bound_regulariser_pulls_the_learned_bounds_together() -> None:
+    # PETS/MBPO's weight on sum(max_logvar) - sum(min_logvar): with it the learned bounds end
+    # closer than without it; frozen bounds (learn_logvar_bounds=False) do not move at all.
+    x, y = _toy_data(300)
+    tcfg = TrainerConfig(batch_size=64, max_epochs=5)
+
+    def width(**changes: object) -> float:
+        model = GaussianEnsemble(3, 2, dataclasses.replace(SMALL, **changes), seed=0)
+        ModelTrainer(model, tcfg, seed=0).train(x, y)
+        return float((model.max_logvar.sum() - model.min_logvar.sum()).detach())
+
+    bounds = GaussianEnsemble(3, 2, SMALL, seed=0).max_logvar.numel()  # per member and output
+    start = bounds * (SMALL.max_logvar - SMALL.min_logvar)
+    free, pulled = width(logvar_bound_weight=0.0), width(logvar_bound_weight=1.0)
+    assert pulled < free - 0.01
+    assert width(learn_logvar_bounds=False, logvar_bound_weight=1.0) == pytest.approx(start)
 
 
 def test_training_reduces_holdout_error_ranks_elites_and_warm_starts() -> None:

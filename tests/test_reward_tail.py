@@ -47,8 +47,8 @@ def test_tail_keeps_a_slope_where_the_steep_reward_is_flat():
     assert r(0.2, 0.1) - r(2.0, 0.1) > 0.1 * (math.tanh(0.15) - math.tanh(-1.65)) - 1e-9
     # Near zero error the steep term still ranks millirads: 2 mrad beats 3 mrad by > 0.02.
     assert r(0.002, 0.1) - r(0.003, 0.1) > 0.02
-    # The range is unchanged: never below −1.
-    assert r(1e3, 0.5) >= -1.0
+    # The range is unchanged: the infimum is −1 (a sum instead of a mix would reach −1.5).
+    assert r(1e3, 0.5) == pytest.approx(-1.0, abs=1e-12)
 
 
 @pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan"), True])
