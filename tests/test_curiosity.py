@@ -327,6 +327,29 @@ def test_shape_batch_gives_eq25_with_signed_curiosity_on_real_rows():
     assert stats.intrinsic_fixed == pytest.approx(float((0.5 * signed).mean()), rel=1e-6)
 
 
+def test_episode_means_of_the_batch_stats_skip_nan_entries():
+    from cmpo.algos.cmpo import CuriosityMeans
+    from cmpo.curiosity.learner import BatchStats
+
+    lrn = learner(CMPOSettings(eta_init=0.4, xi_init=0.3))
+    means = CuriosityMeans()
+    nan = math.nan
+    means.add(BatchStats(1.0, nan, 0.5, 0.2, 0.4))  # an all-real batch: no model mean
+    means.add(BatchStats(3.0, 2.0, 0.0, 0.6, 1.2))
+    means.add(BatchStats(nan, 4.0, nan, 1.0, 2.0))  # an all-model batch
+    row = means.means(lrn)
+    assert row == {
+        "curiosity_eta": 0.4,
+        "curiosity_xi": 0.3,
+        "curiosity_ro_real": pytest.approx(2.0),
+        "curiosity_ro_model": pytest.approx(3.0),
+        "curiosity_negative_share": pytest.approx(0.25),
+        "curiosity_intrinsic": pytest.approx(0.6),
+        "curiosity_intrinsic_fixed": pytest.approx(1.2),
+    }
+    assert math.isnan(CuriosityMeans().means(lrn)["curiosity_ro_real"])
+
+
 def run_one_update(settings):
     lrn = learner(settings)
     s, a, s_next = toy_linear_data(64)

@@ -413,6 +413,53 @@ def test_divergence_is_learned_as_an_absorbing_worst_state(tmp_path):
         TrainSettings(divergence="never")
 
 
+def test_collect_stores_the_learning_reward_and_logs_the_env_reward(tmp_path, monkeypatch):
+    # The loop, not only Run.learning_reward: a diverged step is stored as -1/(1 - γ) = -100
+    # while the episode's return counts the env's own reward.
+    from cmpo.engine.episodes import EpisodeLog, collect
+    from cmpo.engine.run import Run
+
+    run = Run.start(tmp_path / "run", preset_config("quick"))
+    env = run.make_env()
+    agent, buffer = run.make_agent(env), run.real_buffer(env)
+    obs = run.reset_env(env)
+    replies = iter(
+        [
+            (obs, 0.2, False, False, {"diverged": False}),
+            (obs, -0.3, True, False, {"diverged": True}),
+        ]
+    )
+    monkeypatch.setattr(env, "step", lambda action: next(replies))
+    episode = EpisodeLog()
+    for _ in range(2):
+        collect(run, env, agent, buffer, obs, episode)
+    stored = buffer.gather(np.arange(len(buffer)))
+    assert stored.reward.tolist() == pytest.approx([0.2, -100.0])
+    assert stored.terminated.tolist() == [0.0, 1.0]
+    assert episode.ret == pytest.approx(-0.1) and episode.length == 2 and run.env_steps == 2
+
+
+def test_mbpo_mixes_its_real_ratio_into_every_agent_batch(tmp_path, monkeypatch):
+    from cmpo.models.world import WorldModel
+
+    seen: list[int] = []
+    mixed_batch = WorldModel.mixed_batch
+
+    def spy(self, run, real, n_real):
+        batch = mixed_batch(self, run, real, n_real)
+        seen.append(n_real)
+        assert batch.obs.shape[0] == 32
+        return batch
+
+    monkeypatch.setattr(WorldModel, "mixed_batch", spy)
+    for ratio, n_real in (("0.05", 2), ("0.25", 8)):  # round(ratio · 32)
+        seen.clear()
+        out = tmp_path / ratio
+        train(out, *TINY_MBPO, "--total-steps", "300", "--sac.batch-size", "32",
+              "--mbpo.real-ratio", ratio)  # fmt: skip
+        assert len(seen) > 100 and set(seen) == {n_real}
+
+
 def test_code_version_names_the_commit_only_for_a_tracked_checkout(monkeypatch):
     from cmpo import provenance
 

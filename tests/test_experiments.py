@@ -555,11 +555,24 @@ def test_verdict_rules():
     assert compare("", [1.0, 3.0], [2.1, 2.1], "lower", ("a", "b")).status == "weak"
     assert within("", [1.1, 1.1], [1.0, 1.0], 0.25, ("a", "b")).status == "holds"
     assert within("", [1.0, 1.6], [1.0, 1.0], 0.35, ("a", "b")).status == "weak"
+    # One seed per group shows a direction at most (MIN_SAMPLES_TO_HOLD), paired or not.
+    assert compare("", [1.0], [2.0], "lower", ("a", "b")).status == "weak"
+    assert within("", [1.0], [1.0], 0.05, ("a", "b")).status == "weak"
+    assert within("", [1.0], [1.0], 0.05, ("a", "b"), paired=True).status == "weak"
     c = lambda s: Condition("", s, "")  # noqa: E731
     assert verdict([c("holds")]) == "reproduced"
     assert verdict([c("weak"), c("fails")]) == "partly"
     assert verdict([c("fails")]) == "not reproduced"
     assert verdict([c("missing"), c("holds")]) == "not measured"
+
+
+def test_c6_reads_the_first_and_the_last_third_of_a_run():
+    from cmpo.experiments.training import _thirds
+
+    early, late = _thirds(np.arange(7.0))  # ceil(7 / 3) = 3 points each
+    assert early.tolist() == [0, 1, 2] and late.tolist() == [4, 5, 6]
+    early, late = _thirds(np.array([5.0]))
+    assert early.tolist() == late.tolist() == [5.0]
 
 
 # ============================================================================ figures, reports

@@ -37,6 +37,25 @@ def test_model_env_never_emits_nan_and_flags_termination():
     assert step2.terminated[2] and not step2.terminated[0]
 
 
+class ConstantGaussian:
+    """Predicts mean 0 and variance 4 for every output: Δs ~ N(0, 4), r ~ N(0, 4)."""
+
+    def predict(self, x, mode, member=None, generator=None):
+        mean = torch.zeros(len(x), 9)
+        return mean, torch.full_like(mean, 4.0)
+
+
+def test_model_env_samples_with_the_predicted_standard_deviation():
+    obs, action = torch.zeros(20_000, 8), torch.zeros(20_000, 6)
+    noisy = ModelEnv(ConstantGaussian(), no_termination, generator=torch.Generator().manual_seed(0))
+    step = noisy.step(obs, action)
+    # σ = sqrt(var) = 2 (a var·ε or no noise would give 4 or 0); mean 0
+    assert abs(float((step.next_obs - obs).std()) - 2.0) < 0.05
+    assert abs(float(step.reward.std()) - 2.0) < 0.05 and abs(float(step.reward.mean())) < 0.05
+    quiet = ModelEnv(ConstantGaussian(), no_termination, noise=False).step(obs, action)
+    assert torch.equal(quiet.next_obs, obs) and torch.equal(quiet.reward, torch.zeros(20_000))
+
+
 def test_branched_rollout_stops_terminated_samples_and_uses_the_policy():
     start = np.zeros((5, 8), np.float32)
     start[0, 1] = 1.0

@@ -28,7 +28,7 @@ from cmpo.agents.sac import (
     squashed_gaussian_log_prob,
     temperature_loss,
 )
-from cmpo.replay import ReplayBuffer
+from cmpo.replay import Batch, ReplayBuffer
 
 TINY = SACConfig(hidden_sizes=(16, 16), batch_size=32)
 
@@ -565,6 +565,23 @@ def test_load_state_dict_rejects_unknown_version() -> None:
 # ----------------------------------------------------------------------------------------------
 # Learning smoke test
 # ----------------------------------------------------------------------------------------------
+
+
+def test_update_maps_stored_actions_of_an_off_centre_box_back_to_the_squashed_range() -> None:
+    # Box [0, 2] x [0, 4]: centre (1, 2), half-range (1, 2). The critic must see a stored
+    # env action a as (a - centre) / half_range, so [2, 4] -> [1, 1] and [0, 0] -> [-1, -1].
+    space = gym.spaces.Box(np.zeros(2, np.float32), np.array([2.0, 4.0], np.float32))
+    agent = SAC(_box(3), space, SACConfig(hidden_sizes=(8,), batch_size=3), seed=0)
+    acts = agent.act(np.random.default_rng(0).uniform(-1, 1, (200, 3)))
+    assert np.all((acts >= 0.0) & (acts <= [2.0, 4.0])) and acts[:, 1].max() > 2.0
+    seen: list[torch.Tensor] = []
+    hook = agent.critic.register_forward_pre_hook(lambda _, args: seen.append(args[1].clone()))
+    stored = torch.tensor([[2.0, 4.0], [0.0, 0.0], [1.5, 1.0]])
+    zeros = torch.zeros(3)
+    agent.update(Batch(torch.zeros(3, 3), stored, zeros, torch.zeros(3, 3), zeros, zeros))
+    hook.remove()
+    expected = torch.tensor([[1.0, 1.0], [-1.0, -1.0], [0.5, -0.5]])
+    torch.testing.assert_close(seen[0], expected)
 
 
 def test_learns_the_best_action_of_a_one_step_task() -> None:
