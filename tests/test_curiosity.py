@@ -468,6 +468,42 @@ def test_logged_novelty_distance_is_the_one_xi_came_from(tmp_path):
     assert any(0.0 < float(r["xi"]) < 0.99 for r in rows)  # not trivially at a clip bound
 
 
+def test_the_loop_gives_eq26_the_real_sample_first(tmp_path, monkeypatch):
+    """ξ's distance is squared, so swapped buffers would only swap the logged errors."""
+    from test_engine import TINY, TINY_CMPO
+
+    from cmpo.engine.run import Run
+    from cmpo.replay import ReplayBuffer
+
+    real_buffers: list[ReplayBuffer] = []
+    origin: dict[int, ReplayBuffer] = {}
+    checked: list[bool] = []
+    real_buffer, sample, update_xi = (
+        Run.real_buffer,
+        ReplayBuffer.sample,
+        CuriosityLearner.update_xi,
+    )
+
+    def record_real(self, env):
+        real_buffers.append(real_buffer(self, env))
+        return real_buffers[-1]
+
+    def tag(self, batch_size, rng):
+        batch = sample(self, batch_size, rng)
+        origin[id(batch)] = self
+        return batch
+
+    def spy(self, real, model):
+        checked.append(origin[id(real)] is real_buffers[-1] is not origin[id(model)])
+        return update_xi(self, real, model)
+
+    monkeypatch.setattr(Run, "real_buffer", record_real)
+    monkeypatch.setattr(ReplayBuffer, "sample", tag)
+    monkeypatch.setattr(CuriosityLearner, "update_xi", spy)
+    main(["train", *TINY, *TINY_CMPO, "--total-steps", "400", "--out", str(tmp_path / "run")])
+    assert len(checked) >= 2 and all(checked)
+
+
 # ----------------------------------------------------------------------- the shaping memo
 def filled_buffer(n, seed, capacity=1000):
     from cmpo.replay import ReplayBuffer
