@@ -1,6 +1,7 @@
 """Speed: the batched ``GaussianEnsemble`` against a Python loop over B separate member MLPs.
 
-Both sides: 7 members, 4 x 200 SiLU, input 14, output 9 means + 9 log-variances (soft-clamped by
+Both sides: 7 members, 4 x 200 SiLU (``--hidden``; the quick preset's world model is
+``--hidden 128 128 128``), input 14, output 9 means + 9 log-variances (soft-clamped by
 per-member bounds), float32 on CPU, one torch thread, the same Adam (lr 1e-3, default foreach
 implementation) on the loss of Eq. 15 plus the bound regulariser.
 
@@ -47,12 +48,12 @@ B, IN, OUT, HIDDEN, BATCH, N_INFER, CHUNK = 7, 14, 9, (200, 200, 200, 200), 256,
 class LoopEnsemble(nn.Module):
     """The reference: B independent ``nn.Sequential`` MLPs, evaluated one after the other."""
 
-    def __init__(self) -> None:
+    def __init__(self, hidden: tuple[int, ...] = HIDDEN) -> None:
         super().__init__()
         self.members = nn.ModuleList()
         for _ in range(B):
             layers: list[nn.Module] = []
-            sizes = [IN, *HIDDEN]
+            sizes = [IN, *hidden]
             for fan_in, fan_out in itertools.pairwise(sizes):
                 layers += [nn.Linear(fan_in, fan_out), nn.SiLU()]
             layers.append(nn.Linear(sizes[-1], 2 * OUT))
@@ -115,7 +116,13 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--device", default="cpu", help="cpu, or cuda on a GPU machine")
     parser.add_argument("--bf16", action="store_true", help="autocast both sides to bfloat16")
+    parser.add_argument(
+        "--hidden", type=int, nargs="+", default=list(HIDDEN), help="hidden layer sizes"
+    )
     args = parser.parse_args()
+    hidden = tuple(args.hidden)
+    if not hidden or min(hidden) < 1:
+        parser.error(f"--hidden {args.hidden}: expected one or more positive layer sizes")
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         parser.error(f"--device {args.device}: this torch build sees no CUDA device")
@@ -123,8 +130,8 @@ def main() -> None:
     load_at_start = os.getloadavg()
     torch.manual_seed(0)
 
-    batched = GaussianEnsemble(IN, OUT, EnsembleConfig(), seed=0).to(device)
-    loop = LoopEnsemble().to(device)
+    batched = GaussianEnsemble(IN, OUT, EnsembleConfig(hidden_sizes=hidden), seed=0).to(device)
+    loop = LoopEnsemble(hidden).to(device)
     opt_b = torch.optim.Adam(batched.parameters(), lr=1e-3)
     opt_l = torch.optim.Adam(loop.parameters(), lr=1e-3)
     x = torch.randn(B, BATCH, IN, device=device)
@@ -186,7 +193,7 @@ def main() -> None:
         chunk_l.append(N_INFER / timed(infer_l_chunked, 1))
         ts1_rates.append(N_INFER / timed(predict_ts1, 1))
 
-    flops_row = 2 * sum(a * b for a, b in itertools.pairwise([IN, *HIDDEN, 2 * OUT]))
+    flops_row = 2 * sum(a * b for a, b in itertools.pairwise([IN, *hidden, 2 * OUT]))
     step_flops = 3 * flops_row * BATCH * B
 
     def row(name: str, fast: list[float], slow: list[float], fmt: str) -> str:
@@ -206,8 +213,9 @@ def main() -> None:
             " are this close, and the loop's extra cost (7x more operator dispatches and"
             " autograd nodes) is a few milliseconds per step; mbrl-lib's ~2.5x comes from GPUs,"
             f" where launches dominate. The >= 3x training target is {met} here"
-            f" ({train_ratio:.2f}x). Unchunked [7, 100k, 200] activations (560 MB each) fall out"
-            " of cache, which is why `predict` works in chunks."
+            f" ({train_ratio:.2f}x). Unchunked [{B}, {N_INFER // 1000}k, {max(hidden)}]"
+            f" activations ({B * N_INFER * max(hidden) * 4 / 1e6:.0f} MB each) fall out of"
+            " cache, which is why `predict` works in chunks."
         )
     else:
         verdict = f"The >= 3x training target is {met} on this device ({train_ratio:.2f}x)."
@@ -217,7 +225,8 @@ def main() -> None:
         *machine_report(sys.argv, load_at_start),
         f"- Device: {args.device}"
         + (f" ({torch.cuda.get_device_name(device)})" if device.type == "cuda" else ""),
-        f"- Both sides: {B} members, {len(HIDDEN)} x {HIDDEN[0]} SiLU, input {IN}, output {OUT}"
+        f"- Both sides: {B} members, hidden {' x '.join(map(str, hidden))} SiLU, input {IN},"
+        f" output {OUT}"
         f" means + {OUT} log-variances, "
         + ("bfloat16 autocast (float32 weights)" if args.bf16 else "float32")
         + ", Adam 1e-3 (foreach), NLL of Eq. 15 + bound"
@@ -264,7 +273,10 @@ def main() -> None:
     text = "\n".join(lines)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / ("ensemble_speed_bf16.md" if args.bf16 else "ensemble_speed.md")).write_text(text)
+    name = "ensemble_speed" + ("_bf16" if args.bf16 else "")
+    if hidden != HIDDEN:
+        name += "_h" + "-".join(map(str, hidden))
+    (args.out / f"{name}.md").write_text(text)
 
 
 if __name__ == "__main__":
