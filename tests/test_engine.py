@@ -4,6 +4,7 @@ import csv
 import dataclasses
 import json
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -158,6 +159,56 @@ def test_sigkill_mid_episode_then_resume_matches_uninterrupted(tmp_path, algo):
     assert (killed / "best" / "best.json").read_text() == (
         tmp_path / "full" / "best" / "best.json"
     ).read_text()
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_a_checkpoint_inside_an_episode_resumes_exactly(tmp_path, algo):
+    # A run checkpointing every 70 env steps (episodes of 200) is rewound to each checkpoint
+    # inside an episode, as a kill there would leave it, and resumed: every file it writes
+    # equals the uninterrupted run's, which equals a run without those checkpoints.
+    base = ["--seed", "5", "--total-steps", "500", "--train.no-progress", *ALGOS[algo]]
+    train(tmp_path / "plain", *base)
+    full = tmp_path / "full"
+    train(full, *base, "--train.checkpoint-every-steps", "70", "--train.keep-checkpoints", "20")
+    names = ["eval.csv", "metrics.csv", *(["model.csv"] if algo != "sac" else [])]
+    names += ["curiosity.csv"] if algo == "cmpo" else []
+
+    def rows(folder: Path, name: str) -> list[dict[str, str]]:
+        drop = ("train_time_s", "rollout_time_s")  # model.csv's wall times
+        return [{k: v for k, v in r.items() if k not in drop} for r in read_csv(folder / name)]
+
+    for name in names:
+        assert rows(full, name) == rows(tmp_path / "plain", name), name
+    saved = sorted((full / "checkpoint").glob("ckpt-*"))
+    steps = [int(p.name.split("-")[1]) for p in saved]
+    assert steps == [70, 140, 200, 210, 280, 350, 400, 420, 490]
+    inside = [p for p, n in zip(saved, steps, strict=True) if n % 200]
+    for ckpt in (inside[0], inside[3]):  # the first episode, and the second after its end
+        state = json.loads((ckpt / "state.json").read_text())
+        assert state["mid_episode"]["episode"]["length"] == int(ckpt.name.split("-")[1]) % 200
+        if algo == "cmpo":  # the episode's batch statistics so far (none before step 100)
+            counts = state["mid_episode"]["extra"]["curiosity_means"]["counts"]
+            assert bool(counts) == (ckpt == inside[3])
+        rewound = tmp_path / f"rewound-{ckpt.name}"
+        shutil.copytree(full, rewound)
+        for name in ("summary.json", "agent.pt"):
+            (rewound / name).unlink()
+        (rewound / "checkpoint" / "latest.json").write_text(json.dumps({"name": ckpt.name}))
+        for later in saved[saved.index(ckpt) + 1 :]:
+            shutil.rmtree(rewound / "checkpoint" / later.name)
+        main(["train", "--resume", str(rewound)])
+        for name in names:
+            assert rows(rewound, name) == rows(full, name), (ckpt.name, name)
+        done, resumed = (torch.load(d / "agent.pt", weights_only=True) for d in (full, rewound))
+        for key, tensor in done["actor"].items():
+            assert torch.equal(tensor, resumed["actor"][key]), (ckpt.name, key)
+
+
+def test_checkpoints_inside_an_episode_need_the_arm():
+    with pytest.raises(ValueError, match="checkpoint_every_steps=-1"):
+        TrainSettings(checkpoint_every_steps=-1)
+    with pytest.raises(ValueError, match=r"checkpoint_every_steps=100: .*Gymnasium id"):
+        RunConfig(env="Pendulum-v1", train=TrainSettings(checkpoint_every_steps=100))
 
 
 def test_init_from_starts_with_the_trained_networks(tmp_path):

@@ -13,12 +13,19 @@ Algorithm 1's lines.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
 
 from cmpo.curiosity.learner import BatchStats, CuriosityLearner
-from cmpo.engine.episodes import EpisodeLog, collect, end_episode, evaluate_if_due
+from cmpo.engine.episodes import (
+    EpisodeLog,
+    checkpoint_if_due,
+    collect,
+    end_episode,
+    evaluate_if_due,
+)
 from cmpo.engine.run import Run
 from cmpo.models.world import WorldModel
 from cmpo.replay import Batch, ReplayBuffer, concat_batches
@@ -63,9 +70,9 @@ def train(run: Run) -> None:
     if run.checkpoint is not None:
         curiosity.load_state_dict(run.checkpoint.tensors["curiosity"])
         memo.load_state_dict(run.checkpoint.tensors.get("shaping_memo"))
-    episode, stats = EpisodeLog(), CuriosityMeans()
-
     obs = run.reset_env(env)
+    episode = EpisodeLog.resume(run)
+    stats = CuriosityMeans.from_state(run.resumed_extra.get("curiosity_means"))
     with run.progress():
         while run.env_steps < cfg.total_steps:
             # -- collect environment data: a_t ~ π(a_t|s_t), Eq. 29's torques, D_env ∪= {..}
@@ -105,13 +112,13 @@ def train(run: Run) -> None:
             evaluate_if_due(run, agent, eval_env, episode)
 
             # -- episode end ("until environment DONE"): log, checkpoint, reset
+            tensors = lambda: {  # noqa: E731
+                "agent": agent.state_dict(),
+                "curiosity": curiosity.state_dict(),
+                "shaping_memo": memo.state_dict(),
+                **world.tensors(),
+            }
             if terminated or truncated:
-                tensors = lambda: {  # noqa: E731
-                    "agent": agent.state_dict(),
-                    "curiosity": curiosity.state_dict(),
-                    "shaping_memo": memo.state_dict(),
-                    **world.tensors(),
-                }
                 extra = stats.means(curiosity)
                 obs = end_episode(
                     run, env, agent, episode, terminated, tensors, world.buffers(real), extra
@@ -119,6 +126,8 @@ def train(run: Run) -> None:
                 stats = CuriosityMeans()
             else:
                 obs = next_obs
+                sums = {"curiosity_means": stats.state_dict}
+                checkpoint_if_due(run, env, obs, episode, tensors, world.buffers(real), sums)
 
     run.finish(agent, eval_env, {"eta": curiosity.eta, "xi": curiosity.xi})
 
@@ -222,6 +231,19 @@ class CuriosityMeans:
     def __init__(self) -> None:
         self._sums: dict[str, float] = {}
         self._counts: dict[str, int] = {}
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any] | None) -> CuriosityMeans:
+        """New sums, or those :meth:`state_dict` saved inside an episode."""
+        means = cls()
+        if state is not None:
+            means._sums = {k: float(v) for k, v in state["sums"].items()}
+            means._counts = {k: int(v) for k, v in state["counts"].items()}
+        return means
+
+    def state_dict(self) -> dict[str, Any]:
+        """The running sums and counts as plain data."""
+        return {"sums": dict(self._sums), "counts": dict(self._counts)}
 
     def add(self, stats: BatchStats) -> None:
         """Add one batch's statistics (NaN entries are skipped)."""

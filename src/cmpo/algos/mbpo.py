@@ -12,7 +12,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, Protocol
 
-from cmpo.engine.episodes import EpisodeLog, collect, end_episode, evaluate_if_due
+from cmpo.engine.episodes import (
+    EpisodeLog,
+    checkpoint_if_due,
+    collect,
+    end_episode,
+    evaluate_if_due,
+)
 from cmpo.engine.run import Run
 from cmpo.models.world import WorldModel
 from cmpo.replay import ReplayBuffer
@@ -44,7 +50,7 @@ def train(run: Run, attach: Callable[[Run, WorldModel], Attachment] | None = Non
     n_real = round(m.real_ratio * cfg.sac.batch_size)
 
     obs = run.reset_env(env)
-    episode = EpisodeLog()
+    episode = EpisodeLog.resume(run)
     with run.progress():
         while run.env_steps < cfg.total_steps:
             # -- collect one real transition with the current policy
@@ -64,17 +70,18 @@ def train(run: Run, attach: Callable[[Run, WorldModel], Attachment] | None = Non
             # -- periodic "checkpoint simulation" with the deterministic policy
             evaluate_if_due(run, agent, eval_env, episode)
 
-            # -- episode end: log the row, checkpoint, reset
+            # -- episode end: log the row, checkpoint, reset (or a checkpoint inside it, if due)
+            tensors = lambda: {  # noqa: E731
+                "agent": agent.state_dict(),
+                **world.tensors(),
+                **(part.tensors() if part is not None else {}),
+            }
             if terminated or truncated:
-                tensors = lambda: {  # noqa: E731
-                    "agent": agent.state_dict(),
-                    **world.tensors(),
-                    **(part.tensors() if part is not None else {}),
-                }
                 obs = end_episode(
                     run, env, agent, episode, terminated, tensors, world.buffers(real)
                 )
             else:
                 obs = next_obs
+                checkpoint_if_due(run, env, obs, episode, tensors, world.buffers(real))
 
     run.finish(agent, eval_env)

@@ -195,6 +195,10 @@ class TrainSettings:
     """Capacity of the real-data replay buffer."""
     checkpoint_every: int = 1
     """Episodes between checkpoints (checkpoints are written at episode ends)."""
+    checkpoint_every_steps: int = 0
+    """Also checkpoint inside an episode every this many env steps (0: only at episode ends),
+    with the arm's state, so that a run killed mid-episode, or one shorter than an episode,
+    resumes where it was. Arm variants only (a Gymnasium env's state cannot be saved)."""
     keep_checkpoints: int = 2
     """Checkpoints kept on disk (the newest ones)."""
     init_policy: Literal["random", "pid"] = "random"
@@ -228,6 +232,10 @@ class TrainSettings:
         )  # fmt: skip
         _check(self, "buffer_size", self.buffer_size >= 1, ">= 1")
         _check(self, "checkpoint_every", self.checkpoint_every >= 1, ">= 1")
+        _check(
+            self, "checkpoint_every_steps", self.checkpoint_every_steps >= 0,
+            ">= 0 (0: only at episode ends)",
+        )  # fmt: skip
         _check(self, "keep_checkpoints", self.keep_checkpoints >= 1, ">= 1")
         _check(self, "keep_best", isinstance(self.keep_best, bool), "true or false")
         _check(self, "init_policy", self.init_policy in ("random", "pid"), "'random' or 'pid'")
@@ -344,6 +352,12 @@ class RunConfig:
                 f"task.eval_seed={self.task.eval_seed} with task.{runs}="
                 f"{getattr(self.task, runs)}: the evaluations would use the seeds up to {last}; "
                 "expected every seed in [0, 2**32)"
+            )
+        if self.train.checkpoint_every_steps and not self.is_arm:
+            raise ValueError(
+                f"train.checkpoint_every_steps={self.train.checkpoint_every_steps}: checkpoints"
+                f" inside an episode save the arm's state, and env={self.env!r} is a Gymnasium"
+                " id; expected 0 (checkpoints at episode ends) for it"
             )
         if self.is_arm:
             self.task.arm.params(self.env)  # raises on a bad value, before any run folder

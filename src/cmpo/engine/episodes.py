@@ -25,6 +25,14 @@ class EpisodeLog:
     def __init__(self) -> None:
         self._reset()
 
+    @classmethod
+    def resume(cls, run: Run) -> EpisodeLog:
+        """A new log, or (after ``run.reset_env`` resumed inside an episode) that episode's."""
+        log = cls()
+        if run.resumed_episode is not None:
+            log.load_state_dict(run.resumed_episode)
+        return log
+
     def _reset(self) -> None:
         self.ret = 0.0
         self.length = 0
@@ -42,6 +50,21 @@ class EpisodeLog:
             name = key.split("/", 1)[-1]
             self._sums[name] = self._sums.get(name, 0.0) + value
         self._updates += 1
+
+    def state_dict(self) -> dict[str, Any]:
+        """The running episode's sums as plain data (a checkpoint inside an episode)."""
+        return {
+            "ret": self.ret,
+            "length": self.length,
+            "sums": dict(self._sums),
+            "updates": self._updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue the episode saved by :meth:`state_dict`."""
+        self.ret, self.length = float(state["ret"]), int(state["length"])
+        self._sums = {k: float(v) for k, v in state["sums"].items()}
+        self._updates = int(state["updates"])
 
     def loss_means(self) -> dict[str, float]:
         """``loss_<name>`` means over the episode's updates (NaN before the first update)."""
@@ -127,6 +150,32 @@ def end_episode(
     if run.checkpoint_due():
         run.save(tensors(), buffers, env)
     return run.reset_env(env)
+
+
+def checkpoint_if_due(
+    run: Run,
+    env: gym.Env[Any, Any],
+    obs: np.ndarray,
+    episode: EpisodeLog,
+    tensors: Callable[[], dict[str, Any]],
+    buffers: dict[str, ReplayBuffer],
+    extra: dict[str, Callable[[], Any]] | None = None,
+) -> None:
+    """A checkpoint inside an episode, every ``train.checkpoint_every_steps`` env steps.
+
+    It holds, besides what an episode end's holds, the arm's state, the next observation
+    ``obs``, the episode's running sums and, per name in ``extra``, that function's plain data
+    (a loop's own per-episode sums). On resume :meth:`Run.reset_env` continues the episode and
+    :meth:`EpisodeLog.resume` and ``run.resumed_extra[name]`` give back the sums.
+    """
+    if run.mid_episode_checkpoint_due():
+        mid = {
+            "obs": np.asarray(obs).tolist(),
+            "env": env.unwrapped.get_state(),  # type: ignore[attr-defined]
+            "episode": episode.state_dict(),
+            "extra": {name: state() for name, state in (extra or {}).items()},
+        }
+        run.save(tensors(), buffers, env, mid_episode=mid)
 
 
 def evaluate_if_due(run: Run, agent: SAC, eval_env: gym.Env[Any, Any], episode: EpisodeLog) -> None:

@@ -431,6 +431,11 @@ class Run:
         self._best_state: dict[str, Any] | None = None
         if checkpoint is not None:
             self._restore_best(checkpoint.tensors.get("best_agent"))
+        # A checkpoint inside an episode: the env, observation and sums to continue from.
+        self._mid_episode: dict[str, Any] | None = state.get("mid_episode")
+        # What the first reset_env restores from it for the loop (EpisodeLog.resume).
+        self.resumed_episode: dict[str, Any] | None = None
+        self.resumed_extra: dict[str, Any] = {}
         self._started = time.perf_counter()
         self._bar: tqdm[Any] | None = None
 
@@ -504,7 +509,18 @@ class Run:
         return ReplayBuffer(capacity, obs_shape, action_shape)
 
     def reset_env(self, env: gym.Env[Any, Any]) -> np.ndarray:
-        """Reset for the next episode: seeded at the first, the checkpoint's generator after."""
+        """Reset for the next episode: seeded at the first, the checkpoint's generator after.
+
+        Resumed from a checkpoint inside an episode, the first call continues that episode
+        instead: the arm's saved state, and the observation it had reached.
+        """
+        mid, self._mid_episode = self._mid_episode, None
+        if mid is not None:
+            assert self.checkpoint is not None
+            self.checkpoint.state.pop("env_rng", None)  # the env's state holds its generator
+            env.unwrapped.set_state(mid["env"])  # type: ignore[attr-defined]
+            self.resumed_episode, self.resumed_extra = mid["episode"], mid["extra"]
+            return np.asarray(mid["obs"], dtype=env.observation_space.dtype)
         if self.env_steps == 0 and self.episode == 0:
             obs, _ = env.reset(seed=self.config.seed)
             env.action_space.seed(self.config.seed)
@@ -652,9 +668,16 @@ class Run:
 
     # ----------------------------------------------------------------- checkpoints
     def save(
-        self, tensors: dict[str, Any], buffers: dict[str, Any], env: gym.Env[Any, Any]
+        self,
+        tensors: dict[str, Any],
+        buffers: dict[str, Any],
+        env: gym.Env[Any, Any],
+        mid_episode: dict[str, Any] | None = None,
     ) -> None:
-        """Checkpoint at an episode boundary (before the next reset)."""
+        """Checkpoint at an episode boundary (before the next reset), or inside an episode.
+
+        ``mid_episode`` holds what :func:`cmpo.engine.episodes.checkpoint_if_due` saves.
+        """
         state = {
             "env_steps": self.env_steps,
             "episode": self.episode,
@@ -668,6 +691,8 @@ class Run:
             "best_eval": self.best_eval,
             "code_history": self.code_history,
         }
+        if mid_episode is not None:
+            state["mid_episode"] = mid_episode
         if self._best_state is not None:
             tensors = {**tensors, "best_agent": self._best_state}
         save_checkpoint(
@@ -682,6 +707,11 @@ class Run:
     def checkpoint_due(self) -> bool:
         """Whether the episode that just ended should be checkpointed."""
         return self.episode % self.config.train.checkpoint_every == 0
+
+    def mid_episode_checkpoint_due(self) -> bool:
+        """Whether a checkpoint inside the running episode is due at this env step."""
+        every = self.config.train.checkpoint_every_steps
+        return every > 0 and self.env_steps % every == 0
 
     # ----------------------------------------------------------------- progress and end
     def progress(self) -> tqdm[Any]:

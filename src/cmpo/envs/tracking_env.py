@@ -27,6 +27,8 @@ from cmpo.envs.disturbance import joint_disturbance
 OBS_LABELS = ("q1", "q2", "q_d1", "q_d2", "qdot1", "qdot2", "qdot_d1", "qdot_d2")
 #: Slack for float32 rounding of actions at the box edge (e.g. a tanh output of 1.0000001).
 ACTION_TOLERANCE = 1e-5
+#: LoopState's fields from this index on (``step``, ``key``) are integers, the others floats.
+_INT_FIELDS = LoopState._fields.index("step")
 
 
 def make_config(config: TrackingConfig | None, overrides: dict[str, Any]) -> TrackingConfig:
@@ -207,6 +209,43 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"torque command {[t1, t2]}: expected two finite numbers [N·m]")
         nan = (math.nan,) * 6
         return self._advance(s, (t1, t2, s.integral1, s.integral2, False, False), nan)
+
+    # ----------------------------------------------------------------- mid-episode state
+    def get_state(self) -> dict[str, Any]:
+        """The episode's state as plain data (JSON): the closed loop and the env's generator.
+
+        :meth:`set_state` on an env of the same config continues the episode exactly, step for
+        step (a checkpoint inside an episode, ``train.checkpoint_every_steps``).
+
+        >>> env = ManipulatorTrackingEnv()
+        >>> _ = env.reset(seed=0)
+        >>> twin = ManipulatorTrackingEnv()
+        >>> twin.set_state(env.get_state())
+        >>> a = np.zeros(6, dtype=np.float32)
+        >>> bool(np.array_equal(env.step(a)[0], twin.step(a)[0]))
+        True
+        """
+        if self._state is None:
+            raise RuntimeError("no episode to save: call reset() first")
+        return {
+            "loop": [int(v) if i >= _INT_FIELDS else float(v) for i, v in enumerate(self._state)],
+            "done": self._done,
+            "np_random": self.np_random.bit_generator.state,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Continue the episode saved by :meth:`get_state` (instead of :meth:`reset`)."""
+        loop = list(state["loop"])
+        if len(loop) != len(LoopState._fields):
+            raise ValueError(
+                f"an env state with {len(loop)} loop values; expected {len(LoopState._fields)}"
+                f" ({', '.join(LoopState._fields)})"
+            )
+        self._state = LoopState(
+            *(int(v) if i >= _INT_FIELDS else float(v) for i, v in enumerate(loop))
+        )
+        self._done = bool(state["done"])
+        self.np_random.bit_generator.state = state["np_random"]
 
     # ----------------------------------------------------------------- internals
     def _require_state(self) -> LoopState:
