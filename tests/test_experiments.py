@@ -791,15 +791,21 @@ def test_ablation_tests_the_one_effect_the_paper_reports_per_module(tmp_path):
     assert claim.verdict == "partly"
 
 
-def test_a_diverged_evaluation_scores_the_worst_return(tmp_path):
-    from cmpo.experiments.base import Context
-
+def _finished_cmpo_run(tmp_path: Path) -> tuple[Layout, RunSpec, Path]:
+    """A layout with CMPO seed 0's run folder marked finished (its CSVs are the test's)."""
     layout = Layout(tmp_path, TINY_BUDGET)
     spec = TINY_BUDGET.run("cmpo", "basic", 0)
     folder = layout.run_folder(spec)
     folder.mkdir(parents=True)
     (folder / "config.json").write_text(json.dumps(to_dict(spec.config(TINY_BUDGET))))
     (folder / "summary.json").write_text(json.dumps({"env_steps": 300}))
+    return layout, spec, folder
+
+
+def test_a_diverged_evaluation_scores_the_worst_return(tmp_path):
+    from cmpo.experiments.base import Context
+
+    layout, spec, folder = _finished_cmpo_run(tmp_path)
     _write_curve(folder, [100, 200, 300], [500.0, -40.0, 600.0], [0, 1, 0])
     x, y = Context(layout, 1, tmp_path).curve(spec)
     # TINY's evaluation: 5.5 s = 550 steps at the reward's lower bound of -1
@@ -809,12 +815,7 @@ def test_a_diverged_evaluation_scores_the_worst_return(tmp_path):
 def test_a_non_finite_evaluation_stops_the_report_instead_of_dropping_a_seed(tmp_path):
     from cmpo.experiments.base import Context
 
-    layout = Layout(tmp_path, TINY_BUDGET)
-    spec = TINY_BUDGET.run("cmpo", "basic", 0)
-    folder = layout.run_folder(spec)
-    folder.mkdir(parents=True)
-    (folder / "config.json").write_text(json.dumps(to_dict(spec.config(TINY_BUDGET))))
-    (folder / "summary.json").write_text(json.dumps({"env_steps": 300}))
+    layout, spec, folder = _finished_cmpo_run(tmp_path)
     ctx = Context(layout, 1, tmp_path)
     _write_curve(folder, [100, 200, 300], [500.0, math.nan, 600.0])
     line_3 = r"eval.csv: column 'return' is not finite on line\(s\) \[3\]"
