@@ -161,34 +161,59 @@ def test_sigkill_mid_episode_then_resume_matches_uninterrupted(tmp_path, algo):
     ).read_text()
 
 
-@pytest.mark.parametrize("algo", sorted(ALGOS))
-def test_a_checkpoint_inside_an_episode_resumes_exactly(tmp_path, algo):
-    # A run checkpointing every 70 env steps (episodes of 200) is rewound to each checkpoint
-    # inside an episode, as a kill there would leave it, and resumed: every file it writes
-    # equals the uninterrupted run's, which equals a run without those checkpoints.
-    base = ["--seed", "5", "--total-steps", "500", "--train.no-progress", *ALGOS[algo]]
+TINY_AMPO = [
+    *TINY_MBPO[2:],
+    *("--algo", "ampo", "--ampo.critic-hidden-sizes", "16", "--ampo.feature-steps", "3"),
+    *("--ampo.batch-size", "32", "--ampo.holdout-size", "50"),
+]
+# Each case's options, its episode length in env (agent) steps and train.checkpoint_every.
+INSIDE_EPISODE_CASES = {
+    **{algo: (extra, 200, 1) for algo, extra in ALGOS.items()},
+    "ampo": (TINY_AMPO, 200, 1),
+    "sac-errors-hold": (  # 3 s = 300 plant steps, each action held for 2
+        [
+            *("--task.agent-inputs", "errors", "--task.action-hold", "2"),
+            *("--task.train-duration", "3", "--train.checkpoint-every", "3"),
+        ],
+        150,
+        3,
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(INSIDE_EPISODE_CASES))
+def test_a_checkpoint_inside_an_episode_resumes_exactly(tmp_path, case):
+    # A run checkpointing every 100 env steps is rewound to each checkpoint inside an episode,
+    # as a kill there would leave it, and resumed: every file it writes equals the
+    # uninterrupted run's, which equals a run without those checkpoints.
+    extra, length, episodes = INSIDE_EPISODE_CASES[case]
+    base = ["--seed", "5", "--total-steps", "500", "--train.no-progress", *extra]
     train(tmp_path / "plain", *base)
     full = tmp_path / "full"
-    train(full, *base, "--train.checkpoint-every-steps", "70", "--train.keep-checkpoints", "20")
-    names = ["eval.csv", "metrics.csv", *(["model.csv"] if algo != "sac" else [])]
-    names += ["curiosity.csv"] if algo == "cmpo" else []
+    train(full, *base, "--train.checkpoint-every-steps", "100", "--train.keep-checkpoints", "20")
+    names = [n for n in ("eval.csv", "metrics.csv", "model.csv", "curiosity.csv", "adapt.csv")
+             if (full / n).exists()]  # fmt: skip
 
     def rows(folder: Path, name: str) -> list[dict[str, str]]:
-        drop = ("train_time_s", "rollout_time_s")  # model.csv's wall times
+        drop = ("train_time_s", "rollout_time_s", "adapt_time_s")  # wall times
         return [{k: v for k, v in r.items() if k not in drop} for r in read_csv(folder / name)]
 
     for name in names:
         assert rows(full, name) == rows(tmp_path / "plain", name), name
     saved = sorted((full / "checkpoint").glob("ckpt-*"))
-    steps = [int(p.name.split("-")[1]) for p in saved]
-    assert steps == [70, 140, 200, 210, 280, 350, 400, 420, 490]
-    inside = [p for p, n in zip(saved, steps, strict=True) if n % 200]
-    for ckpt in (inside[0], inside[3]):  # the first episode, and the second after its end
-        state = json.loads((ckpt / "state.json").read_text())
-        assert state["mid_episode"]["episode"]["length"] == int(ckpt.name.split("-")[1]) % 200
-        if algo == "cmpo":  # the episode's batch statistics so far (none before step 100)
-            counts = state["mid_episode"]["extra"]["curiosity_means"]["counts"]
-            assert bool(counts) == (ckpt == inside[3])
+    states = [json.loads((ckpt / "state.json").read_text()) for ckpt in saved]
+    inside = [(c, st) for c, st in zip(saved, states, strict=True) if "mid_episode" in st]
+    # Every 100 steps and at every `episodes`-th episode end; a multiple of 100 that ends an
+    # episode is an end-of-episode checkpoint (with checkpoint_every 3 too: 300 of 150-step
+    # episodes). With 200-step episodes, 300 is an evaluation step as well.
+    ends = [n for n in range(1, 501) if n % length == 0 and (n // length) % episodes == 0]
+    every = sorted({*range(100, 501, 100), *ends})
+    assert [st["env_steps"] for st in states] == every
+    assert [st["env_steps"] for _, st in inside] == [n for n in every if n % length]
+    for ckpt, state in inside[:2]:
+        assert state["mid_episode"]["episode"]["length"] == state["env_steps"] % length
+        if case == "cmpo":  # the episode's batch statistics so far
+            assert state["mid_episode"]["extra"]["curiosity_means"]["counts"]["ro_real"] > 0
         rewound = tmp_path / f"rewound-{ckpt.name}"
         shutil.copytree(full, rewound)
         for name in ("summary.json", "agent.pt"):
@@ -202,6 +227,8 @@ def test_a_checkpoint_inside_an_episode_resumes_exactly(tmp_path, algo):
         done, resumed = (torch.load(d / "agent.pt", weights_only=True) for d in (full, rewound))
         for key, tensor in done["actor"].items():
             assert torch.equal(tensor, resumed["actor"][key]), (ckpt.name, key)
+        best = [(d / "best" / "best.json").read_text() for d in (full, rewound)]
+        assert best[0] == best[1]
 
 
 def test_checkpoints_inside_an_episode_need_the_arm():

@@ -121,6 +121,33 @@ def test_delta_weighs_the_previous_error_over_several_steps(basic_env_factory, i
     assert not np.allclose(e_prev, e)  # the errors changed, so the weighting mattered
 
 
+@pytest.mark.parametrize("integral", ["trapezoid", "bumpless"])
+def test_saved_state_continues_the_episode_and_the_next_one(basic_env_factory, integral):
+    # get_state -> JSON -> set_state on a fresh env: the same steps (disturbed), the same
+    # end, and the same next episode (whose disturbance key comes from the saved generator).
+    make = lambda: basic_env_factory(duration=2.0, integral=integral, observe_integral=True)  # noqa: E731
+    env, twin = make(), make()
+    rng = np.random.default_rng(0)
+    env.reset(seed=3)
+    for _ in range(137):
+        env.step(rng.uniform(-1, 1, 6).astype(np.float32))
+    twin.set_state(json.loads(json.dumps(env.get_state())))
+    ends = 0
+    for _ in range(362):  # past the ends at steps 200 and 400, into a third episode
+        action = rng.uniform(-1, 1, 6).astype(np.float32)
+        a, b = env.step(action), twin.step(action)
+        np.testing.assert_array_equal(a[0], b[0])
+        assert a[1:4] == b[1:4] and np.array_equal(a[4]["disturbance"], b[4]["disturbance"])
+        if a[2] or a[3]:
+            ends += 1
+            np.testing.assert_array_equal(env.reset()[0], twin.reset()[0])
+    assert ends == 2 and env.get_state() == twin.get_state()
+    with pytest.raises(ValueError, match="with 3 loop values; expected 14"):
+        twin.set_state({**env.get_state(), "loop": [0.0] * 3})
+    with pytest.raises(ValueError, match="at step 900; this env's episodes have 200 steps"):
+        twin.set_state({**env.get_state(), "loop": [*env.get_state()["loop"][:12], 900, 1]})
+
+
 def test_saturation_freezes_integral_and_is_never_exceeded(basic_env_factory):
     env = basic_env_factory(duration=5.0)
     env.reset(seed=1)

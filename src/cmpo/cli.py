@@ -128,8 +128,9 @@ class Train:
     """Train an agent into RUN_DIR; `cmpo train --resume RUN_DIR` continues a killed run.
 
     RUN_DIR gets config.json, eval.csv, tb/, best/ (the best evaluation's policy), from the
-    first finished episode on metrics.csv and checkpoint/ (both written at episode ends), and,
-    when finished, agent.pt and summary.json. --preset sets the defaults that the other options
+    first finished episode on metrics.csv and checkpoint/ (both written at episode ends;
+    checkpoint/ also inside episodes with --train.checkpoint-every-steps), and, when finished,
+    agent.pt and summary.json. --preset sets the defaults that the other options
     override.
     CMPO's ablations (Fig. 11): --no-expansion, --no-posneg, --no-scheduler.
     """

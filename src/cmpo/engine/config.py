@@ -194,9 +194,9 @@ class TrainSettings:
     buffer_size: int = 1_000_000
     """Capacity of the real-data replay buffer."""
     checkpoint_every: int = 1
-    """Episodes between checkpoints (checkpoints are written at episode ends)."""
+    """Episodes between checkpoints at episode ends (and see ``checkpoint_every_steps``)."""
     checkpoint_every_steps: int = 0
-    """Also checkpoint inside an episode every this many env steps (0: only at episode ends),
+    """Also checkpoint every this many env steps (0: only at episode ends), inside an episode
     with the arm's state, so that a run killed mid-episode, or one shorter than an episode,
     resumes where it was. Arm variants only (a Gymnasium env's state cannot be saved)."""
     keep_checkpoints: int = 2

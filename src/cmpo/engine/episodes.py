@@ -147,7 +147,8 @@ def end_episode(
     next episode.
     """
     episode.finish(run, agent, terminated, extra)
-    if run.checkpoint_due():
+    # A step-count checkpoint that falls on an episode's end is an ordinary end-of-episode one.
+    if run.checkpoint_due() or run.mid_episode_checkpoint_due():
         run.save(tensors(), buffers, env)
     return run.reset_env(env)
 

@@ -709,7 +709,7 @@ class Run:
         return self.episode % self.config.train.checkpoint_every == 0
 
     def mid_episode_checkpoint_due(self) -> bool:
-        """Whether a checkpoint inside the running episode is due at this env step."""
+        """Whether a ``train.checkpoint_every_steps`` checkpoint is due at this env step."""
         every = self.config.train.checkpoint_every_steps
         return every > 0 and self.env_steps % every == 0
 

@@ -241,9 +241,15 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
                 f"an env state with {len(loop)} loop values; expected {len(LoopState._fields)}"
                 f" ({', '.join(LoopState._fields)})"
             )
-        self._state = LoopState(
+        restored = LoopState(
             *(int(v) if i >= _INT_FIELDS else float(v) for i, v in enumerate(loop))
         )
+        if not 0 <= restored.step <= self._steps:
+            raise ValueError(
+                f"an env state at step {restored.step}; this env's episodes have"
+                f" {self._steps} steps (a state of an env with another config?)"
+            )
+        self._state = restored
         self._done = bool(state["done"])
         self.np_random.bit_generator.state = state["np_random"]
 

@@ -111,11 +111,12 @@ def check_finite_metrics(metrics: Mapping[str, Any], path: str | Path) -> None:
         values = value if isinstance(value, list | tuple) else [value]
         try:
             finite = all(math.isfinite(float(v)) for v in values)
+            what = "not finite"
         except (TypeError, ValueError):
-            finite = False
+            finite, what = False, "not a number"
         if not finite:
             raise ValueError(
-                f"{path}: metric {key!r} is not finite ({value}); an evaluation writes finite"
+                f"{path}: metric {key!r} is {what} ({value}); an evaluation writes finite"
                 " metrics, so the file was damaged or written by a bug: delete its folder to"
                 " redo the evaluation"
             )
