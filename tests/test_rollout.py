@@ -117,9 +117,11 @@ def test_world_model_stores_a_predicted_divergence_like_a_real_one(tmp_path):
     assert world_nonfinite == [len(term)]
     # Absorbing (the default): r_min/(1−γ) = −100, as `learning_reward` stores a real divergence.
     assert len(term) > 0 and np.allclose(term, -100.0) and np.allclose(alive, 1.0, atol=0.1)
+    # Terminal: the reward the arm gives at a real divergence, its lower bound r_min = −1
+    # (was 0 for a non-finite prediction, which the model gives no reward for).
     config = replace(config, train=replace(config.train, divergence="terminal"))
     term, alive = stored_rewards(tmp_path / "t", config)
-    assert len(term) > 0 and np.allclose(term, 0.0) and np.allclose(alive, 1.0, atol=0.1)
+    assert len(term) > 0 and np.allclose(term, -1.0) and np.allclose(alive, 1.0, atol=0.1)
 
 
 def test_model_data_builds_eq14_inputs_and_delta_targets_by_hand():

@@ -551,8 +551,9 @@ class Run:
 
         None where the env's own reward is stored: ``train.divergence="terminal"``, a
         Gymnasium env (no divergence), or γ = 1. The world model's rollouts store it for
-        the divergences they predict too (:class:`~cmpo.models.world.WorldModel`), so that
-        model data does not make diverging attractive either.
+        the divergences they predict too (:class:`~cmpo.models.world.WorldModel`; where it is
+        None, the arm's r_min, its reward at a real divergence), so that model data does not
+        make diverging attractive either.
         """
         base = env.unwrapped
         if (

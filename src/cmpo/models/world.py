@@ -111,8 +111,12 @@ class WorldModel:
             self.settings.model_noise,
             self.rollout_generator,
         )
-        # A predicted divergence is stored like a real one (docs/spec-notes.md §21 and §24).
+        # A predicted divergence (or a non-finite prediction) is stored like a real one
+        # (docs/spec-notes.md §21 and §24): r_min/(1−γ) under "absorbing"; under "terminal"
+        # the arm's own reward at a divergence, its lower bound r_min.
         self.divergence_value = run.divergence_value(env, cfg.sac.gamma)
+        if self.divergence_value is None and isinstance(env.unwrapped, ManipulatorTrackingEnv):
+            self.divergence_value = env.unwrapped.config.reward_lower_bound
         self.rollout_nonfinite = 0  # of the latest rollout (model.csv's rollout_nonfinite)
 
     def due(self, run: Run) -> bool:
