@@ -310,6 +310,9 @@ def test_agent_evaluation_writes_scheduled_gains(tmp_path):
         (["--task.disturbance-prob", "1.5"], "disturbance_prob=1.5"),
         (["--env", "NoSuchEnv-v9"], "neither an arm variant"),
         (["--init-from", "/nonexistent/run"], "does not exist"),
+        (["--seed", "-1"], "seed=-1: expected an integer in [0, 2**32)"),
+        (["--seed", "99999999999999999999"], "seed=99999999999999999999: expected an integer"),
+        (["--task.eval-seed", "-1"], "eval_seed=-1"),
     ],
 )
 def test_bad_train_input(tmp_path, capsys, argv, message):
@@ -620,22 +623,6 @@ def test_overwrite_replaces_only_a_run_folder(tmp_path, capsys):
     (debris / ".config.json.abc123.tmp").write_text("{")
     train(debris, "--total-steps", "50", "--overwrite")
     assert (debris / "summary.json").is_file() and not (debris / ".config.json.abc123.tmp").exists()
-
-
-@pytest.mark.parametrize(
-    ("argv", "message"),
-    [
-        (["--seed", "-1"], "seed=-1: expected an integer in [0, 2**32)"),
-        (["--seed", "99999999999999999999"], "seed=99999999999999999999: expected an integer"),
-        (["--task.eval-seed", "-1"], "eval_seed=-1"),
-    ],
-)
-def test_bad_seeds_are_refused_before_any_folder(tmp_path, capsys, argv, message):
-    with pytest.raises(SystemExit) as err:
-        train(tmp_path / "run", *argv)
-    assert err.value.code == 2
-    assert message in capsys.readouterr().err
-    assert not (tmp_path / "run").exists()
 
 
 def test_seed_fields_are_validated_in_the_config():

@@ -31,6 +31,11 @@ ACTION_TOLERANCE = 1e-5
 _INT_FIELDS = LoopState._fields.index("step")
 
 
+def _plain_loop(values: Any) -> list[float | int]:
+    """A LoopState's values as plain numbers: floats, then the integer step and key."""
+    return [int(v) if i >= _INT_FIELDS else float(v) for i, v in enumerate(values)]
+
+
 def make_config(config: TrackingConfig | None, overrides: dict[str, Any]) -> TrackingConfig:
     """A config from an optional base and keyword overrides (``gymnasium.make`` kwargs)."""
     base = config if config is not None else TrackingConfig()
@@ -228,7 +233,7 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._state is None:
             raise RuntimeError("no episode to save: call reset() first")
         return {
-            "loop": [int(v) if i >= _INT_FIELDS else float(v) for i, v in enumerate(self._state)],
+            "loop": _plain_loop(self._state),
             "done": self._done,
             "np_random": self.np_random.bit_generator.state,
         }
@@ -241,9 +246,7 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
                 f"an env state with {len(loop)} loop values; expected {len(LoopState._fields)}"
                 f" ({', '.join(LoopState._fields)})"
             )
-        restored = LoopState(
-            *(int(v) if i >= _INT_FIELDS else float(v) for i, v in enumerate(loop))
-        )
+        restored = LoopState(*_plain_loop(loop))
         if not 0 <= restored.step <= self._steps:
             raise ValueError(
                 f"an env state at step {restored.step}; this env's episodes have"
