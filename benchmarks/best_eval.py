@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from sac_variants import emit, eval_rows, joint_rmse_mrad, run_folders_parser
+from sac_variants import emit, eval_rows, joint_rmse_mrad, natural_key, run_folders_parser
 
 Picks = tuple[int, float, float, int | None, float, float, float]
 
@@ -50,7 +50,7 @@ def main() -> None:
         "| run | last: step, rmse, return | best return: step, rmse, return | lowest rmse |",
         "|---|---|---|---:|",
     ]
-    for folder in sorted(args.folders):
+    for folder in sorted(args.folders, key=natural_key):
         found = picks(folder)
         if found is None:
             continue

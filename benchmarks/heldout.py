@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sac_variants import emit, group_name, run_folders_parser, run_label
+from sac_variants import emit, group_name, natural_key, run_folders_parser, run_label
 
 from cmpo.cli import configure_torch
 from cmpo.evaluation.evaluate import build_controller, evaluation_config
@@ -105,7 +105,8 @@ def summary_lines(runs: list[tuple[str, str, np.ndarray]], pid_rmse: float) -> l
 
     ``runs`` holds ``(algo, seed, d)`` per run, ``d`` its mean-rmse difference to the PID on
     each held-out seed [mrad]; ``pid_rmse`` the PID's mean [mrad], for the percentages.
-    Intervals: 95 % percentile bootstrap over the runs (10 000 resamples, seed 0).
+    Intervals: 95 % percentile bootstrap over the runs (10 000 resamples, seed 0), which are
+    taken in seed order: the result does not depend on the order of ``runs``.
     """
     out = [
         "",
@@ -118,7 +119,11 @@ def summary_lines(runs: list[tuple[str, str, np.ndarray]], pid_rmse: float) -> l
     ]
     by_algo: dict[str, dict[str, float]] = {}
     for algo in sorted({a for a, _, _ in runs}):
-        mine = [(seed, d) for a, seed, d in runs if a == algo]
+        # in seed order (ties by value), so the bootstrap does not depend on folder names
+        mine = sorted(
+            ((seed, d) for a, seed, d in runs if a == algo),
+            key=lambda run: (int(run[0]), tuple(run[1])),
+        )
         means = np.array([d.mean() for _, d in mine])
         low, high = bootstrap_ci(means)
         pct = 100 * means.mean() / pid_rmse
@@ -198,7 +203,7 @@ def main() -> None:
         "|---|---:|---|---:|---:|---:|",
     ]
     runs: list[tuple[str, str, np.ndarray]] = []
-    for folder in sorted(args.folders):
+    for folder in sorted(args.folders, key=natural_key):
         if not (folder / "summary.json").is_file():
             print(f"{folder}: unfinished, skipped")
             continue

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from sac_variants import emit, run_folders_parser
+from sac_variants import emit, natural_key, run_folders_parser
 
 from cmpo.agents.sac import SAC
 from cmpo.control.fixed_pid import default_gains
@@ -109,7 +109,7 @@ def main() -> None:
         "| run | probes | Monte Carlo > 0 | critic < 0 | mean Monte Carlo | mean critic |",
         "|---|---:|---:|---:|---:|---:|",
     ]
-    for folder in sorted(args.folders):
+    for folder in sorted(args.folders, key=natural_key):
         rows, ends = probe(folder, args.times)
         lines += rows
         critic, mc = np.array(ends).T

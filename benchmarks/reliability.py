@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 from heldout import heldout_parser, label, scores
-from sac_variants import emit
+from sac_variants import emit, natural_key
 
 from cmpo.cli import configure_torch
 from cmpo.evaluation.evaluate import build_controller, evaluation_config
@@ -61,7 +61,7 @@ def main() -> None:
     pid = build_controller("pid", config)
     lines.append(row("tuned PID (shipped gains)", pid, args.seeds, args.fail_above, args.digits))
     sources = ("", "best") if args.both else ("best",) if args.best else ("",)
-    for folder in sorted(args.folders):
+    for folder in sorted(args.folders, key=natural_key):
         for sub in sources:
             source = folder / sub if sub else folder
             if not (source / "agent.pt").is_file():

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 from heldout import heldout_parser
-from sac_variants import emit, run_label
+from sac_variants import emit, natural_key, run_label
 
 from cmpo.cli import configure_torch
 from cmpo.engine.run import arm_controller, arm_task, load_agent
@@ -54,7 +54,7 @@ def main() -> None:
         "|---|---:|---|---:|---:|---:|---|",
     ]
     pid_by_task: dict[object, np.ndarray] = {}  # runs on the same task share the PID's rollouts
-    for folder in sorted(args.folders):
+    for folder in sorted(args.folders, key=natural_key):
         source = folder / "best" if args.best else folder
         if not (source / "agent.pt").is_file():
             print(f"{source}: no agent, skipped")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 from pathlib import Path
 
 from cmpo.engine.config import preset_config, to_dict
@@ -62,6 +63,18 @@ def joint_rmse_mrad(evaluation: dict[str, str]) -> float:
     return 1e3 * (float(evaluation["rmse_1"]) + float(evaluation["rmse_2"])) / 2
 
 
+def natural_key(path: Path) -> list[object]:
+    """Sort key that orders numbers inside a path by value: ``sac-s2`` before ``sac-s10``.
+
+    Tables list runs in this order, and summaries resample them in seed order, so neither
+    depends on how the folders are spelled.
+
+    >>> [p.name for p in sorted([Path("r/sac-s10"), Path("r/sac-s2")], key=natural_key)]
+    ['sac-s2', 'sac-s10']
+    """
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", str(path))]
+
+
 def run_folders_parser(doc: str | None) -> argparse.ArgumentParser:
     """A parser of run folders and ``--out`` for a table script (``doc``: its docstring)."""
     parser = argparse.ArgumentParser(description=(doc or "").splitlines()[0])
@@ -106,8 +119,9 @@ def main() -> None:
         "| final [mrad] | wall | folder |",
         "|---|---:|---|---:|---:|---|",
     ]
-    rows = [r for r in (row(f) for f in sorted(args.folders) if f.is_dir()) if r is not None]
-    for r in sorted(rows):
+    folders = sorted(args.folders, key=natural_key)
+    rows = [r for r in (row(f) for f in folders if f.is_dir()) if r is not None]
+    for r in sorted(rows, key=lambda r: (r[0], int(r[1]), r[5])):
         lines.append("| " + " | ".join(r) + " |")
     emit("\n".join(lines) + "\n", args.out)
 

@@ -31,6 +31,7 @@ from sac_variants import (
     eval_rows,
     group_name,
     joint_rmse_mrad,
+    natural_key,
     run_folders_parser,
     run_label,
 )
@@ -90,7 +91,7 @@ def main() -> None:
         "| evaluations at or below the PID |",
         "|---|---:|---:|---|---:|---:|---:|---:|",
     ]
-    for folder in sorted(args.folders):
+    for folder in sorted(args.folders, key=natural_key):
         rows = eval_rows(folder)
         if not rows:
             print(f"{folder}: no eval.csv, skipped")

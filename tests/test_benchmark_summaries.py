@@ -78,3 +78,25 @@ def test_group_name_is_the_algorithm_or_the_algorithm_with_its_options():
     assert parser.parse_args(["r"]).group == "algo"
     with pytest.raises(SystemExit):
         parser.parse_args(["r", "--group", "seed"])
+
+
+def test_heldout_summary_does_not_depend_on_the_order_of_the_runs():
+    rng = np.random.default_rng(3)
+    runs = [("cmpo", str(seed), rng.normal(size=2)) for seed in range(12)]
+    runs += [("sac", str(seed), rng.normal(size=2)) for seed in range(12)]
+    lines = heldout.summary_lines(runs, pid_rmse=2.0)
+    # folder names "s10" and "s11" sort before "s2" as text: the runs' order of such a glob
+    by_text = sorted(runs, key=lambda run: (run[0], run[1]))
+    assert [seed for _, seed, _ in by_text[:4]] == ["0", "1", "10", "11"]
+    assert heldout.summary_lines(by_text, pid_rmse=2.0) == lines
+    assert heldout.summary_lines(runs[::-1], pid_rmse=2.0) == lines
+
+
+def test_natural_key_orders_run_folders_by_their_numbers():
+    sac_variants = importlib.import_module("sac_variants")
+    folders = [Path("runs/b/sac-s10"), Path("runs/a/sac-s2"), Path("runs/a/sac-s10")]
+    assert sorted(folders, key=sac_variants.natural_key) == [
+        Path("runs/a/sac-s2"),
+        Path("runs/a/sac-s10"),
+        Path("runs/b/sac-s10"),
+    ]
