@@ -111,6 +111,24 @@ def test_bad_input_exits_with_a_clear_message(tmp_path, capsys, argv, message):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--sac.gamma", "2"], "SACConfig.gamma=2.0; accepted: a float in [0, 1]"),
+        (["--algo", "cmpo", "--cmpo.xi-max", "3"], "CMPOSettings.xi_max=3.0; accepted:"),
+    ],
+)
+def test_a_config_sections_own_error_is_reported_as_cmpos(tmp_path, capsys, argv, message):
+    # the section's __post_init__ message, on one line, without tyro's internal field names
+    with pytest.raises(SystemExit) as err:
+        main(["train", "--env", "basic", *argv, "--out", str(tmp_path / "x")])
+    assert err.value.code == 2
+    stderr = capsys.readouterr().err
+    assert stderr.startswith("cmpo: error: ")
+    assert message in stderr and "tyro" not in stderr
+    assert not (tmp_path / "x").exists()
+
+
 def test_bad_gains_file_and_unknown_variant(tmp_path, capsys):
     bad = tmp_path / "gains.json"
     bad.write_text('{"Kp": [1, 2]}')

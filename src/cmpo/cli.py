@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import tyro
+import tyro._errors
 
 from cmpo.control.gains import GainRanges
 from cmpo.engine.config import ArmSettings, Preset, RunConfig, preset_config
@@ -142,7 +143,8 @@ class Train:
     """Continue the run in this folder from its latest checkpoint."""
     overwrite: bool = False
     """Replace an existing run folder at --out (only a run's: a folder holding nothing but what
-    a run writes; it is deleted only once the new run's options have been checked)."""
+    a run writes, in its subfolders too; it is deleted only once the new run's options have
+    been checked)."""
 
 
 #: Options that a loop never reads although their section is read (beyond UNREAD_SECTIONS):
@@ -424,6 +426,21 @@ def configure_torch() -> None:
     torch.set_flush_denormal(True)  # False (and no effect) where the CPU cannot
 
 
+def _config_error_as_ours(event: object) -> None:
+    """Report a config section's own ValueError as ``cmpo: error: ...``, like every other.
+
+    A section such as ``SACConfig`` checks its values in ``__post_init__``; tyro would box that
+    message under an internal field name (``__tyro-dummy-inner__.config.sac``). Raising it again
+    hands it to ``main``'s handler, which prints ``cmpo: error: SACConfig.gamma=2.0; accepted:
+    a float in [0, 1]`` and exits with status 2. Failures tyro can tie to one argument (a
+    malformed value such as ``--sac.gamma abc``) keep tyro's box with the argument's help.
+    tyro's hook module is private, hence the pinned tyro range in pyproject.toml.
+    """
+    failure = tyro._errors.InstantiationFailure
+    if isinstance(event, failure) and event.argument is None:
+        raise ValueError(event.message)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``cmpo`` command."""
     configure_torch()
@@ -448,12 +465,13 @@ def main(argv: list[str] | None = None) -> None:
             | Annotated[TunePid, tyro.conf.subcommand("tune-pid")]
             | Annotated[RunExperiment, tyro.conf.subcommand("experiment")]
         )
-        command = tyro.cli(
-            commands,
-            args=argv,
-            prog="cmpo",
-            description="Curiosity Model Policy Optimization: learned PID gain scheduling.",
-        )
+        with tyro._errors.on_parse_error(_config_error_as_ours):
+            command = tyro.cli(
+                commands,
+                args=argv,
+                prog="cmpo",
+                description="Curiosity Model Policy Optimization: learned PID gain scheduling.",
+            )
         if isinstance(command, Train):
             run_train(command, argv[1:])
         elif isinstance(command, Evaluate):
