@@ -616,11 +616,30 @@ def test_overwrite_replaces_only_a_run_folder(tmp_path, capsys):
     with pytest.raises(SystemExit):
         train(run, "--total-steps", "50", "--overwrite")
     assert "notes.md" in capsys.readouterr().err and (run / "notes.md").exists()
+    (run / "notes.md").unlink()
+    train(run, "--total-steps", "50", "--overwrite", "--train.checkpoint-every-steps", "25")
+    # Nor one with something of someone else's inside the folders a run writes.
+    checkpoint = max((run / "checkpoint").glob("ckpt-*"))
+    for mine, shown in [
+        (checkpoint / "my-analysis.npy", f"checkpoint/{checkpoint.name}/my-analysis.npy"),
+        (run / "tb" / "plots" / "a.png", "tb/plots/"),
+    ]:
+        mine.parent.mkdir(exist_ok=True)
+        mine.write_text("mine")
+        with pytest.raises(SystemExit):
+            train(run, "--total-steps", "50", "--overwrite")
+        assert f"it holds {shown}, which no run writes" in capsys.readouterr().err
+        assert mine.read_text() == "mine"
+        mine.unlink()
+    (run / "tb" / "plots").rmdir()
+    train(run, "--total-steps", "50", "--overwrite")  # the run's own files only: replaced
     # The debris of a killed start (the experiment runner overwrites it) is replaced.
     debris = tmp_path / "debris"
     (debris / "tb").mkdir(parents=True)
     (debris / "tb" / "events.out.tfevents.1.host.1").write_bytes(b"")
     (debris / ".config.json.abc123.tmp").write_text("{")
+    (debris / "checkpoint" / ".ckpt-000000025.k2j1").mkdir(parents=True)  # a killed save
+    (debris / "checkpoint" / ".ckpt-000000025.k2j1" / "state.pt").write_bytes(b"")
     train(debris, "--total-steps", "50", "--overwrite")
     assert (debris / "summary.json").is_file() and not (debris / ".config.json.abc123.tmp").exists()
 

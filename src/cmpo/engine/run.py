@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import fnmatch
 import functools
 import json
 import platform
@@ -63,7 +64,8 @@ RUN_STATE_KEYS = ("env_steps", "episode", "next_eval", "wall_time", "rng", "rows
 #: ``best/``, ``agent.pt``, ``summary.json``), its :class:`~cmpo.engine.logger.Logger` (one CSV
 #: per namespace: train, eval, model, curiosity, adapt; ``tb/``) and :func:`export_policy` /
 #: ``best/`` (``best.json``, ``SOURCE.md``). ``--overwrite`` replaces only a folder that holds
-#: nothing else (and the temporary files of an interrupted atomic write).
+#: nothing else (and the temporary files of an interrupted atomic write), in its subfolders
+#: too (:data:`RUN_SUBFOLDERS`, :func:`foreign_entries`).
 RUN_FOLDER_NAMES = frozenset(
     {
         "config.json",
@@ -273,17 +275,74 @@ def written_by_a_run(name: str) -> bool:
     )
 
 
+#: The folders a run creates inside its folder (paths with ``fnmatch`` patterns per part) and
+#: the names of the files each holds: ``checkpoint/``
+#: (:func:`~cmpo.engine.checkpoint.save_checkpoint`: ``latest.json`` and one folder per
+#: checkpoint, ``.ckpt-*`` while one is written), ``tb/``
+#: (:class:`~cmpo.engine.tensorboard.EventWriter`) and ``best/`` (the run's own names).
+RUN_SUBFOLDERS: dict[str, tuple[str, ...]] = {
+    "checkpoint": ("latest.json", ".latest.json.*.tmp"),
+    "checkpoint/ckpt-*": ("state.pt", "state.json", "*.npz"),
+    "checkpoint/.ckpt-*": ("state.pt", "state.json", "*.npz"),
+    "tb": ("events.out.tfevents.*",),
+    "best": tuple(
+        pattern
+        for name in sorted(RUN_FOLDER_NAMES - {"checkpoint", "tb", "best"})
+        for pattern in (name, f".{name}.*.tmp")
+    ),
+}
+
+
+def _subfolder_kind(rel: str) -> str | None:
+    """The key of :data:`RUN_SUBFOLDERS` that the relative folder path ``rel`` matches."""
+    parts = rel.split("/")
+    for pattern in RUN_SUBFOLDERS:
+        wanted = pattern.split("/")
+        if len(wanted) == len(parts) and all(map(fnmatch.fnmatchcase, parts, wanted)):
+            return pattern
+    return None
+
+
+def foreign_entries(folder: Path) -> list[str]:
+    """The entries below a run folder that no run writes, at any depth, as relative paths.
+
+    A file at the top is a run's if :func:`written_by_a_run`; a folder only if it is one of
+    :data:`RUN_SUBFOLDERS`, and then its files must have that folder's names. A file where a
+    run writes a folder, or a folder where it writes a file, is foreign too: ``--overwrite``
+    deletes nothing that someone else put there.
+    """
+    found: list[str] = []
+
+    def visit(path: Path, rel: str) -> None:
+        kind = _subfolder_kind(rel) if rel else None
+        for entry in sorted(path.iterdir()):
+            sub = f"{rel}/{entry.name}" if rel else entry.name
+            if entry.is_dir() and _subfolder_kind(sub) is not None:
+                visit(entry, sub)
+            elif entry.is_file() and (
+                any(fnmatch.fnmatchcase(entry.name, p) for p in RUN_SUBFOLDERS[kind])
+                if kind is not None
+                else written_by_a_run(entry.name) and entry.name not in RUN_SUBFOLDERS
+            ):
+                continue
+            else:
+                found.append(sub + ("/" if entry.is_dir() else ""))
+
+    visit(folder, "")
+    return found
+
+
 def check_out_folder(folder: Path, overwrite: bool) -> bool:
     """Refuse a ``--out`` that cannot become a new run's folder; deletes nothing.
 
     A file (or a file among its parents) is refused; so is an existing non-empty folder,
-    unless ``overwrite`` and it is a run's (:func:`written_by_a_run` for every entry, as the
-    debris of a killed run is too). Returns whether the folder is to be replaced.
+    unless ``overwrite`` and it is a run's (no :func:`foreign_entries`, as the debris of a
+    killed run has none either). Returns whether the folder is to be replaced.
     """
     check_output_folder(folder)
     if not (folder.is_dir() and any(folder.iterdir())):
         return False
-    foreign = sorted(entry.name for entry in folder.iterdir() if not written_by_a_run(entry.name))
+    foreign = foreign_entries(folder)
     if not overwrite:
         if (folder / "summary.json").is_file():
             then = f"or fine-tune from it with --init-from {folder}"
