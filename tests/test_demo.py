@@ -41,24 +41,39 @@ def test_export_refuses_an_unfinished_run(tmp_path):
         export_policy(run, tmp_path / "export")
 
 
-def test_shipped_agent_is_a_finished_cmpo_run_on_basic():
-    folder = shipped_agent_path()
+@pytest.mark.parametrize(
+    ("name", "preset"), [("cmpo-basic", "quick"), ("cmpo-pid-start", "pid-start")]
+)
+def test_shipped_agents_are_finished_cmpo_runs_on_basic(name, preset):
+    folder = shipped_agent_path(name)
     config, agent = load_agent(folder)
     summary = json.loads((folder / "summary.json").read_text())
-    assert config.algo == "cmpo" and config.env == "basic" and summary["env_steps"] > 0
+    assert config.algo == "cmpo" and config.env == "basic" and summary["env_steps"] == 20_000
+    assert config.preset == preset and config.seed == 0
     assert "cmpo train" in (folder / "SOURCE.md").read_text()
-    action = agent.act(np.zeros(8, dtype=np.float32), deterministic=True)
+    action = agent.act(np.zeros(agent.obs_shape, dtype=np.float32), deterministic=True)
     assert action.shape == (6,) and np.all(np.abs(action) <= 1)
+    with pytest.raises(ValueError, match="'nope': expected one of cmpo-basic, cmpo-pid-start"):
+        shipped_agent_path("nope")
 
 
 def test_demo_evaluates_the_shipped_agent_and_the_classical_controllers(tmp_path, capsys):
     demo(["--out", str(tmp_path), "--train-steps", "0"])
     out = capsys.readouterr().out
-    for name in ("CMPO (shipped)", "PID (tuned)", "SMC ε=0", "SMC ε=0.2"):
+    names = ("CMPO (shipped)", "CMPO, pid-start (shipped)", "PID (tuned)", "SMC ε=0", "SMC ε=0.2")
+    for name in names:
         assert f"| {name} |" in out
     assert (tmp_path / "tracking.png").stat().st_size > 0
-    metrics = json.loads((tmp_path / "cmpo-shipped" / "metrics.json").read_text())
-    assert metrics["controller"] == "agent" and metrics["env"] == "basic"
+    metrics = {
+        folder: json.loads((tmp_path / folder / "metrics.json").read_text())
+        for folder in ("cmpo-shipped", "cmpo-pid-start", "pid-tuned")
+    }
+    for folder in ("cmpo-shipped", "cmpo-pid-start"):
+        assert metrics[folder]["controller"] == "agent" and metrics[folder]["env"] == "basic"
+    # what the README says of the two: the paper's recipe far above the PID, pid-start below
+    pid_rmse = np.mean(metrics["pid-tuned"]["rmse"])
+    assert np.mean(metrics["cmpo-shipped"]["rmse"]) > 10 * pid_rmse
+    assert np.all(np.array(metrics["cmpo-pid-start"]["rmse"]) < metrics["pid-tuned"]["rmse"])
     for folder, controller in (("pid-tuned", "pid"), ("smc-eps0", "smc"), ("smc-eps0.2", "smc")):
         written = json.loads((tmp_path / folder / "metrics.json").read_text())
         assert written["controller"] == controller

@@ -2,12 +2,15 @@
 
 1. A short CMPO training (``--train-steps``, default 2 000 env steps; 0 skips it) with its
    progress bar, into ``out/demo/cmpo-train/``: a look at the loop, not a trained agent.
-2. The shipped CMPO agent (``cmpo/data/agents/cmpo-basic``, trained by this code: its
+2. The two shipped CMPO agents (``cmpo/data/agents/``, trained by this code: each one's
    ``SOURCE.md`` and ``config.json`` say how) against the tuned PID and sliding mode with an
    exact model (ε = 0) and a 20 % model error, on the 30 s evaluation task: a table, each
    controller's files under ``out/demo/`` and one figure ``out/demo/tracking.png``.
+   ``cmpo-basic`` follows the paper's recipe (quick preset); ``cmpo-pid-start`` was trained
+   with ``--preset pid-start``, the off-paper options under which CMPO ends below the PID.
 
-``python -m cmpo.demo --ship RUN_DIR`` replaces the shipped agent by a finished run's policy.
+``python -m cmpo.demo --ship RUN_DIR [--as NAME]`` replaces a shipped agent by a finished
+run's policy.
 """
 
 from __future__ import annotations
@@ -23,26 +26,36 @@ from cmpo.evaluation.evaluate import evaluate, evaluation_config
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, rollout
 
+#: The shipped agents: folder under ``cmpo/data/agents/`` -> (the demo table's name, the
+#: demo's evaluation folder under ``--out``).
+SHIPPED_AGENTS = {
+    "cmpo-basic": ("CMPO (shipped)", "cmpo-shipped"),
+    "cmpo-pid-start": ("CMPO, pid-start (shipped)", "cmpo-pid-start"),
+}
+#: The paper's recipe: the default of :func:`shipped_agent_path` and ``--ship``.
 SHIPPED_AGENT = "cmpo-basic"
 
 
-def shipped_agent_path() -> Path:
-    """The run folder of the shipped CMPO agent (an exported policy, evaluation only)."""
-    return Path(str(resources.files("cmpo.data").joinpath("agents", SHIPPED_AGENT)))
+def shipped_agent_path(name: str = SHIPPED_AGENT) -> Path:
+    """The run folder of shipped agent ``name`` (an exported policy, evaluation only)."""
+    if name not in SHIPPED_AGENTS:
+        raise ValueError(f"shipped agent {name!r}: expected one of {', '.join(SHIPPED_AGENTS)}")
+    return Path(str(resources.files("cmpo.data").joinpath("agents", name)))
 
 
-def ship(run: Path) -> Path:
-    """Export finished run ``run``'s policy as the shipped agent (in the source tree)."""
+def ship(run: Path, name: str = SHIPPED_AGENT) -> Path:
+    """Export finished run ``run``'s policy as shipped agent ``name`` (in the source tree)."""
     from cmpo.engine.run import export_policy
 
+    flag = "" if name == SHIPPED_AGENT else f" --as {name}"
     note = (
-        f"Shipped as the demo's agent by `python -m cmpo.demo --ship {run}` (the run folder "
-        "itself is not in the repository). `cmpo train` with the options of `config.json` "
-        "beside this file trains the run again: bit for bit with the code of the commit that "
-        "trained it, to float rounding with later code that changed the order of operations "
-        "(BENCHMARKS.md says where)."
+        f"Shipped as the demo's agent by `python -m cmpo.demo --ship {run}{flag}` (the run "
+        "folder itself is not in the repository). `cmpo train` with the options of "
+        "`config.json` beside this file trains the run again: bit for bit with the code of the "
+        "commit that trained it, to float rounding with later code that changed the order of "
+        "operations (BENCHMARKS.md says where)."
     )
-    return export_policy(run, shipped_agent_path(), note)
+    return export_policy(run, shipped_agent_path(name), note)
 
 
 def markdown_table(rows: list[tuple[str, dict]]) -> str:
@@ -73,10 +86,17 @@ def main(argv: list[str] | None = None) -> None:
         default=2000,
         help="env steps of the short CMPO training (0: skip)",
     )
-    parser.add_argument("--ship", type=Path, help="export this finished run as the shipped agent")
+    parser.add_argument("--ship", type=Path, help="export this finished run as a shipped agent")
+    parser.add_argument(
+        "--as",
+        dest="name",
+        choices=sorted(SHIPPED_AGENTS),
+        default=SHIPPED_AGENT,
+        help="which shipped agent --ship replaces",
+    )
     args = parser.parse_args(argv)
     if args.ship is not None:
-        print(f"shipped agent written to {ship(args.ship)}")
+        print(f"shipped agent written to {ship(args.ship, args.name)}")
         return
     if args.train_steps < 0:
         parser.error(f"--train-steps {args.train_steps}: expected an integer >= 0")
@@ -92,10 +112,12 @@ def main(argv: list[str] | None = None) -> None:
     from cmpo.evaluation.agent import load_agent_controller
 
     config = evaluation_config("basic")
-    agent_dir = shipped_agent_path()
     # Table name -> (controller, evaluation folder under --out; plain ASCII for the shell).
     controllers: dict[str, tuple[Controller, str]] = {
-        "CMPO (shipped)": (load_agent_controller(agent_dir), "cmpo-shipped"),
+        **{
+            label: (load_agent_controller(shipped_agent_path(name)), folder)
+            for name, (label, folder) in SHIPPED_AGENTS.items()
+        },
         "PID (tuned)": (FixedGainPID(), "pid-tuned"),
         "SMC ε=0": (SlidingModeController(SlidingModeConfig(model_error=0.0)), "smc-eps0"),
         "SMC ε=0.2": (SlidingModeController(SlidingModeConfig(model_error=0.2)), "smc-eps0.2"),
@@ -106,8 +128,9 @@ def main(argv: list[str] | None = None) -> None:
         records[name] = rollout(controller, config, args.seed)
     plot_tracking(records, args.out / "tracking.png", title=f"basic, 30 s, seed {args.seed}")
     print(
-        f"\n2. The shipped CMPO agent ({agent_dir / 'SOURCE.md'}) and the classical controllers "
-        f"on basic (30 s, disturbance seed {args.seed}; rmse and max|e| after 5 s):\n"
+        f"\n2. The shipped CMPO agents ({shipped_agent_path().parent}/*/SOURCE.md) and the "
+        f"classical controllers on basic (30 s, disturbance seed {args.seed}; rmse and max|e| "
+        "after 5 s):\n"
     )
     print(markdown_table(rows))
     print(f"\nFigure: {args.out / 'tracking.png'}   ({time.perf_counter() - start:.1f} s)")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import matplotlib
 
@@ -12,6 +13,9 @@ import numpy as np
 
 from cmpo.control.gains import ACTION_LABELS
 from cmpo.evaluation.rollout import EpisodeRecord
+
+#: Line styles of Kp, Ki and Kd in the gains row.
+GAIN_STYLES: tuple[Literal["-", "--", ":"], ...] = ("-", "--", ":")
 
 
 def plot_tracking(records: dict[str, EpisodeRecord], path: str | Path, title: str = "") -> Path:
@@ -31,12 +35,14 @@ def plot_tracking(records: dict[str, EpisodeRecord], path: str | Path, title: st
     rows = 4 if scheduled else 3
     fig, axes = plt.subplots(rows, 2, figsize=(11, 2.6 * rows), sharex=True, squeeze=False)
     first = next(iter(records.values()))
+    color: dict[str, str] = {}
     letters = "ABCDEFGH"
     for j in range(2):
         ax = axes[0, j]
         ax.plot(first.t, first.q_des[:, j], "k--", lw=1.2, label="desired")
         for name, r in records.items():
-            ax.plot(r.t, r.q[:, j], lw=1.0, label=name)
+            (line,) = ax.plot(r.t, r.q[:, j], lw=1.0, label=name)
+            color[name] = line.get_color()
             axes[1, j].plot(r.t, r.error[:, j], lw=0.8, label=name)
             axes[2, j].plot(r.t, r.torque[:, j], lw=0.6, label=name)
         ax.set_ylabel(f"q{j + 1} [rad]")
@@ -44,15 +50,18 @@ def plot_tracking(records: dict[str, EpisodeRecord], path: str | Path, title: st
         axes[1, j].set_yscale("symlog", linthresh=1e-3)
         axes[2, j].set_ylabel(f"τ{j + 1} [N·m]")
         if scheduled:
+            # a controller's colour as above; Kp, Ki, Kd by line style (one legend for any number)
             for name in scheduled:
                 g = records[name].gains
-                for i in (j, 2 + j, 4 + j):
-                    axes[3, j].plot(
-                        records[name].t, g[:, i], lw=0.8, label=f"{name} {ACTION_LABELS[i]}"
-                    )
+                for i, style in zip((j, 2 + j, 4 + j), GAIN_STYLES, strict=True):
+                    axes[3, j].plot(records[name].t, g[:, i], style, color=color[name], lw=0.8)
             axes[3, j].set_yscale("log")
             axes[3, j].set_ylabel("gain")
-            axes[3, j].legend(fontsize=7, ncol=3)
+            styles = [
+                plt.Line2D([], [], color="k", linestyle=style, lw=0.8, label=ACTION_LABELS[i])
+                for i, style in zip((j, 2 + j, 4 + j), GAIN_STYLES, strict=True)
+            ]
+            axes[3, j].legend(handles=styles, fontsize=7, ncol=3)
         for i in range(rows):
             axes[i, j].grid(alpha=0.3)
             axes[i, j].set_title(f"({letters[2 * i + j]}) joint {j + 1}", fontsize=9, loc="left")
