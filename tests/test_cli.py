@@ -213,9 +213,18 @@ def test_a_bad_experiment_override_fails_before_any_run_starts(tmp_path, capsys)
     assert "has 2 values" in message and "nothing was started" in message
     assert not (out / "runs").exists()
     # --report-only and --dry-run start nothing, so they build no run to check
-    main(["experiment", "ablation", "--seeds", "1", "--out", str(out), "--report-only",
+    main(["experiment", "ablation", "--seeds", "1", "--out", str(out), "--dry-run",
           "--override", "sac.init_action=0,0", "total_steps=50"])  # fmt: skip
-    assert "not measured" in (out / "REPORT.md").read_text()
+    assert "cannot start" not in capsys.readouterr().err
+    # with nothing finished under --out, --report-only refuses instead of writing empty reports
+    with pytest.raises(SystemExit) as err:
+        main(["experiment", "ablation", "--seeds", "1", "--out", str(out), "--report-only",
+              "--override", "sac.init_action=0,0", "total_steps=50"])  # fmt: skip
+    assert err.value.code == 2
+    message = capsys.readouterr().err
+    assert "--report-only: none of experiment ablation's" in message
+    assert "the reports there are left as they are" in message
+    assert not (out / "REPORT.md").exists() and not (out / "ablation").exists()
     with pytest.raises(SystemExit):  # given twice, the parser would keep only the last one
         main(["experiment", "ablation", "--out", str(out), "--override", "total_steps=50",
               "--override=sac.batch_size=8"])  # fmt: skip

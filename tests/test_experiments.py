@@ -878,6 +878,11 @@ def test_report_only_starts_nothing_and_marks_the_report_interim(tmp_path):
     assert "**interim report**" in report and "runs: 6 of 8 finished" in report
     verdicts = {c.claim: c.verdict for c in result.claims["training"]}
     assert verdicts["C4"] == "not measured"  # its AMPO curves are not finished
+    # Under `all`, only the reports whose own runs are missing are marked interim.
+    run_experiment("all", out, seeds=2, overrides=TINY, report_only=True)
+    assert "**interim report**" in (out / "training" / "report.md").read_text()
+    assert "**interim report**" not in (out / "advanced" / "report.md").read_text()
+    assert result.outcomes == {}
 
 
 def test_readme_verdict_table_is_the_committed_results():

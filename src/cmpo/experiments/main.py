@@ -107,7 +107,9 @@ def run_experiment(
         command: The ``cmpo`` command line (default: ``python -m cmpo.cli``).
         dry_run: Only list the jobs and their states.
         report_only: Start nothing; write the reports from what has finished (an interim
-            report while the runs go on elsewhere; each report says it is interim).
+            report while the runs go on elsewhere; a report is marked interim while any of its
+            experiment's runs or evaluations is missing). With none finished at all it raises
+            ``ValueError`` and writes nothing, so that the reports already there stay.
         echo: Progress messages (default: stderr).
 
     Returns:
@@ -135,8 +137,19 @@ def run_experiment(
     say(
         f"experiment {name}: {len(plan.runs)} runs and {len(plan.evals)} evaluations under "
         f"{layout.out} ({budget.describe()}): {counts['done']} done, {counts['partial']} "
-        f"partial (resumed), {counts['missing']} to start"
+        + (
+            f"partial, {counts['missing']} missing (--report-only starts nothing)"
+            if report_only
+            else f"partial (resumed), {counts['missing']} to start"
+        )
     )
+    if report_only and counts["done"] == 0 and not dry_run:
+        raise ValueError(
+            f"--report-only: none of experiment {name}'s {len(jobs_list)} runs and evaluations "
+            f"under {layout.out} has finished, so there is nothing to report; the reports "
+            f"there are left as they are (train with `cmpo experiment {name} --out OUT`, or "
+            "give the --out that holds the runs)"
+        )
     result = ExperimentResult(name, layout.out, plan, states)
     if dry_run:
         for job in jobs_list:
@@ -151,9 +164,9 @@ def run_experiment(
     invocation = time.perf_counter() - begin
     errors = []
     for member in members:
+        member_keys = [j.key for j in build_jobs(member_plans[member.name], layout)]
         ctx = Context(layout, member_seeds[member.name], layout.experiment_folder(member.name))
         ctx.folder.mkdir(parents=True, exist_ok=True)
-        member_keys = [j.key for j in build_jobs(member_plans[member.name], layout)]
         failed = [
             f"{result.outcomes[k].status} {k}"
             for k in member_keys
@@ -167,7 +180,7 @@ def run_experiment(
             continue
         result.claims[member.name] = claims
         info = ctx.budget_info(member_plans[member.name], failed, invocation)
-        info["interim"] = report_only and counts["done"] < len(jobs_list)
+        info["interim"] = report_only and not all(states[k] == "done" for k in member_keys)
         text = _command_text(member.name, member_seeds[member.name], budget, str(out), backend)
         result.reports.append(write_experiment_report(ctx.folder, member.name, claims, info, text))
         for claim in claims:
