@@ -129,6 +129,28 @@ def test_a_config_sections_own_error_is_reported_as_cmpos(tmp_path, capsys, argv
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.parametrize(
+    ("command", "hint"),
+    [
+        ("run_train", "`cmpo train --resume {out}` continues the run from its latest checkpoint"),
+        ("run_experiment_command", "the same command continues the experiment"),
+    ],
+)
+def test_an_interrupt_exits_130_with_how_to_continue(tmp_path, capsys, monkeypatch, command, hint):
+    def interrupted(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(f"cmpo.cli.{command}", interrupted)
+    out = str(tmp_path / "x")
+    argv = ["train"] if command == "run_train" else ["experiment", "ablation"]
+    with pytest.raises(SystemExit) as err:
+        main([*argv, "--out", out])
+    assert err.value.code == 130
+    stderr = capsys.readouterr().err
+    assert stderr.startswith("cmpo: interrupted; ") and hint.format(out=out) in stderr
+    assert "Traceback" not in stderr
+
+
 def test_bad_gains_file_and_unknown_variant(tmp_path, capsys):
     bad = tmp_path / "gains.json"
     bad.write_text('{"Kp": [1, 2]}')

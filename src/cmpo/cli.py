@@ -484,6 +484,36 @@ def main(argv: list[str] | None = None) -> None:
         # FloatingPointError: a non-finite loss (SAC.update); the last checkpoint stays.
         print(f"cmpo: error: {err}", file=sys.stderr)
         raise SystemExit(2) from None
+    except KeyboardInterrupt:  # Ctrl-C: what was written stays; say how to go on
+        print(f"cmpo: interrupted{_resume_hint(argv)}", file=sys.stderr)
+        raise SystemExit(130) from None
+
+
+def _resume_hint(argv: list[str]) -> str:
+    """How to continue the command line ``argv`` after an interrupt ("" if nothing to resume).
+
+    >>> _resume_hint(["train", "--algo", "sac", "--out", "runs/a"])
+    '; `cmpo train --resume runs/a` continues the run from its latest checkpoint'
+    >>> _resume_hint(["evaluate", "--out", "x"])
+    ''
+    """
+
+    def value(flag: str) -> str | None:
+        for i, arg in enumerate(argv):
+            if arg == flag and i + 1 < len(argv):
+                return argv[i + 1]
+            if arg.startswith(flag + "="):
+                return arg.split("=", 1)[1]
+        return None
+
+    if argv[:1] == ["train"] and (folder := value("--resume") or value("--out")):
+        return f"; `cmpo train --resume {folder}` continues the run from its latest checkpoint"
+    if argv[:1] == ["experiment"]:
+        return (
+            "; the same command continues the experiment (finished runs are kept, killed ones "
+            "resume from their latest checkpoints)"
+        )
+    return ""
 
 
 if __name__ == "__main__":
