@@ -1,6 +1,7 @@
 """The command line end to end on short durations."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -303,13 +304,19 @@ def test_an_output_folder_that_is_a_file_is_refused(tmp_path, capsys, command):
     assert file.read_text() == "keep"
 
 
-def test_evaluate_refuses_to_write_into_a_training_run(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "command", [["evaluate", "--duration", "6"], [*TUNE_QUICK, "--duration", "6"]]
+)
+def test_evaluate_and_tune_pid_refuse_to_write_into_a_training_run(tmp_path, capsys, command):
     run = _run_folder(tmp_path / "run")
     with pytest.raises(SystemExit) as err:
-        main(["evaluate", "--duration", "6", "--out", str(run)])
+        main([*command, "--out", str(run)])
     assert err.value.code == 2
     assert "is a training run's folder (it has config.json)" in capsys.readouterr().err
     assert sorted(p.name for p in run.iterdir()) == ["config.json"]
+
+
+def test_evaluate_replaces_an_earlier_evaluation(tmp_path):
     # An earlier evaluation's folder is replaced, as the experiments rely on.
     main(["evaluate", "--duration", "6", "--out", str(tmp_path / "ev")])
     main(["evaluate", "--duration", "6", "--seed", "3", "--out", str(tmp_path / "ev")])
@@ -369,3 +376,27 @@ def test_evaluate_says_what_is_wrong_with_a_runs_agent(tmp_path, capsys):
         main(argv)
     message = capsys.readouterr().err
     assert "agent.pt cannot be loaded" in message and "does not match" not in message
+
+
+def test_an_unfinished_run_used_as_an_agent_is_noted(tmp_path, capsys):
+    from test_engine import train
+
+    run = tmp_path / "run"
+    train(run, "--total-steps", "300")
+    (run / "agent.pt").unlink()  # as if killed after its last checkpoint
+    steps = int(max((run / "checkpoint").glob("ckpt-*")).name.removeprefix("ckpt-"))
+    capsys.readouterr()
+    main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",
+          "--out", str(tmp_path / "ev")])  # fmt: skip
+    note = f"{run} has not finished (no agent.pt): its latest checkpoint stands in, the agent "
+    assert f"cmpo: note: --run {note}after {steps} env steps" in capsys.readouterr().err
+    train(tmp_path / "tuned", "--total-steps", "50", "--init-from", str(run))
+    assert f"cmpo: note: --init-from {note}after {steps} env steps" in capsys.readouterr().err
+    main(["evaluate", "--controller", "agent", "--run", str(tmp_path / "tuned"), "--duration",
+          "6", "--out", str(tmp_path / "ev2")])  # fmt: skip
+    assert "has not finished" not in capsys.readouterr().err  # a finished run: no note
+    (run / "summary.json").unlink()
+    main(["train", "--resume", str(run)])  # the final line says where it resumed, in mrad
+    out = capsys.readouterr().out
+    assert f"sac on basic: 300 env steps (resumed at {steps}) in " in out
+    assert re.search(r"final eval rmse \(t>=5 s\) = \[\d+\.\d{3}, \d+\.\d{3}\] mrad", out)

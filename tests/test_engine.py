@@ -686,8 +686,11 @@ def test_a_non_finite_loss_is_a_clear_error_and_the_checkpoint_stays(tmp_path, c
 @pytest.mark.parametrize(
     ("kind", "message"),
     [
-        ("pendulum", "networks do not fit this env"),
-        ("other-sizes", "networks do not fit this env"),
+        (
+            "pendulum",
+            "observations of size 3 and actions of size 1, this run's env 8 and 6",
+        ),
+        ("other-sizes", "its sac.hidden_sizes are [8, 8], this run's are [16, 16]"),
         ("corrupt", "agent.pt cannot be loaded"),
         ("no-agent", "has no trained agent yet"),
     ],

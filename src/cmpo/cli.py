@@ -222,8 +222,11 @@ def run_train(args: Train, argv: list[str]) -> None:
         training_loop(args.config.algo)  # an unavailable algorithm fails before any folder
         fresh = not args.out.exists()
         run = Run.start(args.out, args.config, overwrite=args.overwrite)
+        if run.config.init_from is not None:
+            _note_unfinished(Path(run.config.init_from), "--init-from")
         for note in unread_option_notes(run.config, argv):
             print(f"cmpo: note: {note}", file=sys.stderr)
+    resumed_at = run.env_steps  # 0 for a new run
     try:
         training_loop(run.config.algo)(run)
     except Exception:
@@ -236,11 +239,28 @@ def run_train(args: Train, argv: list[str]) -> None:
                 file=sys.stderr,
             )
         raise
-    final = ", ".join(f"{k}={v:.4g}" for k, v in run.last_eval.items() if k.startswith("rmse"))
     print(
-        f"{run.config.algo} on {run.config.env}: {run.env_steps} env steps in "
-        f"{run.wall_time():.0f} s; final eval {final or run.last_eval}; wrote {run.folder}/"
+        f"{run.config.algo} on {run.config.env}: {run.env_steps} env steps"
+        + (f" (resumed at {resumed_at})" if resumed_at else "")
+        + f" in {run.wall_time():.0f} s; final eval {_eval_text(run.last_eval)}; "
+        f"wrote {run.folder}/"
     )
+
+
+def _eval_text(metrics: dict[str, float]) -> str:
+    """A periodic evaluation's result as ``cmpo evaluate`` prints it: rmse in mrad, or return.
+
+    >>> _eval_text({"rmse_1": 0.0019, "rmse_2": 0.0016, "return": 960.0})
+    'rmse (t>=5 s) = [1.900, 1.600] mrad'
+    >>> _eval_text({"return": -150.25})
+    'return -150.2'
+    """
+    rmse = [metrics[k] for k in sorted(metrics) if k.startswith("rmse_")]
+    if rmse:
+        return "rmse (t>=5 s) = [" + ", ".join(f"{1e3 * v:.3f}" for v in rmse) + "] mrad"
+    if "return" in metrics:
+        return f"return {metrics['return']:.1f}"
+    return str(metrics)
 
 
 def run_evaluate(args: Evaluate) -> None:
@@ -269,6 +289,7 @@ def run_evaluate(args: Evaluate) -> None:
     )
     controller = build_controller(args.controller, config, args.run, args.gains, args.model_error)
     if args.run is not None:
+        _note_unfinished(args.run, "--run")
         _note_other_task(args.run, config)
     if controller.mode != "gains" and args.gain_ranges != GainRanges():
         print(
@@ -314,6 +335,24 @@ def _tuned_gain_ranges(path: Path) -> GainRanges:
     return GainRanges() if box is None else from_dict(GainRanges, box, f"{path}: gain_ranges")
 
 
+def _note_unfinished(run: Path, option: str) -> None:
+    """Say so on stderr when ``option``'s run has not finished and a checkpoint stands in.
+
+    Without ``agent.pt`` the run's latest checkpoint is its agent
+    (:func:`~cmpo.engine.run.trained_agent_state`).
+    """
+    from cmpo.engine.checkpoint import latest_checkpoint
+
+    checkpoint = latest_checkpoint(run / "checkpoint")
+    if not (run / "agent.pt").exists() and checkpoint is not None:
+        steps = checkpoint.name.removeprefix("ckpt-").lstrip("0") or "0"
+        print(
+            f"cmpo: note: {option} {run} has not finished (no agent.pt): its latest checkpoint "
+            f"stands in, the agent after {steps} env steps",
+            file=sys.stderr,
+        )
+
+
 def _note_other_task(run: Path, config: TrackingConfig) -> None:
     """Say so on stderr when an agent is evaluated on another arm than it was trained on."""
     from cmpo.engine.run import arm_task, read_config
@@ -343,6 +382,11 @@ def run_tune_pid(args: TunePid) -> None:
 
     check_seed(args.seed)
     check_output_folder(args.out)  # before the tuning's minutes, not after
+    if (args.out / "config.json").is_file():  # gains.json would block a later --overwrite
+        raise ValueError(
+            f"output folder {str(args.out)!r} is a training run's folder (it has config.json): "
+            "tune-pid writes gains.json, so give it a folder of its own"
+        )
     tune = TuneConfig(
         population=args.population,
         elites=max(1, args.population // 6),

@@ -426,6 +426,13 @@ def start_from(agent: SAC, source: Path) -> None:
         _, trained = load_agent(source)
     except ValueError as err:  # RunError, CheckpointError: a missing or damaged agent
         raise RunError(f"--init-from {source}: {err}") from None
+    theirs, ours = (trained.obs_dim, trained.action_dim), (agent.obs_dim, agent.action_dim)
+    if theirs != ours:
+        raise RunError(
+            f"--init-from {source}: networks do not fit this env: its agent has observations "
+            f"of size {theirs[0]} and actions of size {theirs[1]}, this run's env {ours[0]} and "
+            f"{ours[1]} (the env, task.agent_inputs and task.observe_integral set them)"
+        )
     state = trained.state_dict()
     fresh = agent.state_dict()
     for key in ("actor", "critic", "critic_target", "log_alpha"):
@@ -433,7 +440,11 @@ def start_from(agent: SAC, source: Path) -> None:
     try:
         agent.load_state_dict(fresh)
     except RuntimeError as err:
-        raise RunError(f"--init-from {source}: networks do not fit this env: {err}") from None
+        sizes = f"its sac.hidden_sizes are {list(trained.config.hidden_sizes)}, this run's are "
+        raise RunError(
+            f"--init-from {source}: networks do not fit this env: {sizes}"
+            f"{list(agent.config.hidden_sizes)} ({str(err).splitlines()[0]})"
+        ) from None
 
 
 def load_agent(folder: str | Path) -> tuple[RunConfig, SAC]:
