@@ -293,10 +293,12 @@ def test_a_killed_experiment_finishes_only_what_is_missing(tmp_path, stub):
     before = done.stat().st_mtime_ns
     _calls(calls)
 
-    outcomes = run_jobs(jobs, workers=2, command=command)
+    said: list[str] = []
+    outcomes = run_jobs(jobs, workers=2, command=command, echo=said.append)
     by_name = {Path(j.folder).name: outcomes[j.key].status for j in jobs}
     assert by_name["sac-basic-s0"] == "skipped"
     assert by_name["sac-basic-s1"] == "resumed"
+    assert any(re.match(r"\[\d/\d\] done \(resumed\) sac-basic-s1 \(\d+ s\)", m) for m in said)
     assert all(o.ok for o in outcomes.values())
     ran = _calls(calls)
     assert "resume sac-basic-s1" in ran and not any("sac-basic-s0" == c.split()[1] for c in ran)

@@ -135,7 +135,8 @@ def run_experiment(
     states: dict[str, str] = dict(plan_states(jobs_list))
     counts = {s: sum(v == s for v in states.values()) for s in ("done", "partial", "missing")}
     say(
-        f"experiment {name}: {len(plan.runs)} runs and {len(plan.evals)} evaluations under "
+        f"experiment {name}: {_count(len(plan.runs), 'run')} and "
+        f"{_count(len(plan.evals), 'evaluation')} under "
         f"{layout.out} ({budget.describe()}): {counts['done']} done, {counts['partial']} "
         + (
             f"partial, {counts['missing']} missing (--report-only starts nothing)"
@@ -190,3 +191,12 @@ def run_experiment(
     if errors:
         raise RuntimeError("analysis failed for " + "; ".join(errors))
     return result
+
+
+def _count(n: int, noun: str) -> str:
+    """``n`` and ``noun``, plural unless one.
+
+    >>> _count(1, "run"), _count(0, "evaluation")
+    ('1 run', '0 evaluations')
+    """
+    return f"{n} {noun}{'' if n == 1 else 's'}"

@@ -501,9 +501,10 @@ def run_local(
                     submit(job, attempt + 1, outcome)
                     continue
                 outcomes[job.key] = outcome
+                done = {"started": "done (new)", "resumed": "done (resumed)"}
                 say(
-                    f"[{len(outcomes)}/{total}] {outcome.status} {job.name} "
-                    f"({outcome.seconds:.0f} s)"
+                    f"[{len(outcomes)}/{total}] {done.get(outcome.status, outcome.status)} "
+                    f"{job.name} ({outcome.seconds:.0f} s)"
                     + (f": {outcome.message[-500:]}" if not outcome.ok else "")
                 )
     return outcomes
