@@ -115,12 +115,16 @@ def test_bad_input_exits_with_a_clear_message(tmp_path, capsys, argv, message):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--sac.gamma", "2"], "SACConfig.gamma=2.0; accepted: a float in [0, 1]"),
-        (["--algo", "cmpo", "--cmpo.xi-max", "3"], "CMPOSettings.xi_max=3.0; accepted:"),
+        (["--sac.gamma", "2"], "--sac.gamma: SACConfig.gamma=2.0; accepted: a float in [0, 1]"),
+        (["--algo", "cmpo", "--cmpo.xi-max", "3"], "--cmpo.xi-max: CMPOSettings.xi_max=3.0;"),
+        (["--total-steps", "-5"], "--total-steps: RunConfig.total_steps=-5: expected"),
+        (["--model-trainer.patience", "0"], "--model-trainer.patience: TrainerConfig.patience=0"),
+        (["--task.arm.m1", "-3"], "--task.arm.m1: ArmParams.m1=-3.0: expected > 0"),
     ],
 )
 def test_a_config_sections_own_error_is_reported_as_cmpos(tmp_path, capsys, argv, message):
-    # the section's __post_init__ message, on one line, without tyro's internal field names
+    # the section's __post_init__ message, on one line, led by the option, without tyro's
+    # internal field names
     with pytest.raises(SystemExit) as err:
         main(["train", "--env", "basic", *argv, "--out", str(tmp_path / "x")])
     assert err.value.code == 2

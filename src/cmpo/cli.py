@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import sys
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -526,11 +528,53 @@ def main(argv: list[str] | None = None) -> None:
             run_experiment_command(command)
     except (ValueError, FloatingPointError) as err:
         # FloatingPointError: a non-finite loss (SAC.update); the last checkpoint stays.
-        print(f"cmpo: error: {err}", file=sys.stderr)
+        print(f"cmpo: error: {_with_option(str(err), argv[:1])}", file=sys.stderr)
         raise SystemExit(2) from None
     except KeyboardInterrupt:  # Ctrl-C: what was written stays; say how to go on
         print(f"cmpo: interrupted{_resume_hint(argv)}", file=sys.stderr)
         raise SystemExit(130) from None
+
+
+def _option_prefixes(cls: type, prefix: str) -> dict[str, str]:
+    """Section class name -> its command-line prefix, for ``cls``'s nested dataclass fields.
+
+    An arm's ``ArmParams`` is built from ``ArmSettings`` and takes its prefix.
+    """
+    prefixes: dict[str, str] = {}
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        kind = hints[f.name]
+        if dataclasses.is_dataclass(kind) and isinstance(kind, type):
+            inner = f"{prefix}{f.name.replace('_', '-')}."
+            prefixes[kind.__name__] = inner
+            if kind is ArmSettings:
+                prefixes["ArmParams"] = inner
+            prefixes.update(_option_prefixes(kind, inner))
+    return prefixes
+
+
+def _with_option(message: str, command: list[str]) -> str:
+    """``message`` led by the option it is about, where it names a config field.
+
+    Config sections name their fields (``SACConfig.gamma=2.0; accepted: …``) so that the
+    library's errors read the same everywhere; on the command line the option comes first.
+
+    >>> _with_option("SACConfig.gamma=2.0; accepted: a float in [0, 1]", ["train"])
+    '--sac.gamma: SACConfig.gamma=2.0; accepted: a float in [0, 1]'
+    >>> _with_option("ArmParams.m1=-3.0: expected > 0", ["evaluate"])
+    '--arm.m1: ArmParams.m1=-3.0: expected > 0'
+    >>> _with_option("--resume takes the run's own config.json", ["train"])
+    "--resume takes the run's own config.json"
+    """
+    roots = {"train": (RunConfig, "--"), "evaluate": (Evaluate, "--"), "tune-pid": (TunePid, "--")}
+    if not command or command[0] not in roots:
+        return message
+    cls, prefix = roots[command[0]]
+    prefixes = {cls.__name__: prefix, **_option_prefixes(cls, prefix)}
+    match = re.match(r"(\w+)\.(\w+)=", message)
+    if match is None or match.group(1) not in prefixes:
+        return message
+    return f"{prefixes[match.group(1)]}{match.group(2).replace('_', '-')}: {message}"
 
 
 def _resume_hint(argv: list[str]) -> str:

@@ -67,6 +67,8 @@ __all__ = [
 BACKENDS = ("local", "ray")
 JobState = Literal["done", "partial", "missing"]
 Status = Literal["skipped", "started", "resumed", "failed", "blocked"]
+#: How the progress line reads a finished job's status.
+FINISHED = {"started": "done (new)", "resumed": "done (resumed)"}
 Echo = Callable[[str], None]
 
 
@@ -501,9 +503,8 @@ def run_local(
                     submit(job, attempt + 1, outcome)
                     continue
                 outcomes[job.key] = outcome
-                done = {"started": "done (new)", "resumed": "done (resumed)"}
                 say(
-                    f"[{len(outcomes)}/{total}] {done.get(outcome.status, outcome.status)} "
+                    f"[{len(outcomes)}/{total}] {FINISHED.get(outcome.status, outcome.status)} "
                     f"{job.name} ({outcome.seconds:.0f} s)"
                     + (f": {outcome.message[-500:]}" if not outcome.ok else "")
                 )
