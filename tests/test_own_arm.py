@@ -89,7 +89,7 @@ def test_train_evaluate_and_tune_on_your_own_arm(tmp_path, capsys):
     assert config.task.arm.payload == 0.5 and config.task.torque_limit == 40.0
     saved = json.loads((run / "config.json").read_text())["task"]
     assert saved["arm"]["payload"] == 0.5 and saved["torque_limit"] == 40.0
-    capsys.readouterr()
+    assert "sac on basic (payload 0.5, torque limit 40 N·m): " in capsys.readouterr().out
 
     # Evaluated on basic, the agent's run is named as trained on another arm...
     main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",

@@ -241,8 +241,14 @@ def run_train(args: Train, argv: list[str]) -> None:
                 file=sys.stderr,
             )
         raise
+    plant = run.config.env
+    if run.config.is_arm:  # your own arm, torque limit or gain box: say so, as evaluate does
+        from cmpo.engine.run import arm_task
+        from cmpo.evaluation.evaluate import plant_label
+
+        plant = plant_label(arm_task(run.config, evaluation=True))
     print(
-        f"{run.config.algo} on {run.config.env}: {run.env_steps} env steps"
+        f"{run.config.algo} on {plant}: {run.env_steps} env steps"
         + (f" (resumed at {resumed_at})" if resumed_at else "")
         + f" in {run.wall_time():.0f} s; final eval {_eval_text(run.last_eval)}; "
         f"wrote {run.folder}/"
