@@ -146,13 +146,18 @@ def test_an_interrupt_exits_130_with_how_to_continue(tmp_path, capsys, monkeypat
         raise KeyboardInterrupt
 
     monkeypatch.setattr(f"cmpo.cli.{command}", interrupted)
-    out = str(tmp_path / "x")
+    out = tmp_path / "a run"  # quoted in the hint
     argv = ["train"] if command == "run_train" else ["experiment", "ablation"]
+    if command == "run_train":  # before its folder exists nothing can resume: no hint
+        with pytest.raises(SystemExit) as err:
+            main([*argv, "--out", str(out)])
+        assert err.value.code == 130 and capsys.readouterr().err == "cmpo: interrupted\n"
+        _run_folder(out)  # a started run: it resumes
     with pytest.raises(SystemExit) as err:
-        main([*argv, "--out", out])
+        main([*argv, "--out", str(out)])
     assert err.value.code == 130
     stderr = capsys.readouterr().err
-    assert stderr.startswith("cmpo: interrupted; ") and hint.format(out=out) in stderr
+    assert stderr.startswith("cmpo: interrupted; ") and hint.format(out=f"'{out}'") in stderr
     assert "Traceback" not in stderr
 
 

@@ -29,6 +29,11 @@ def test_exported_policy_acts_like_the_run_and_fine_tunes(tmp_path):
         )
     train(tmp_path / "tuned", "--total-steps", "150", "--init-from", str(dest))
     assert (tmp_path / "tuned" / "summary.json").is_file()
+    # Exported again from a run without eval.csv, the earlier export's copy goes.
+    assert (dest / "eval.csv").is_file()
+    (run / "eval.csv").unlink()
+    export_policy(run, dest)
+    assert not (dest / "eval.csv").exists() and (dest / "summary.json").is_file()
 
 
 def test_export_refuses_an_unfinished_run(tmp_path):
@@ -77,6 +82,9 @@ def test_demo_evaluates_the_shipped_agent_and_the_classical_controllers(tmp_path
     for folder, controller in (("pid-tuned", "pid"), ("smc-eps0", "smc"), ("smc-eps0.2", "smc")):
         written = json.loads((tmp_path / folder / "metrics.json").read_text())
         assert written["controller"] == controller
+    with pytest.raises(SystemExit):  # --as says which agent --ship replaces: alone, an error
+        demo(["--as", "cmpo-pid-start"])
+    assert "give --ship RUN_DIR" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:
         demo(["--out", str(tmp_path), "--train-steps", "-3"])
     # The demo's own check, not `cmpo train --total-steps -3` failing further down.

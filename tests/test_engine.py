@@ -26,6 +26,7 @@ from cmpo.engine.config import (
     to_dict,
 )
 from cmpo.engine.logger import Logger
+from cmpo.engine.run import export_policy
 from cmpo.engine.tensorboard import crc32c, read_scalars
 from cmpo.experiments.results import read_csv as read_table
 
@@ -633,6 +634,14 @@ def test_overwrite_replaces_only_a_run_folder(tmp_path, capsys):
         mine.unlink()
     (run / "tb" / "plots").rmdir()
     train(run, "--total-steps", "50", "--overwrite")  # the run's own files only: replaced
+    # An exported policy and a run's best/ are not run folders: --overwrite keeps them.
+    export = export_policy(run, tmp_path / "export")
+    for folder, shown in ((export, "SOURCE.md"), (run / "best", "best.json")):
+        files = {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+        with pytest.raises(SystemExit):
+            train(folder, "--total-steps", "50", "--overwrite")
+        assert f"it holds {shown}, which no run writes" in capsys.readouterr().err
+        assert {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()} == files
     # The debris of a killed start (the experiment runner overwrites it) is replaced.
     debris = tmp_path / "debris"
     (debris / "tb").mkdir(parents=True)
@@ -640,6 +649,7 @@ def test_overwrite_replaces_only_a_run_folder(tmp_path, capsys):
     (debris / ".config.json.abc123.tmp").write_text("{")
     (debris / "checkpoint" / ".ckpt-000000025.k2j1").mkdir(parents=True)  # a killed save
     (debris / "checkpoint" / ".ckpt-000000025.k2j1" / "state.pt").write_bytes(b"")
+    (debris / "checkpoint" / ".ckpt-000000025.k2j1" / ".real.npz.x1y2.tmp").write_bytes(b"")
     train(debris, "--total-steps", "50", "--overwrite")
     assert (debris / "summary.json").is_file() and not (debris / ".config.json.abc123.tmp").exists()
 

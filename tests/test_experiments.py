@@ -881,10 +881,21 @@ def test_report_only_starts_nothing_and_marks_the_report_interim(tmp_path):
     verdicts = {c.claim: c.verdict for c in result.claims["training"]}
     assert verdicts["C4"] == "not measured"  # its AMPO curves are not finished
     # Under `all`, only the reports whose own runs are missing are marked interim.
-    run_experiment("all", out, seeds=2, overrides=TINY, report_only=True)
+    again = run_experiment("all", out, seeds=2, overrides=TINY, report_only=True)
+    assert again.outcomes == {}
     assert "**interim report**" in (out / "training" / "report.md").read_text()
     assert "**interim report**" not in (out / "advanced" / "report.md").read_text()
-    assert result.outcomes == {}
+    # A report is not replaced by one with fewer finished runs (a fresh clone's `results/`).
+    report = (out / "training" / "report.md").read_text()
+    sac = [s for s in get_experiment("training").declare(2, TINY_BUDGET).runs if s.algo == "sac"]
+    for spec in sac:
+        (layout.run_folder(spec) / "summary.json").unlink()
+    said: list[str] = []
+    run_experiment("training", out, seeds=2, overrides=TINY, report_only=True, echo=said.append)
+    assert (out / "training" / "report.md").read_text() == report
+    (kept,) = [m for m in said if m.startswith("training: its report records ")]
+    recorded, here = map(int, re.findall(r"\d+", kept))
+    assert recorded > here and kept.endswith(" are finished here: kept as it is")
 
 
 def test_readme_verdict_table_is_the_committed_results():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import re
+import shlex
 import sys
 import typing
 from dataclasses import dataclass, field
@@ -123,7 +124,8 @@ class RunExperiment:
     """Only list the runs and evaluations with their states."""
     report_only: bool = False
     """Start nothing: write the reports from the runs that have finished (an interim report
-    while the experiment runs elsewhere)."""
+    while the experiment runs elsewhere); a report recording more finished runs is kept, and
+    with none finished it stops with an error."""
 
 
 @dataclass(frozen=True)
@@ -586,8 +588,8 @@ def _with_option(message: str, command: list[str]) -> str:
 def _resume_hint(argv: list[str]) -> str:
     """How to continue the command line ``argv`` after an interrupt ("" if nothing to resume).
 
-    >>> _resume_hint(["train", "--algo", "sac", "--out", "runs/a"])
-    '; `cmpo train --resume runs/a` continues the run from its latest checkpoint'
+    Only a started, unfinished run folder (``config.json``, no ``summary.json``) can resume.
+
     >>> _resume_hint(["evaluate", "--out", "x"])
     ''
     """
@@ -600,8 +602,14 @@ def _resume_hint(argv: list[str]) -> str:
                 return arg.split("=", 1)[1]
         return None
 
-    if argv[:1] == ["train"] and (folder := value("--resume") or value("--out")):
-        return f"; `cmpo train --resume {folder}` continues the run from its latest checkpoint"
+    folder = Path(value("--resume") or value("--out") or "")
+    if argv[:1] == ["train"] and folder != Path():
+        if (folder / "config.json").is_file() and not (folder / "summary.json").is_file():
+            return (
+                f"; `cmpo train --resume {shlex.quote(str(folder))}` continues the run from its "
+                "latest checkpoint"
+            )
+        return ""
     if argv[:1] == ["experiment"]:
         return (
             "; the same command continues the experiment (finished runs are kept, killed ones "

@@ -95,6 +95,8 @@ def main(argv: list[str] | None = None) -> None:
         help="which shipped agent --ship replaces",
     )
     args = parser.parse_args(argv)
+    if args.ship is None and args.name != SHIPPED_AGENT:
+        parser.error(f"--as {args.name} names the agent that --ship replaces: give --ship RUN_DIR")
     if args.ship is not None:
         print(f"shipped agent written to {ship(args.ship, args.name)}")
         return

@@ -60,12 +60,13 @@ class RunError(ValueError):
 #: What every checkpoint's ``state.json`` of a run holds (see :meth:`Run.save`).
 RUN_STATE_KEYS = ("env_steps", "episode", "next_eval", "wall_time", "rng", "rows")
 
-#: Every name a run writes in its folder: :class:`Run` (``config.json``, ``checkpoint/``,
-#: ``best/``, ``agent.pt``, ``summary.json``), its :class:`~cmpo.engine.logger.Logger` (one CSV
-#: per namespace: train, eval, model, curiosity, adapt; ``tb/``) and :func:`export_policy` /
-#: ``best/`` (``best.json``, ``SOURCE.md``). ``--overwrite`` replaces only a folder that holds
-#: nothing else (and the temporary files of an interrupted atomic write), in its subfolders
-#: too (:data:`RUN_SUBFOLDERS`, :func:`foreign_entries`).
+#: Every name a run writes at the top of its folder: :class:`Run` (``config.json``,
+#: ``checkpoint/``, ``best/``, ``agent.pt``, ``summary.json``) and its
+#: :class:`~cmpo.engine.logger.Logger` (one CSV per namespace: train, eval, model, curiosity,
+#: adapt; ``tb/``). ``--overwrite`` replaces only a folder that holds nothing else (and the
+#: temporary files of an interrupted atomic write), in its subfolders too
+#: (:data:`RUN_SUBFOLDERS`, :func:`foreign_entries`). An exported policy (``SOURCE.md``) or a
+#: run's ``best/`` (``best.json``) is not a run's folder.
 RUN_FOLDER_NAMES = frozenset(
     {
         "config.json",
@@ -79,8 +80,6 @@ RUN_FOLDER_NAMES = frozenset(
         "best",
         "agent.pt",
         "summary.json",
-        "best.json",
-        "SOURCE.md",
     }
 )
 
@@ -243,6 +242,8 @@ def export_policy(folder: str | Path, dest: str | Path, note: str = "") -> Path:
     for name in ("config.json", "summary.json", "eval.csv", "curiosity.csv"):
         if (folder / name).is_file():
             atomic_write(dest / name, functools.partial(shutil.copyfile, folder / name))
+        else:  # an earlier export's file would be taken for this run's
+            (dest / name).unlink(missing_ok=True)
     _write_agent(dest, state)
     summary = json.loads((folder / "summary.json").read_text())
     text = (
@@ -283,11 +284,11 @@ def written_by_a_run(name: str) -> bool:
 RUN_SUBFOLDERS: dict[str, tuple[str, ...]] = {
     "checkpoint": ("latest.json", ".latest.json.*.tmp"),
     "checkpoint/ckpt-*": ("state.pt", "state.json", "*.npz"),
-    "checkpoint/.ckpt-*": ("state.pt", "state.json", "*.npz"),
+    "checkpoint/.ckpt-*": ("state.pt", "state.json", "*.npz", ".*.npz.*.tmp"),
     "tb": ("events.out.tfevents.*",),
     "best": tuple(
         pattern
-        for name in sorted(RUN_FOLDER_NAMES - {"checkpoint", "tb", "best"})
+        for name in ("agent.pt", "best.json", "config.json")  # Run._write_best
         for pattern in (name, f".{name}.*.tmp")
     ),
 }
@@ -442,7 +443,7 @@ def start_from(agent: SAC, source: Path) -> None:
     except RuntimeError as err:
         sizes = f"its sac.hidden_sizes are {list(trained.config.hidden_sizes)}, this run's are "
         raise RunError(
-            f"--init-from {source}: networks do not fit this env: {sizes}"
+            f"--init-from {source}: its networks do not fit this run's: {sizes}"
             f"{list(agent.config.hidden_sizes)} ({str(err).splitlines()[0]})"
         ) from None
 

@@ -79,6 +79,25 @@ def check_actions(actions: np.ndarray) -> None:
         )
 
 
+def _as_floats(values: Any, what: str, expected: str, size: int = 6) -> list[float]:
+    """``values`` as ``size`` Python floats (one env's action or torque), or a clear error.
+
+    >>> _as_floats([0.5, 1], "torque command", "torques", size=2)
+    [0.5, 1.0]
+    >>> _as_floats(np.zeros((1, 6)), "action", "gains")
+    Traceback (most recent call last):
+    ...
+    ValueError: action of shape (1, 6): expected shape (6,), gains
+    """
+    try:
+        arr = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} {values!r}: expected {size} numbers, {expected}") from None
+    if arr.shape != (size,):
+        raise ValueError(f"{what} of shape {arr.shape}: expected shape ({size},), {expected}")
+    return [float(v) for v in arr]
+
+
 class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     """Trajectory tracking of a 2-link arm whose PID gains are the action.
 
@@ -191,9 +210,12 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Apply the gains ``action`` for one control step."""
         s = self._require_state()
-        a = action.tolist() if isinstance(action, np.ndarray) else list(action)
-        if len(a) != 6 or not all(math.isfinite(v) and abs(v) <= 1 + ACTION_TOLERANCE for v in a):
-            check_actions(np.asarray(action, dtype=np.float64))
+        if isinstance(action, np.ndarray) and action.shape == (6,):
+            a = action.tolist()
+        else:
+            a = _as_floats(action, "action", "gains in [-1, 1] (a batch: the vector env)")
+        if not all(math.isfinite(v) and abs(v) <= 1 + ACTION_TOLERANCE for v in a):
+            check_actions(np.asarray(a, dtype=np.float64))
         low, half_log_ratio = self._gain_range
         gains = tuple(
             log_scaled_gains(a[i], low[i], half_log_ratio[i], SCALAR_OPS) for i in range(6)
@@ -209,7 +231,7 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         is left unchanged and ``info["gains"]`` is NaN.
         """
         s = self._require_state()
-        t1, t2 = (float(v) for v in np.asarray(torque, dtype=np.float64).reshape(2))
+        t1, t2 = _as_floats(torque, "torque command", "torques [N·m], one per joint", size=2)
         if not (math.isfinite(t1) and math.isfinite(t2)):
             raise ValueError(f"torque command {[t1, t2]}: expected two finite numbers [N·m]")
         nan = (math.nan,) * 6

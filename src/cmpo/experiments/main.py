@@ -6,6 +6,7 @@ and redraws the figures and reports.
 
 from __future__ import annotations
 
+import json
 import shlex
 import sys
 import time
@@ -108,8 +109,9 @@ def run_experiment(
         dry_run: Only list the jobs and their states.
         report_only: Start nothing; write the reports from what has finished (an interim
             report while the runs go on elsewhere; a report is marked interim while any of its
-            experiment's runs or evaluations is missing). With none finished at all it raises
-            ``ValueError`` and writes nothing, so that the reports already there stay.
+            experiment's runs or evaluations is missing). A report that records more finished
+            runs and evaluations than are finished under ``out`` is kept; with none finished at
+            all it raises ``ValueError`` and writes nothing.
         echo: Progress messages (default: stderr).
 
     Returns:
@@ -166,7 +168,16 @@ def run_experiment(
     errors = []
     for member in members:
         member_keys = [j.key for j in build_jobs(member_plans[member.name], layout)]
-        ctx = Context(layout, member_seeds[member.name], layout.experiment_folder(member.name))
+        folder = layout.experiment_folder(member.name)
+        finished = sum(states[k] == "done" for k in member_keys)
+        recorded = _recorded_finished(folder)
+        if report_only and recorded is not None and recorded > finished:
+            say(
+                f"{member.name}: its report records {recorded} finished runs and evaluations, "
+                f"{finished} are finished here: kept as it is"
+            )
+            continue
+        ctx = Context(layout, member_seeds[member.name], folder)
         ctx.folder.mkdir(parents=True, exist_ok=True)
         failed = [
             f"{result.outcomes[k].status} {k}"
@@ -200,3 +211,15 @@ def _count(n: int, noun: str) -> str:
     ('1 run', '0 evaluations')
     """
     return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+def _recorded_finished(folder: Path) -> int | None:
+    """Finished runs plus evaluations that ``folder/claims.json`` records (None: no report)."""
+    path = folder / "claims.json"
+    if not path.is_file():
+        return None
+    try:
+        budget = json.loads(path.read_text())["budget"]
+        return int(budget["runs_done"]) + int(budget["evals_done"])
+    except (ValueError, KeyError, TypeError):  # unreadable: rewritten like a missing one
+        return None
