@@ -634,6 +634,11 @@ def test_overwrite_replaces_only_a_run_folder(tmp_path, capsys):
         mine.unlink()
     (run / "tb" / "plots").rmdir()
     train(run, "--total-steps", "50", "--overwrite")  # the run's own files only: replaced
+    link = tmp_path / "link"
+    link.symlink_to(run)
+    with pytest.raises(SystemExit):  # rmtree cannot replace a link: refused, not an OSError
+        train(link, "--total-steps", "50", "--overwrite")
+    assert "it is a symbolic link" in capsys.readouterr().err and (run / "summary.json").exists()
     # An exported policy and a run's best/ are not run folders: --overwrite keeps them.
     export = export_policy(run, tmp_path / "export")
     for folder, shown in ((export, "SOURCE.md"), (run / "best", "best.json")):

@@ -81,8 +81,10 @@ def test_bad_declarations_name_the_value_and_what_is_accepted():
         Budget().run("sac", "basic", 0, {"sac.lr_actor": -1.0})
     with pytest.raises(ValueError, match="unknown algorithm 'td3'"):
         RunSpec("td3", "basic", 0)
-    with pytest.raises(ValueError, match="set by the run declaration"):
+    with pytest.raises(ValueError, match=r"set by the run declaration, .*; choose how many"):
         RunSpec("sac", "basic", 0, (("seed", 3),))
+    with pytest.raises(ValueError, match=r"not an override; choose it with .*--preset"):
+        RunSpec("sac", "basic", 0, (("preset", "paper"),))
     with pytest.raises(ValueError, match=r"unknown preset 'slow'.*quick, paper"):
         Budget("slow")
     with pytest.raises(ValueError, match="unknown controller 'lqr'"):

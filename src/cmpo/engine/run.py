@@ -343,6 +343,11 @@ def check_out_folder(folder: Path, overwrite: bool) -> bool:
     check_output_folder(folder)
     if not (folder.is_dir() and any(folder.iterdir())):
         return False
+    if overwrite and folder.is_symlink():  # rmtree refuses a link; say so before anything
+        raise RunError(
+            f"--overwrite refuses {str(folder)!r}: it is a symbolic link (to "
+            f"{str(folder.resolve())!r}); give the folder itself"
+        )
     foreign = foreign_entries(folder)
     if not overwrite:
         if (folder / "summary.json").is_file():

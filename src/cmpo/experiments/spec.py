@@ -108,8 +108,13 @@ def apply_overrides(config: RunConfig, overrides: Iterable[tuple[str, Any]]) -> 
     for key, value in overrides:
         canonical = _canonical_key(key)
         if canonical in SPEC_FIELDS:
+            instead = {
+                "preset": "; choose it with `cmpo experiment NAME --preset …`",
+                "seed": "; choose how many with --seeds",
+            }
             raise ValueError(
                 f"override {key!r}: {canonical} is set by the run declaration, not an override"
+                + instead.get(canonical, "")
             )
         try:
             config = _set(config, canonical.split("."), value, key)
