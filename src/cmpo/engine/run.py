@@ -314,12 +314,12 @@ def foreign_entries(folder: Path) -> list[str]:
     """
     found: list[str] = []
 
-    def visit(path: Path, rel: str) -> None:
-        kind = _subfolder_kind(rel) if rel else None
+    def visit(path: Path, rel: str, kind: str | None) -> None:  # kind None: the run folder
         for entry in sorted(path.iterdir()):
             sub = f"{rel}/{entry.name}" if rel else entry.name
-            if entry.is_dir() and _subfolder_kind(sub) is not None:
-                visit(entry, sub)
+            inner = _subfolder_kind(sub) if entry.is_dir() else None
+            if inner is not None:
+                visit(entry, sub, inner)
             elif entry.is_file() and (
                 any(fnmatch.fnmatchcase(entry.name, p) for p in RUN_SUBFOLDERS[kind])
                 if kind is not None
@@ -329,7 +329,7 @@ def foreign_entries(folder: Path) -> list[str]:
             else:
                 found.append(sub + ("/" if entry.is_dir() else ""))
 
-    visit(folder, "")
+    visit(folder, "", None)
     return found
 
 

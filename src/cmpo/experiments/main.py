@@ -192,7 +192,7 @@ def run_experiment(
             continue
         result.claims[member.name] = claims
         info = ctx.budget_info(member_plans[member.name], failed, invocation)
-        info["interim"] = report_only and not all(states[k] == "done" for k in member_keys)
+        info["interim"] = report_only and finished < len(member_keys)
         text = _command_text(member.name, member_seeds[member.name], budget, str(out), backend)
         result.reports.append(write_experiment_report(ctx.folder, member.name, claims, info, text))
         for claim in claims:
