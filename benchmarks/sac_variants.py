@@ -119,8 +119,7 @@ def main() -> None:
         "| final [mrad] | wall | folder |",
         "|---|---:|---|---:|---:|---|",
     ]
-    folders = sorted(args.folders, key=natural_key)
-    rows = [r for r in (row(f) for f in folders if f.is_dir()) if r is not None]
+    rows = [r for r in (row(f) for f in args.folders if f.is_dir()) if r is not None]
     for r in sorted(rows, key=lambda r: (r[0], int(r[1]), r[5])):
         lines.append("| " + " | ".join(r) + " |")
     emit("\n".join(lines) + "\n", args.out)

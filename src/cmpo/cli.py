@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import re
 import shlex
 import sys
@@ -355,7 +356,7 @@ def _note_unfinished(run: Path, option: str) -> None:
 
     checkpoint = latest_checkpoint(run / "checkpoint")
     if not (run / "agent.pt").exists() and checkpoint is not None:
-        steps = checkpoint.name.removeprefix("ckpt-").lstrip("0") or "0"
+        steps = json.loads((checkpoint / "state.json").read_text())["env_steps"]
         print(
             f"cmpo: note: {option} {run} has not finished (no agent.pt): its latest checkpoint "
             f"stands in, the agent after {steps} env steps",
