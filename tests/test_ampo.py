@@ -66,6 +66,18 @@ def test_gradient_penalty_of_linear_critics_is_known() -> None:
     assert w.grad[1].tolist() == pytest.approx([0.0, 0.0], abs=1e-4)
 
 
+def test_gradient_penalty_is_taken_between_real_and_model_features() -> None:
+    # f(h) = ||h||^2 / 2 has grad f = h, so the penalty reads the interpolated point itself.
+    # Sample 0: 0.25·(12, 0) + 0.75·(0, 16/3) = (3, 4), norm 5, (5 - 1)^2 = 16; the weights
+    # swapped ((9, 4/3)) or eps on both ((3, 4/3)) give other norms. Sample 1: 0.5·(0.6, 0.8)
+    # = (0.3, 0.4), norm 0.5, 0.25. Mean over samples: 8.125.
+    real = torch.tensor([[[12.0, 0.0], [0.0, 0.0]]])
+    fake = torch.tensor([[[0.0, 16.0 / 3.0], [0.6, 0.8]]])
+    eps = torch.tensor([[[0.25], [0.5]]])
+    penalty = gradient_penalty(lambda h: 0.5 * h.square().sum(-1), real, fake, eps)
+    assert penalty.tolist() == pytest.approx([8.125], abs=1e-5)
+
+
 def test_losses_hand_computed() -> None:
     estimate = wasserstein_estimate(
         torch.tensor([[1.0, 3.0], [0.0, 0.0]]), torch.tensor([[0.0, 1.0, 2.0], [1.0, 1.0, 1.0]])

@@ -10,9 +10,22 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import cmpo  # noqa: F401  (registers the env)
-from cmpo.control.gains import GainRanges, action_to_gains, gains_to_action, load_gains
+from cmpo.control.gains import (
+    GainRanges,
+    action_to_gains,
+    gains_to_action,
+    load_gains,
+    log_scaled_gains,
+)
 from cmpo.control.pid import integration_frozen, pid_torque, trapezoid_integral
 from cmpo.envs import ENV_ID
+from cmpo.envs.closed_loop import (
+    SCALAR_OPS,
+    LoopConstants,
+    LoopState,
+    pid_command,
+    tracking_error,
+)
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.reward import tracking_reward
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
@@ -60,6 +73,10 @@ def test_reward_hand_computed():
     # Velocity term ėᵀAė with A = [[1, 0.5], [0.5, 2]], ė = (0.1, 0.2): 0.01 + 0.02 + 0.08.
     a = ((1.0, 0.5), (0.5, 2.0))
     assert tracking_reward(0.1, -0.2, 0.1, 0.2, 0.35, 2.0, a) == pytest.approx(expected - 0.11)
+    # An asymmetric A (the config accepts one): a12 and a21 each weigh ė1·ė2 once,
+    # 0.01 + (0.3 + 0.7)·0.02 + 0.08; a12 used twice would give 0.102.
+    a = ((1.0, 0.3), (0.7, 2.0))
+    assert tracking_reward(0.1, -0.2, 0.1, 0.2, 0.35, 2.0, a) == pytest.approx(expected - 0.11)
 
 
 def test_pid_and_antiwindup_hand_computed():
@@ -71,6 +88,37 @@ def test_pid_and_antiwindup_hand_computed():
     assert pid_torque(100.0, 10.0, 5.0, 0.1, 0.2, -0.4) == pytest.approx(10.0)
     assert integration_frozen(61.0, 0.1, -60, 60) and integration_frozen(-61.0, -0.1, -60, 60)
     assert not integration_frozen(61.0, -0.1, -60, 60) and not integration_frozen(59, 1, -60, 60)
+
+
+def test_tracking_error_sign_and_gain_map_hand_computed():
+    # Eq. 4 with SPEC §2's sign: e = q_d − q (the arm behind its target: a positive error).
+    assert tracking_error(0.5, 0.2) == pytest.approx(0.3)
+    np.testing.assert_allclose(tracking_error(np.array([1.0, -1.0]), np.array([0.5, 0.5])),
+                               [0.5, -1.5])  # fmt: skip
+    # K = lo·(hi/lo)^((a + 1)/2): a = 0 is the geometric mean, 10·√10 for (10, 100);
+    # actions outside [−1, 1] are clipped to the box's ends.
+    half = 0.5 * math.log(10.0)
+    assert float(log_scaled_gains(0.0, 10.0, half, np)) == pytest.approx(10.0 * math.sqrt(10.0))
+    assert float(log_scaled_gains(1.5, 10.0, half, np)) == pytest.approx(100.0)
+    assert float(log_scaled_gains(-3.0, 10.0, half, SCALAR_OPS)) == pytest.approx(10.0)
+    np.testing.assert_allclose(action_to_gains(np.full(6, 2.0), GainRanges()), GainRanges().high)
+
+
+def test_frozen_joint_torque_uses_the_previous_integral_hand_computed():
+    # SPEC §2's anti-windup: a joint whose candidate torque saturates with its error pushing
+    # further keeps I_{t−1}, and its torque is recomputed with it (docs/spec-notes.md §3).
+    c = LoopConstants.from_config(TrackingConfig(disturbance_prob=0.0))
+    assert c.tau_max == 60.0 and not c.literal and not c.bumpless and c.anti_windup
+    # Joint 1: e = e_prev = 1, ė = 0.2, I = 0.5; candidate I = 0.5 + 0.01·1 = 0.51 gives
+    # 100·1 + 10·0.51 + 5·0.2 = 106.1 > 60 with e > 0: frozen, so 100 + 10·0.5 + 1 = 106.0.
+    # Joint 2: e = e_prev = 0.1, ė = 0, I = 0.2 → 0.201; 10·0.1 + 2·0.201 = 1.402, not frozen.
+    s = LoopState(0.0, 0.0, 0.0, 0.0, 0.5, 0.2, 1.0, 0.1, 1.0, 0.1, 0.2, 0.0, 0, 0)
+    tau1, tau2, i1, i2, frozen1, frozen2 = pid_command(
+        c, s, (100.0, 10.0, 10.0, 2.0, 5.0, 1.0), SCALAR_OPS
+    )
+    assert (frozen1, frozen2) == (True, False)
+    assert (i1, i2) == (pytest.approx(0.5), pytest.approx(0.201))
+    assert (tau1, tau2) == (pytest.approx(106.0), pytest.approx(1.402))
 
 
 def test_first_step_torque_hand_computed(basic_env_factory):

@@ -319,7 +319,7 @@ def temperature_loss(
 
 @torch.no_grad()
 def polyak_update(online: Sequence[Tensor], target: Sequence[Tensor], tau: float) -> None:
-    """Soft target update ``target <- tau * online + (1 - tau) * target``, in place.
+    """Soft target update ``target <- tau * online + (1 - tau) * target``, in place (SPEC §6).
 
     Args:
         online: Online parameters.

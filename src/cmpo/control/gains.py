@@ -67,15 +67,28 @@ class GainRanges:
         return np.array([r[1] for g in (self.kp, self.ki, self.kd) for r in g])
 
 
+def log_scaled_gains(a: Any, low: Any, half_log_ratio: Any, ops: Any) -> Any:
+    """Gains ``K = lo · (hi/lo)^((a + 1)/2)`` of actions ``a`` clipped to ``[-1, 1]`` (SPEC §2).
+
+    ``half_log_ratio`` is ``log(hi/lo)/2``; the arguments broadcast (rows of gains for arrays).
+    ``ops`` supplies ``minimum``, ``maximum`` and ``exp``: one of the env's backends
+    (:class:`~cmpo.envs.closed_loop.Ops`, for Python floats, numpy or torch) or ``numpy``.
+
+    >>> round(float(log_scaled_gains(0.0, 10.0, 0.5 * np.log(100.0 / 10.0), np)), 9)
+    31.622776602
+    """
+    return low * ops.exp((ops.minimum(ops.maximum(a, -1.0), 1.0) + 1.0) * half_log_ratio)
+
+
 def action_to_gains(action: ArrayLike, ranges: GainRanges) -> NDArray[np.float64]:
-    """Map actions in ``[-1, 1]`` to gains, ``K = lo · (hi/lo)^((a + 1)/2)`` (SPEC §2).
+    """Map actions in ``[-1, 1]`` to gains with :func:`log_scaled_gains` (SPEC §2).
 
     >>> action_to_gains([-1, -1, -1, -1, 1, 1], GainRanges()).round(9).tolist()
     [10.0, 5.0, 1.0, 1.0, 150.0, 35.0]
     """
     a = np.asarray(action, dtype=np.float64)
     lo, hi = ranges.low, ranges.high
-    return lo * np.exp((a + 1.0) * 0.5 * np.log(hi / lo))
+    return np.asarray(log_scaled_gains(a, lo, 0.5 * np.log(hi / lo), np), dtype=np.float64)
 
 
 def gains_to_action(gains: ArrayLike, ranges: GainRanges) -> NDArray[np.float64]:

@@ -183,12 +183,16 @@ def desired_table(config: TrackingConfig) -> np.ndarray:
     return np.stack([*np.broadcast_arrays(*qd), *np.broadcast_arrays(*vd)], axis=1)
 
 
-def log_scaled_gains(a: Any, low: Any, half_log_ratio: Any, ops: Ops) -> Any:
-    """Gains ``K = lo · (hi/lo)^((a + 1)/2)`` of actions ``a`` clipped to ``[-1, 1]`` (SPEC §2).
+def tracking_error(desired: Any, actual: Any) -> Any:
+    """A joint's tracking error ``e = q_d − q`` (or ``ė = q̇_d − q̇``): Eq. 4 with SPEC §2's sign.
 
-    ``half_log_ratio`` is ``log(hi/lo)/2``; the arguments broadcast (rows of gains for arrays).
+    The paper's ``e₁ = x₁ − x_d`` would need negative gains in Eq. 29's ``Kp·e``. Floats or
+    arrays (a pair of joints, rows of arms).
+
+    >>> tracking_error(0.5, 0.2)
+    0.3
     """
-    return low * ops.exp((ops.minimum(ops.maximum(a, -1.0), 1.0) + 1.0) * half_log_ratio)
+    return desired - actual
 
 
 def observation_bounds(config: TrackingConfig) -> tuple[float, ...]:
@@ -307,7 +311,8 @@ def plant_step(
         c.arm, s.q1, s.q2, s.qd1, s.qd2, tau1 + d1, tau2 + d2, c.dt, ops.cos_sin
     )
     qd_1, qd_2, vd_1, vd_2 = desired_next
-    e1, e2, ed1, ed2 = qd_1 - q1, qd_2 - q2, vd_1 - qd1, vd_2 - qd2
+    e1, e2 = tracking_error(qd_1, q1), tracking_error(qd_2, q2)
+    ed1, ed2 = tracking_error(vd_1, qd1), tracking_error(vd_2, qd2)
     finite = ops.isfinite(q1) & ops.isfinite(q2) & ops.isfinite(qd1) & ops.isfinite(qd2)
     fast = (ops.absolute(qd1) > c.velocity_limit) | (ops.absolute(qd2) > c.velocity_limit)
     diverged = ops.logical_not(finite) | fast

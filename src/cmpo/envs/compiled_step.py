@@ -2,7 +2,7 @@
 
 numpy runs the step of :mod:`cmpo.envs.closed_loop` as ~350 separate passes over the N arms,
 one per elementwise operation; at N = 4096 the passes cost more than the arithmetic
-(BENCHMARKS.md). Here the *same* functions (:func:`~cmpo.envs.closed_loop.log_scaled_gains`,
+(BENCHMARKS.md). Here the *same* functions (:func:`~cmpo.control.gains.log_scaled_gains`,
 :func:`~cmpo.envs.closed_loop.pid_command`, :func:`~cmpo.envs.closed_loop.plant_step` and
 everything they call) run on torch tensors with :data:`TORCH_OPS`, and torch's compiler
 (Inductor) compiles them once into one loop over the arms with vectorised trigonometry.
@@ -24,11 +24,11 @@ import torch
 import torch._inductor
 from torch.fx.experimental.proxy_tensor import make_fx
 
+from cmpo.control.gains import log_scaled_gains
 from cmpo.envs.closed_loop import (
     LoopConstants,
     LoopState,
     Ops,
-    log_scaled_gains,
     observation_rows,
     pid_command,
     plant_step,

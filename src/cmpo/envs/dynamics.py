@@ -240,7 +240,7 @@ class TwoLinkArm:
         self.coefficients = arm_coefficients(self.p, self.g)
 
     def mass_matrix(self, q: ArrayLike) -> Array:
-        """Inertia matrix ``M(q)`` of shape ``(..., 2, 2)``."""
+        """Inertia matrix ``M(q)`` of Eq. 1 (SPEC §1), shape ``(..., 2, 2)``."""
         q = _pair(q, "q")
         p1, p2, p3, _, _ = self.p
         c2 = np.cos(q[..., 1])
@@ -250,7 +250,7 @@ class TwoLinkArm:
         return np.stack([row1, row2], axis=-2)
 
     def coriolis(self, q: ArrayLike, qd: ArrayLike) -> Array:
-        """Centrifugal-Coriolis matrix ``C(q, q̇)`` of shape ``(..., 2, 2)``."""
+        """Centrifugal-Coriolis matrix ``C(q, q̇)`` of Eq. 1 (SPEC §1), shape ``(..., 2, 2)``."""
         q, qd = _pair(q, "q"), _pair(qd, "qd")
         h = self.p[2] * np.sin(q[..., 1])
         row1 = np.stack([-h * qd[..., 1], -h * (qd[..., 0] + qd[..., 1])], axis=-1)
@@ -258,7 +258,7 @@ class TwoLinkArm:
         return np.stack([row1, row2], axis=-2)
 
     def gravity(self, q: ArrayLike) -> Array:
-        """Gravity torque ``G(q) = ∇V(q)`` of shape ``(..., 2)``."""
+        """Gravity torque ``G(q) = ∇V(q)`` of Eq. 1 (SPEC §1), shape ``(..., 2)``."""
         q = _pair(q, "q")
         _, _, _, p4, p5 = self.p
         c12 = np.cos(q[..., 0] + q[..., 1])

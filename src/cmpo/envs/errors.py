@@ -21,6 +21,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from cmpo.envs.closed_loop import tracking_error
 from cmpo.evaluation.rollout import ControllerWrapper
 
 #: Scales x₀ of the symmetric log: e₀ [rad] and ė₀ [rad/s].
@@ -52,8 +53,8 @@ def with_errors(obs: NDArray[np.floating]) -> NDArray[np.float32]:
             f"observation of shape {o.shape}: expected (..., 8) = (q, q_d, q̇, q̇_d) or "
             "(..., 10) with the integral I appended"
         )
-    e = symlog(o[..., 2:4].astype(np.float64) - o[..., 0:2], ERROR_SCALE)
-    ed = symlog(o[..., 6:8].astype(np.float64) - o[..., 4:6], RATE_SCALE)
+    e = symlog(tracking_error(o[..., 2:4].astype(np.float64), o[..., 0:2]), ERROR_SCALE)
+    ed = symlog(tracking_error(o[..., 6:8].astype(np.float64), o[..., 4:6]), RATE_SCALE)
     parts = [o[..., :8]]
     if o.shape[-1] == 10:
         parts.append(symlog(o[..., 8:10].astype(np.float64), INTEGRAL_SCALE).astype(np.float32))

@@ -9,17 +9,18 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from cmpo.control.gains import log_scaled_gains
 from cmpo.envs.closed_loop import (
     SCALAR_OPS,
     LoopConstants,
     LoopState,
     StepOutput,
     desired_table,
-    log_scaled_gains,
     observation_bounds,
     observation_rows,
     pid_command,
     plant_step,
+    tracking_error,
 )
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.disturbance import joint_disturbance
@@ -184,7 +185,7 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         key = int(self.np_random.integers(0, 2**64, dtype=np.uint64))
         q0, qd0 = initial_state(self.config, options)
         qd_1, qd_2, vd_1, vd_2 = self._desired[0]
-        e1, e2 = qd_1 - q0[0], qd_2 - q0[1]
+        e1, e2 = tracking_error(qd_1, q0[0]), tracking_error(qd_2, q0[1])
         # e_{−1} := e_0: the first trapezoid step integrates e_0 over dt.
         self._state = LoopState(
             q0[0],
@@ -197,8 +198,8 @@ class ManipulatorTrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             e2,
             e1,
             e2,
-            vd_1 - qd0[0],
-            vd_2 - qd0[1],
+            tracking_error(vd_1, qd0[0]),
+            tracking_error(vd_2, qd0[1]),
             0,
             key,
         )

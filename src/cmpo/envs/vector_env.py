@@ -21,16 +21,17 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from cmpo.control.gains import log_scaled_gains
 from cmpo.envs.closed_loop import (
     NUMPY_OPS,
     LoopConstants,
     LoopState,
     desired_table,
-    log_scaled_gains,
     observation_bounds,
     observation_rows,
     pid_command,
     plant_step,
+    tracking_error,
 )
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.tracking_env import (
@@ -251,7 +252,8 @@ class ManipulatorTrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]
                 self._rngs[i] = rng
             keys[i] = rng.integers(0, 2**64, dtype=np.uint64)
         qd_1, qd_2, vd_1, vd_2 = self._table[:, 0]
-        e1, e2, ed1, ed2 = qd_1 - q0[0], qd_2 - q0[1], vd_1 - qd0[0], vd_2 - qd0[1]
+        e1, e2 = tracking_error(qd_1, q0[0]), tracking_error(qd_2, q0[1])
+        ed1, ed2 = tracking_error(vd_1, qd0[0]), tracking_error(vd_2, qd0[1])
         fresh = [q0[0], q0[1], qd0[0], qd0[1], 0.0, 0.0, e1, e2, e1, e2, ed1, ed2]
         if self._state is None:
             arrays = [np.full(n, v, dtype=np.float64) for v in fresh]

@@ -148,7 +148,7 @@ def gaussian_nll(mean: Tensor, logvar: Tensor, target: Tensor) -> Tensor:
 
 
 def soft_clamp_logvar(logvar: Tensor, min_logvar: Tensor, max_logvar: Tensor) -> Tensor:
-    """Softly bound a log-variance to ``(min_logvar, max_logvar)`` (PETS / MBPO).
+    """Softly bound a log-variance to ``(min_logvar, max_logvar)`` (SPEC §6; PETS / MBPO).
 
     ``lv <- max - softplus(max - lv)``, then ``lv <- min + softplus(lv - min)``: smooth, close to
     the identity well inside the bounds, and with a non-zero gradient everywhere, so that the
