@@ -14,6 +14,7 @@ from cmpo.curiosity.equations import (
     curiosity_loss,
     eta_loss,
     forward_error,
+    intrinsic_reward,
     inverse_loss,
     novelty_distance,
     novelty_ratio,
@@ -124,6 +125,7 @@ def test_total_reward_eq25():
     # η ≠ 1 − η: r^e + 0.25·r^o, where (1 − η)·r^o would give 0.625 and −2.5
     out = total_reward(torch.tensor([0.25, -1.0]), torch.tensor([0.5, -2.0]), 0.25)
     assert out.tolist() == [0.375, -1.5]
+    assert intrinsic_reward(torch.tensor([0.5, -2.0]), 0.25).tolist() == [0.125, -0.5]
 
 
 def test_novelty_ratio_eq26_value_and_clip_bounds():

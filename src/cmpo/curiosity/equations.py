@@ -119,13 +119,22 @@ def update_eta(
     return float(min(max(value, 0.0), eta_max))
 
 
+def intrinsic_reward(curiosity: Tensor, eta: float) -> Tensor:
+    """Eq. 25's intrinsic reward ``r^i = η·r^o``.
+
+    >>> intrinsic_reward(torch.tensor([-0.5]), 0.25).tolist()
+    [-0.125]
+    """
+    return eta * curiosity
+
+
 def total_reward(extrinsic: Tensor, curiosity: Tensor, eta: float) -> Tensor:
-    """Eq. 25: ``r^i = η·r^o`` and ``r = r^e + r^i``.
+    """Eq. 25: ``r = r^e + r^i`` with ``r^i = η·r^o`` (:func:`intrinsic_reward`).
 
     >>> total_reward(torch.tensor([0.25]), torch.tensor([-0.5]), 0.25).tolist()
     [0.125]
     """
-    return extrinsic + eta * curiosity
+    return extrinsic + intrinsic_reward(curiosity, eta)
 
 
 def novelty_distance(env_curiosity: Tensor, model_curiosity: Tensor) -> float:

@@ -22,6 +22,7 @@ from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
 from cmpo.curiosity.equations import (
     curiosity_loss,
     forward_error,
+    intrinsic_reward,
     inverse_loss,
     novelty_distance,
     novelty_ratio,
@@ -217,8 +218,8 @@ class CuriosityLearner:
             ro_real=float(real_part.mean()) if n_real else nan,
             ro_model=float(model_part.mean()) if n > n_real else nan,
             negative_share=float((real_part < 0).float().mean()) if n_real else nan,
-            intrinsic=float((self.eta * curiosity).mean()),
-            intrinsic_fixed=float((self.schedule.eta_init * curiosity).mean()),
+            intrinsic=float(intrinsic_reward(curiosity, self.eta).mean()),
+            intrinsic_fixed=float(intrinsic_reward(curiosity, self.schedule.eta_init).mean()),
         )
         return replace(batch, reward=reward), stats
 
