@@ -234,6 +234,39 @@ def test_options_an_algorithm_never_reads_are_noted(tmp_path, capsys):
     assert (tmp_path / "run" / "summary.json").is_file()
 
 
+def test_a_folder_it_may_not_write_is_one_line_naming_it(tmp_path, capsys, monkeypatch):
+    # A permission denied (or a full, read-only disk) is the machine's, not a bug: no traceback.
+    def denied(*args):
+        raise PermissionError(13, "Permission denied", "/data/run/tb")
+
+    monkeypatch.setattr("cmpo.cli.run_evaluate", denied)
+    with pytest.raises(SystemExit) as err:
+        main(["evaluate", "--controller", "pid", "--env", "basic", "--out", str(tmp_path / "e")])
+    assert err.value.code == 1
+    assert capsys.readouterr().err == "cmpo: error: Permission denied: '/data/run/tb'\n"
+
+    def broken(*args):
+        raise OSError(5, "Input/output error")  # not about writing: a real failure, raised
+
+    monkeypatch.setattr("cmpo.cli.run_evaluate", broken)
+    with pytest.raises(OSError, match="Input/output error"):
+        main(["evaluate", "--controller", "pid", "--env", "basic", "--out", str(tmp_path / "e")])
+
+
+def test_overrides_of_one_section_are_validated_together(tmp_path, capsys):
+    # eta_init <= eta_max and num_elites <= ensemble_size hold only for the pair, in any order.
+    out = tmp_path / "out"
+    for pair in (["model.num-elites=2", "model.ensemble-size=3"],
+                 ["cmpo.eta-init=2", "cmpo.eta-max=3"]):  # fmt: skip
+        main(["experiment", "ablation", "--seeds", "1", "--out", str(out), "--dry-run",
+              "--override", *pair, "total_steps=50"])  # fmt: skip
+        assert "error" not in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # alone, the smaller ensemble still needs fewer elites
+        main(["experiment", "ablation", "--seeds", "1", "--out", str(out), "--dry-run",
+              "--override", "model.ensemble-size=3"])  # fmt: skip
+    assert "num_elites=5; accepted: an int in [1, ensemble_size=3]" in capsys.readouterr().err
+
+
 def test_a_bad_experiment_override_fails_before_any_run_starts(tmp_path, capsys):
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as err:

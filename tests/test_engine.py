@@ -388,6 +388,48 @@ def test_resume_errors(tmp_path, capsys):
         assert "has finished" in err and "drop the other options" not in err
 
 
+def test_resume_refuses_a_folder_its_checkpoint_does_not_match(tmp_path, capsys):
+    run = tmp_path / "run"
+    train(run, "--total-steps", "400")
+    (run / "summary.json").unlink()
+    (run / "agent.pt").unlink()
+    reference = (run / "eval.csv").read_text()
+
+    def resume_fails(folder: Path) -> str:
+        with pytest.raises(SystemExit):
+            main(["train", "--resume", str(folder)])
+        return capsys.readouterr().err
+
+    # A CSV the checkpoint counts rows of is gone: resuming would lose those rows for good.
+    broken = tmp_path / "no-eval"
+    shutil.copytree(run, broken)
+    (broken / "eval.csv").unlink()
+    assert "lacks eval.csv (1)" in resume_fails(broken)
+    # config.json edited after the checkpoint (another discount): named, nothing trained.
+    edited = tmp_path / "edited"
+    shutil.copytree(run, edited)
+    config = json.loads((edited / "config.json").read_text())
+    config["sac"]["gamma"] = 0.9
+    (edited / "config.json").write_text(json.dumps(config))
+    assert "sac.gamma: checkpoint 0.99, config.json 0.9" in resume_fails(edited)
+    # A state.json counter of the wrong type: named, instead of a TypeError in the loop.
+    typed = tmp_path / "typed"
+    shutil.copytree(run, typed)
+    state_file = latest_checkpoint(typed / "checkpoint") / "state.json"
+    state = json.loads(state_file.read_text())
+    state["env_steps"] = "abc"
+    state_file.write_text(json.dumps(state))
+    assert "env_steps='abc' in its state.json: expected an int >= 0" in resume_fails(typed)
+    # The debris of killed atomic writes is removed, and the run finishes as it would have.
+    (run / ".metrics.csv.x1y2.tmp").write_text("half a row")
+    (run / "checkpoint" / ".ckpt-000000399.abc").mkdir()
+    (run / "checkpoint" / ".latest.json.x1.tmp").write_text("{")
+    main(["train", "--resume", str(run)])
+    assert (run / "eval.csv").read_text() == reference
+    assert not (run / ".metrics.csv.x1y2.tmp").exists()
+    assert sorted(p.name for p in (run / "checkpoint").iterdir() if p.name.startswith(".")) == []
+
+
 def test_config_round_trip_and_presets():
     for name in PRESETS:
         config = preset_config(name)
@@ -797,10 +839,47 @@ def test_damaged_checkpoint_buffers_raise_checkpoint_errors_naming_the_file(tmp_
         load_checkpoint(ckpt).buffers["real"]
 
 
+def test_checkpoint_files_are_checked_reproducible_and_readable_by_others(tmp_path):
+    import zipfile
+
+    from cmpo.engine.checkpoint import CheckpointError, load_checkpoint, save_tensors
+    from cmpo.io import DIR_MODE, FILE_MODE, atomic_write
+
+    ckpt = _saved_checkpoint(tmp_path)
+    # mkdtemp's 0700 and mkstemp's 0600 would hide a checkpoint on a shared file system.
+    assert ckpt.stat().st_mode & 0o777 == DIR_MODE
+    assert (ckpt / "real.npz").stat().st_mode & 0o777 == FILE_MODE
+    # One flipped byte inside a tensor: torch.load would read it as another number.
+    state = ckpt / "state.pt"
+    with zipfile.ZipFile(state) as archive:
+        info = next(i for i in archive.infolist() if "/data/" in i.filename)
+    raw = bytearray(state.read_bytes())
+    name_and_extra = int.from_bytes(
+        raw[info.header_offset + 26 : info.header_offset + 28], "little"
+    )
+    name_and_extra += int.from_bytes(
+        raw[info.header_offset + 28 : info.header_offset + 30], "little"
+    )
+    raw[info.header_offset + 30 + name_and_extra] ^= 0xFF  # the first byte of its data
+    state.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match=rf"{info.filename!r} fails its CRC check"):
+        load_checkpoint(ckpt)
+    # Equal tensors, equal bytes, whatever the temporary name of the atomic write.
+    tensors = {"w": torch.arange(4.0)}
+    a = atomic_write(tmp_path / "a.pt", lambda tmp: save_tensors(tensors, tmp))
+    b = atomic_write(tmp_path / "b.pt", lambda tmp: save_tensors(tensors, tmp))
+    assert a.read_bytes() == b.read_bytes()
+    # A later save removes what a killed one left in checkpoint/.
+    (tmp_path / ".ckpt-9.abcd").mkdir()
+    (tmp_path / ".latest.json.ab12.tmp").write_text("{")
+    _saved_checkpoint(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+
+
 def test_empty_checkpoint_state_says_why_it_cannot_be_loaded(tmp_path):
     from cmpo.engine.checkpoint import CheckpointError, load_checkpoint
 
     ckpt = _saved_checkpoint(tmp_path)
     (ckpt / "state.pt").write_bytes(b"")
-    with pytest.raises(CheckpointError, match=r"state\.pt cannot be loaded: the file is empty"):
+    with pytest.raises(CheckpointError, match=r"state\.pt cannot be loaded.*the file is empty"):
         load_checkpoint(ckpt)

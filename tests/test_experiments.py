@@ -816,6 +816,34 @@ def test_a_diverged_evaluation_scores_the_worst_return(tmp_path):
     assert x.tolist() == [100, 200, 300] and y.tolist() == [500.0, -550.0, 600.0]
 
 
+def test_reports_leave_out_an_evaluation_of_an_unfinished_or_retrained_run(tmp_path):
+    # What the runner counts as done is what the reports read (runner.evaluation_done): an
+    # agent's evaluation stops counting when its run is deleted to be trained again, or when
+    # its agent.pt is another than the one evaluated.
+    from cmpo.experiments.base import Context
+    from cmpo.experiments.runner import SOURCE_FILE, agent_digest
+
+    layout, spec, folder = _finished_cmpo_run(tmp_path)
+    ctx = Context(layout, 1, tmp_path)
+    evaluation = EvalSpec("agent", "basic", 1000, run=spec)
+    eval_folder = layout.eval_folder(evaluation)
+    eval_folder.mkdir(parents=True)
+    (eval_folder / "metrics.json").write_text(json.dumps({"rmse": [0.001, 0.002], "return": 9.0}))
+    (eval_folder / "trajectory.csv").write_text("t\n0\n")
+    (folder / "agent.pt").write_bytes(b"the agent")
+    (eval_folder / SOURCE_FILE).write_text(json.dumps({"agent_sha256": agent_digest(folder)}))
+    assert ctx.eval_value(evaluation, "return") == 9.0
+    (folder / "agent.pt").write_bytes(b"another agent, trained since")
+    assert math.isnan(ctx.eval_value(evaluation, "return"))
+    assert ctx.eval_values([evaluation], "rmse").size == 0
+    (eval_folder / SOURCE_FILE).unlink()  # an evaluation from before source.json: the run decides
+    assert ctx.eval_value(evaluation, "return") == 9.0
+    (folder / "summary.json").unlink()
+    assert math.isnan(ctx.eval_value(evaluation, "return"))
+    plan = Plan(runs=(spec,), evals=(evaluation,))
+    assert ctx.budget_info(plan, [], 0.0)["evals_done"] == 0
+
+
 def test_a_non_finite_evaluation_stops_the_report_instead_of_dropping_a_seed(tmp_path):
     from cmpo.experiments.base import Context
 
@@ -834,6 +862,8 @@ def test_a_non_finite_evaluation_stops_the_report_instead_of_dropping_a_seed(tmp
     eval_folder = layout.eval_folder(evaluation)
     eval_folder.mkdir(parents=True)
     (eval_folder / "metrics.json").write_text(json.dumps({"rmse": [0.001, 0.002], "return": 9.0}))
+    (eval_folder / "trajectory.csv").write_text("t\n0\n")
+    (folder / "agent.pt").write_bytes(b"the agent")
     assert ctx.eval_values([evaluation], "rmse").tolist() == [0.0015]
     for bad in ({"rmse": [0.001, math.inf]}, {"rmse": [0.001, 0.002], "return": math.nan}):
         (eval_folder / "metrics.json").write_text(json.dumps(bad))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import errno
 import json
 import re
 import shlex
@@ -542,6 +543,27 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:  # Ctrl-C: what was written stays; say how to go on
         print(f"cmpo: interrupted{_resume_hint(argv)}", file=sys.stderr)
         raise SystemExit(130) from None
+    except OSError as err:
+        if not _unwritable(err):
+            raise
+        # The machine's, not the command's: a folder it may not write, a full or read-only
+        # disk. Atomic writes leave what was written before intact.
+        where = f": {err.filename!r}" if err.filename else ""
+        print(f"cmpo: error: {err.strerror}{where}{_resume_hint(argv)}", file=sys.stderr)
+        raise SystemExit(1) from None
+
+
+def _unwritable(err: OSError) -> bool:
+    """Whether ``err`` says a file cannot be written there (permissions, a full or read-only disk).
+
+    >>> _unwritable(PermissionError(13, "Permission denied", "/x")), _unwritable(OSError(5, "EIO"))
+    (True, False)
+    """
+    return isinstance(err, PermissionError) or err.errno in (
+        errno.EROFS,
+        errno.ENOSPC,
+        errno.EDQUOT,
+    )
 
 
 def _option_prefixes(cls: type, prefix: str) -> dict[str, str]:

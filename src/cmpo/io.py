@@ -18,6 +18,8 @@ def _umask() -> int:
 
 #: Permissions of a written file: what ``open`` would give (mkstemp's own are 0600).
 FILE_MODE = 0o666 & ~_umask()
+#: Permissions of a created folder: what ``mkdir`` would give (mkdtemp's own are 0700).
+DIR_MODE = 0o777 & ~_umask()
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:

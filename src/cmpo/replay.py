@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from cmpo.io import read_failure
+from cmpo.io import FILE_MODE, read_failure
 
 __all__ = ["Batch", "ReplayBuffer", "concat_batches"]
 
@@ -294,6 +294,7 @@ class ReplayBuffer:
             payload[key] = np.asarray(counters[key], dtype=np.int64)
         fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         try:
+            os.chmod(tmp_name, FILE_MODE)  # mkstemp's own 0600
             with os.fdopen(fd, "wb") as f:
                 # A file object stops np.savez from appending its own ".npz" to the temp name.
                 np.savez(f, **payload)  # type: ignore[arg-type]

@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from cmpo.io import atomic_write_json, read_failure
+from cmpo.io import DIR_MODE, atomic_write_json, read_failure
 
 FORMAT_VERSION = 1
 
@@ -73,7 +73,8 @@ def save_checkpoint(
     folder.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=folder))
     try:
-        torch.save(tensors, tmp / "state.pt")
+        os.chmod(tmp, DIR_MODE)  # mkdtemp's own 0700 would hide it from a shared file system
+        save_tensors(tensors, tmp / "state.pt")
         for key, buffer in buffers.items():
             buffer.save(tmp / f"{key}.npz")
         (tmp / "state.json").write_text(
@@ -94,7 +95,54 @@ def save_checkpoint(
     for old in checkpoints[:-keep]:
         if old.name != name:
             shutil.rmtree(old, ignore_errors=True)
+    remove_debris(folder)
     return final
+
+
+def remove_debris(folder: Path) -> None:
+    """Delete what killed saves left in a checkpoint folder: half-written checkpoints, pointers.
+
+    One run writes its checkpoints, one save at a time, so none of them is being written now.
+    """
+    for debris in folder.glob(".ckpt-*"):
+        shutil.rmtree(debris, ignore_errors=True)
+    for debris in folder.glob(".latest.json.*.tmp"):
+        debris.unlink(missing_ok=True)
+
+
+def save_tensors(tensors: Any, path: Path) -> None:
+    """``torch.save`` through a file object, so that equal tensors give equal bytes.
+
+    Given a path, ``torch.save`` names the archive inside the file after it, and an atomic
+    write's temporary name is random; through a file object the name is always ``archive``.
+    """
+    with open(path, "wb") as f:
+        torch.save(tensors, f)
+
+
+def load_tensors(path: Path) -> Any:
+    """``torch.load(path, weights_only=True)`` of a file whose every entry passes its CRC.
+
+    ``torch.load`` does not check the CRCs of the zip it reads, so a flipped byte in a tensor
+    would load as a wrong number; this reads the whole file once first. Raises
+    :class:`CheckpointError` naming the file (and the damaged entry); a missing file raises
+    ``FileNotFoundError``.
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            damaged = archive.testzip()
+    except FileNotFoundError:
+        raise
+    except (OSError, zipfile.BadZipFile) as err:
+        raise CheckpointError(
+            f"{path} cannot be loaded, it is truncated or damaged: {read_failure(path, err)}"
+        ) from None
+    if damaged is not None:
+        raise CheckpointError(f"{path} is damaged: its entry {damaged!r} fails its CRC check")
+    try:
+        return torch.load(path, weights_only=True)
+    except Exception as err:  # torch raises many types on a damaged file
+        raise CheckpointError(f"{path} cannot be loaded: {read_failure(path, err)}") from None
 
 
 def latest_checkpoint(folder: str | Path) -> Path | None:
@@ -127,13 +175,11 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
             f"this cmpo reads version {FORMAT_VERSION}"
         )
     try:
-        tensors = torch.load(path / "state.pt", weights_only=True)
+        tensors = load_tensors(path / "state.pt")
     except FileNotFoundError:
         raise CheckpointError(f"checkpoint {path} has no state.pt: incomplete") from None
-    except Exception as err:  # torch raises many types on a damaged file
-        raise CheckpointError(
-            f"checkpoint {path}/state.pt cannot be loaded: {read_failure(path / 'state.pt', err)}"
-        ) from None
+    except CheckpointError as err:
+        raise CheckpointError(f"checkpoint {err}") from None
     buffers = {p.stem: p for p in sorted(path.glob("*.npz"))}
     for buffer in buffers.values():
         _check_zip(buffer)

@@ -11,6 +11,7 @@ import dataclasses
 import math
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -459,6 +460,40 @@ def preset_config(name: str) -> RunConfig:
 def to_dict(config: Any) -> dict[str, Any]:
     """A dataclass as JSON-ready plain data."""
     return dataclasses.asdict(config)
+
+
+def dict_differences(
+    a: Any, b: Any, skip: Callable[[str], bool] = lambda key: False
+) -> list[tuple[str, Any, Any]]:
+    """``(dotted key, a's value, b's value)`` wherever two :func:`to_dict` dicts differ.
+
+    Lists and tuples compare by their items, at any depth (a config read back from JSON
+    holds lists);
+    ``skip(key)`` leaves a key, and everything under it, out.
+
+    >>> dict_differences({"sac": {"gamma": 0.99, "hidden_sizes": (8,)}},
+    ...                  {"sac": {"gamma": 0.9, "hidden_sizes": [8]}})
+    [('sac.gamma', 0.99, 0.9)]
+    """
+
+    def walk(x: Any, y: Any, prefix: str) -> list[tuple[str, Any, Any]]:
+        if isinstance(x, dict) and isinstance(y, dict):
+            out: list[tuple[str, Any, Any]] = []
+            for key in sorted(set(x) | set(y), key=str):
+                name = f"{prefix}{key}"
+                if not skip(name):
+                    out += walk(x.get(key), y.get(key), f"{name}.")
+            return out
+        return [] if _as_lists(x) == _as_lists(y) else [(prefix.rstrip("."), x, y)]
+
+    return walk(a, b, "")
+
+
+def _as_lists(value: Any) -> Any:
+    """Tuples as lists, at any depth (what a JSON round trip makes of them)."""
+    if isinstance(value, list | tuple):
+        return [_as_lists(v) for v in value]
+    return value
 
 
 def from_dict(cls: type[Any], data: Any, where: str = "config") -> Any:

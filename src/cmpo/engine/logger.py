@@ -84,8 +84,22 @@ class Logger:
         return dict(self._rows)
 
     def truncate(self, rows: dict[str, int]) -> None:
-        """Cut every CSV back to ``rows`` data rows (resuming from a checkpoint)."""
-        for namespace in self._existing_namespaces():
+        """Cut every CSV back to ``rows`` data rows (resuming from a checkpoint).
+
+        A CSV the checkpoint counts rows of must exist: a resume without it would lose those
+        rows for good.
+        """
+        existing = self._existing_namespaces()
+        lost = [
+            f"{csv_name(ns)} ({keep})" for ns, keep in rows.items() if keep and ns not in existing
+        ]
+        if lost:
+            raise ValueError(
+                f"the run folder {str(self.folder)!r} lacks {', '.join(lost)}: the checkpoint "
+                "counts that many rows of each; restore the files, or delete the run folder to "
+                "train the run again"
+            )
+        for namespace in existing:
             keep = rows.get(namespace, 0)
             header, data = self._read(namespace)
             if keep == 0:

@@ -34,13 +34,17 @@ from cmpo.control.fixed_pid import default_gains
 from cmpo.control.gains import gains_to_action
 from cmpo.engine.checkpoint import (
     Checkpoint,
+    CheckpointError,
     latest_checkpoint,
     load_checkpoint,
+    load_tensors,
+    remove_debris,
     save_checkpoint,
+    save_tensors,
 )
-from cmpo.engine.config import RunConfig, TaskSettings, from_dict, to_dict
+from cmpo.engine.config import RunConfig, TaskSettings, dict_differences, from_dict, to_dict
 from cmpo.engine.logger import Logger
-from cmpo.engine.run_folder import RunError, check_out_folder
+from cmpo.engine.run_folder import RunError, check_out_folder, written_by_a_run
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.errors import ErrorsController, TrackingErrors
 from cmpo.envs.hold import ActionHold, HeldController
@@ -186,9 +190,9 @@ def trained_agent_state(folder: Path) -> dict[str, Any]:
     final = folder / "agent.pt"
     if final.exists():
         try:
-            return torch.load(final, weights_only=True)
-        except Exception as err:
-            raise RunError(f"{final} cannot be loaded: {err}") from None
+            return load_tensors(final)
+        except CheckpointError as err:
+            raise RunError(str(err)) from None
     path = latest_checkpoint(folder / "checkpoint")
     if path is None:
         raise RunError(f"run {str(folder)!r} has no trained agent yet (no checkpoint)")
@@ -229,13 +233,9 @@ def export_policy(folder: str | Path, dest: str | Path, note: str = "") -> Path:
     return dest
 
 
-def _save_torch(obj: Any, path: Path) -> None:
-    torch.save(obj, path)
-
-
 def _write_agent(folder: Path, state: dict[str, Any]) -> None:
     """``folder/agent.pt``, written atomically."""
-    atomic_write(folder / "agent.pt", functools.partial(_save_torch, state))
+    atomic_write(folder / "agent.pt", functools.partial(save_tensors, state))
 
 
 def check_start(config: RunConfig, replacing: Path | None = None) -> None:
@@ -344,6 +344,10 @@ class Run:
                 f"the checkpoint of {str(folder)!r} lacks {', '.join(missing)}: it is damaged; "
                 "delete the run folder to train the run again"
             )
+        if checkpoint is not None:
+            _check_run_state(folder, state)
+            _check_same_config(folder, state, config)
+        _remove_write_debris(folder)
         # Read now, while the working tree is the code this process has loaded; a resumed run
         # keeps the versions of its earlier segments.
         self.code = code_version()
@@ -359,7 +363,13 @@ class Run:
         # that any other torch sampling in an algorithm is reproducible as well.
         torch.manual_seed(config.seed if config.seed is not None else 0)
         if checkpoint is not None:
-            self.rng.bit_generator.state = state["rng"]
+            try:
+                self.rng.bit_generator.state = state["rng"]
+            except (KeyError, TypeError, ValueError) as err:
+                raise RunError(
+                    f"the checkpoint of {str(folder)!r} holds no valid generator state "
+                    f"({err}): it is damaged; delete the run folder to train the run again"
+                ) from None
         self.logger = Logger(folder)
         self.logger.truncate(state.get("rows", {}))
         self.last_eval: dict[str, float] = state.get("last_eval", {})
@@ -430,7 +440,13 @@ class Run:
         """The agent: restored from the checkpoint, started from ``init_from``, or fresh."""
         agent = build_agent(self.config, env)
         if self.checkpoint is not None:
-            agent.load_state_dict(self.checkpoint.tensors["agent"])
+            try:
+                agent.load_state_dict(self.checkpoint.tensors["agent"])
+            except (KeyError, RuntimeError, ValueError) as err:
+                raise RunError(
+                    f"the checkpoint's agent of {str(self.folder)!r} does not fit its "
+                    f"config.json (was config.json edited?): {str(err).splitlines()[0]}"
+                ) from None
         elif self.config.init_from is not None:
             # Fine-tuning keeps the networks and temperature, not the optimiser moments.
             start_from(agent, Path(self.config.init_from))
@@ -628,6 +644,7 @@ class Run:
             "last_eval_step": self.last_eval_step,
             "best_eval": self.best_eval,
             "code_history": self.code_history,
+            "config": to_dict(self.config),
         }
         if mid_episode is not None:
             state["mid_episode"] = mid_episode
@@ -710,6 +727,62 @@ class Run:
         self.logger.close()
         if self._bar is not None:
             self._bar.close()
+
+
+def _check_run_state(folder: Path, state: dict[str, Any]) -> None:
+    """Refuse a checkpoint ``state.json`` whose counters are not what :meth:`Run.save` writes."""
+    for key in ("env_steps", "episode", "next_eval"):
+        value = state[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise RunError(
+                f"the checkpoint of {str(folder)!r} has {key}={value!r} in its state.json: "
+                "expected an int >= 0; it is damaged, delete the run folder to train it again"
+            )
+    wall = state["wall_time"]
+    if isinstance(wall, bool) or not isinstance(wall, int | float) or not wall >= 0:
+        raise RunError(
+            f"the checkpoint of {str(folder)!r} has wall_time={wall!r} in its state.json: "
+            "expected seconds >= 0; it is damaged, delete the run folder to train it again"
+        )
+    rows = state["rows"]
+    if not isinstance(rows, dict) or not all(
+        isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in rows.values()
+    ):
+        raise RunError(
+            f"the checkpoint of {str(folder)!r} has rows={rows!r} in its state.json: expected "
+            "CSV row counts; it is damaged, delete the run folder to train it again"
+        )
+
+
+def _check_same_config(folder: Path, state: dict[str, Any], config: RunConfig) -> None:
+    """Refuse a ``config.json`` that differs from the one the checkpoint was written under.
+
+    Checkpoints from before the config was recorded in them (no ``config`` key) pass.
+    """
+    saved = state.get("config")
+    if saved is None:
+        return
+    changed = [
+        f"{key}: checkpoint {old!r}, config.json {new!r}"
+        for key, old, new in dict_differences(saved, to_dict(config))
+    ]
+    if changed:
+        shown = "; ".join(changed[:5]) + (
+            f" and {len(changed) - 5} more" if len(changed) > 5 else ""
+        )
+        raise RunError(
+            f"config.json of {str(folder)!r} is not the config its checkpoint was written "
+            f"under: {shown}; a run resumes only with its own config (restore config.json, or "
+            "start a new run)"
+        )
+
+
+def _remove_write_debris(folder: Path) -> None:
+    """Delete what killed atomic writes left in a run folder (its own names only)."""
+    for entry in folder.glob(".*.tmp"):
+        if entry.is_file() and written_by_a_run(entry.name):
+            entry.unlink(missing_ok=True)
+    remove_debris(folder / "checkpoint")
 
 
 class _PolicyController:

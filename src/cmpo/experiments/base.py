@@ -34,6 +34,7 @@ from cmpo.experiments.results import (
     read_csv,
     read_json,
 )
+from cmpo.experiments.runner import evaluation_done
 from cmpo.experiments.spec import Budget, EvalSpec, Layout, Plan, RunSpec, apply_overrides
 from cmpo.experiments.stats import interquartile_mean, score_diverged, summarize
 from cmpo.provenance import describe
@@ -160,13 +161,20 @@ class Context:
     def eval_metrics(self, spec: EvalSpec) -> dict[str, Any] | None:
         """``metrics.json`` of a finished evaluation, else None.
 
+        Finished as the runner counts it (:func:`~cmpo.experiments.runner.evaluation_done`):
+        an agent's evaluation counts only while its run is finished and is the one evaluated.
+
         Raises:
             ValueError: If a metric in it is not finite. A finished evaluation's metrics are
                 finite (a diverged one scores its errors up to the divergence), and the
                 reports read NaN as "not finished": a non-finite value would be dropped as a
                 missing seed, so it stops the report instead.
         """
-        path = self.layout.eval_folder(spec) / "metrics.json"
+        folder = self.layout.eval_folder(spec)
+        run = self.layout.run_folder(spec.run) if spec.run is not None else None
+        if not evaluation_done(folder, run):
+            return None
+        path = folder / "metrics.json"
         metrics = read_json(path)
         if metrics is not None:
             check_finite_metrics(metrics, path)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fcntl
+import functools
 import hashlib
 import os
 import shutil
@@ -35,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from cmpo.engine.config import UNREAD_SECTIONS, to_dict
+from cmpo.engine.config import UNREAD_SECTIONS, dict_differences, to_dict
 from cmpo.experiments.results import read_json
 from cmpo.experiments.spec import (
     Layout,
@@ -57,6 +58,7 @@ __all__ = [
     "check_existing",
     "check_startable",
     "default_command",
+    "evaluation_done",
     "execute_job",
     "job_state",
     "plan_states",
@@ -200,33 +202,49 @@ def agent_digest(run: Path) -> str | None:
     path = run / "agent.pt"
     if not (run / "summary.json").is_file() or not path.is_file():
         return None
+    stat = path.stat()
+    return _file_digest(str(path), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=4096)
+def _file_digest(path: str, mtime_ns: int, size: int) -> str:
+    # Keyed on the file's modification time and size too: a rewritten agent.pt is read again.
+    # (A report asks for the same agent's digest once per metric it reads.)
     with open(path, "rb") as f:
         return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def evaluation_done(folder: Path, run: Path | None) -> bool:
+    """Whether an evaluation folder holds a finished, current ``cmpo evaluate``.
+
+    Its ``metrics.json`` and ``trajectory.csv`` are written; for an agent's evaluation
+    (``run``, the run folder it read), that run is finished and its ``agent.pt`` is the one
+    evaluated (:data:`SOURCE_FILE`; an evaluation written before that file existed counts
+    while its run is finished). An evaluation of a run deleted to be trained again, or
+    trained since, is not done: the runner evaluates it again and the reports leave it out.
+    """
+    if not ((folder / "metrics.json").is_file() and (folder / "trajectory.csv").is_file()):
+        return False
+    if run is None:
+        return True
+    digest = agent_digest(run)
+    if digest is None:
+        return False
+    recorded = read_json(folder / SOURCE_FILE)
+    return recorded is None or recorded.get("agent_sha256") == digest
 
 
 def job_state(job: Job) -> JobState:
     """``done``, ``partial`` (a training to resume) or ``missing``, from the folders alone.
 
-    An agent's evaluation is ``missing`` again when its run is not finished (deleted to be
-    trained again) or its ``agent.pt`` is not the one evaluated (:data:`SOURCE_FILE`; an
-    evaluation written before that file existed counts as done while its run is finished).
+    An evaluation is done as :func:`evaluation_done` says.
     """
     folder = Path(job.folder)
     if job.kind == "train":
         if (folder / "summary.json").is_file():
             return "done"
         return "partial" if (folder / "config.json").is_file() else "missing"
-    done = (folder / "metrics.json").is_file() and (folder / "trajectory.csv").is_file()
-    run = _source_run(job)
-    if done and run is not None:
-        digest = agent_digest(run)
-        source = folder / SOURCE_FILE
-        if digest is None:
-            return "missing"
-        recorded = read_json(source)
-        if recorded is not None and recorded.get("agent_sha256") != digest:
-            return "missing"
-    return "done" if done else "missing"
+    return "done" if evaluation_done(folder, _source_run(job)) else "missing"
 
 
 #: Config fields that change what a run shows or keeps, not what it computes: ignored when a
@@ -245,20 +263,7 @@ def config_differences(
     out; lists and tuples compare by their items.
     """
     unread = UNREAD_SECTIONS.get(str(expected.get("algo")), frozenset())
-
-    def walk(a: Any, b: Any, prefix: str) -> list[tuple[str, Any, Any]]:
-        if isinstance(a, dict) and isinstance(b, dict):
-            out: list[tuple[str, Any, Any]] = []
-            for key in sorted(set(a) | set(b)):
-                name = f"{prefix}{key}"
-                if name not in DISPLAY_ONLY and not (prefix == "" and key in unread):
-                    out += walk(a.get(key), b.get(key), f"{name}.")
-            return out
-        if isinstance(a, list | tuple) and isinstance(b, list | tuple):
-            a, b = list(a), list(b)
-        return [] if a == b else [(prefix.rstrip("."), a, b)]
-
-    return walk(found, expected, "")
+    return dict_differences(found, expected, lambda key: key in DISPLAY_ONLY or key in unread)
 
 
 def check_existing(plan: Plan, layout: Layout) -> None:

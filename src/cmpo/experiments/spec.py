@@ -84,27 +84,33 @@ def config_value(config: RunConfig, key: str) -> Any:
     return obj
 
 
-def _set(obj: Any, path: list[str], value: Any, key: str) -> Any:
-    hint = _field_hint(obj, path[0], key)
-    if len(path) == 1 and dataclasses.is_dataclass(hint):
-        first = dataclasses.fields(hint)[0].name
-        raise ValueError(
-            f"override {key!r} sets a whole section: set its fields, e.g. {key}.{first}=..."
-        )
-    if len(path) == 1:
-        return dataclasses.replace(obj, **{path[0]: coerce(hint, value, f"override {key}")})
-    inner = getattr(obj, path[0])
-    if not dataclasses.is_dataclass(inner):
-        raise ValueError(f"unknown override {key!r}: {path[0]!r} has no sub-fields")
-    return dataclasses.replace(obj, **{path[0]: _set(inner, path[1:], value, key)})
+def _set_all(obj: Any, tree: dict[str, Any]) -> Any:
+    """``obj`` with the fields of ``tree`` set in one ``replace`` per section.
 
-
-def apply_overrides(config: RunConfig, overrides: Iterable[tuple[str, Any]]) -> RunConfig:
-    """``config`` with each dotted field set to its value, validated by the configs.
-
-    >>> apply_overrides(RunConfig(), [("sac.lr_actor", 1e-3), ("total_steps", 500)]).sac.lr_actor
-    0.001
+    ``tree`` maps a field name to ``(key, value)`` or to the tree of its section, so that a
+    section validates the new values of all its fields together (``eta_init <= eta_max``,
+    ``num_elites <= ensemble_size``), not one field at a time.
     """
+    changes: dict[str, Any] = {}
+    for name, node in tree.items():
+        if isinstance(node, dict):
+            inner = getattr(obj, name)
+            changes[name] = _set_all(inner, node)
+            continue
+        key, value = node
+        hint = _field_hint(obj, name, key)
+        if dataclasses.is_dataclass(hint):
+            first = dataclasses.fields(hint)[0].name
+            raise ValueError(
+                f"override {key!r} sets a whole section: set its fields, e.g. {key}.{first}=..."
+            )
+        changes[name] = coerce(hint, value, f"override {key}")
+    return dataclasses.replace(obj, **changes)
+
+
+def _override_tree(config: RunConfig, overrides: Iterable[tuple[str, Any]]) -> dict[str, Any]:
+    """The overrides as the nested tree :func:`_set_all` takes, each key checked."""
+    tree: dict[str, Any] = {}
     for key, value in overrides:
         canonical = _canonical_key(key)
         if canonical in SPEC_FIELDS:
@@ -116,11 +122,33 @@ def apply_overrides(config: RunConfig, overrides: Iterable[tuple[str, Any]]) -> 
                 f"override {key!r}: {canonical} is set by the run declaration, not an override"
                 + instead.get(canonical, "")
             )
-        try:
-            config = _set(config, canonical.split("."), value, key)
-        except (TypeError, ValueError) as err:
-            raise ValueError(str(err)) from None
-    return config
+        *sections, name = canonical.split(".")
+        node, obj = tree, config
+        for section in sections:
+            _field_hint(obj, section, key)
+            obj = getattr(obj, section)
+            if not dataclasses.is_dataclass(obj):
+                raise ValueError(f"unknown override {key!r}: {section!r} has no sub-fields")
+            node = node.setdefault(section, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"override {key!r}: its section is overridden as a whole too")
+        node[name] = (key, value)
+    return tree
+
+
+def apply_overrides(config: RunConfig, overrides: Iterable[tuple[str, Any]]) -> RunConfig:
+    """``config`` with each dotted field set to its value, validated by the configs together.
+
+    >>> apply_overrides(RunConfig(), [("sac.lr_actor", 1e-3), ("total_steps", 500)]).sac.lr_actor
+    0.001
+    >>> apply_overrides(RunConfig(), [("cmpo.eta_max", 3.0), ("cmpo.eta_init", 2.0)]).cmpo.eta_init
+    2.0
+    """
+    tree = _override_tree(config, overrides)
+    try:
+        return typing.cast(RunConfig, _set_all(config, tree))
+    except (TypeError, ValueError) as err:
+        raise ValueError(str(err)) from None
 
 
 def normalize_overrides(
