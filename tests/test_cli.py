@@ -101,8 +101,10 @@ def test_tune_pid_writes_gains_json(tmp_path):
         (["evaluate", "--controller", "smc", "--run", "/some/run"], "--run applies only"),
         (["evaluate", "--model-error", "0.1"], "only to the model-based controller"),
         (["evaluate", "--duration", "2"], "transient"),
+        (["evaluate", "--controller", "smc", "--model-error", "inf"], "model_error"),
         (["evaluate", "--duration", "-1"], "duration=-1.0"),
         (["evaluate", "--disturbance-prob", "2"], "disturbance_prob=2.0"),
+        (["evaluate", "--duration", "1e7"], "accepted at most 1,000,000 steps per episode"),
     ],
 )
 def test_bad_input_exits_with_a_clear_message(tmp_path, capsys, argv, message):
@@ -251,6 +253,33 @@ def test_a_folder_it_may_not_write_is_one_line_naming_it(tmp_path, capsys, monke
     monkeypatch.setattr("cmpo.cli.run_evaluate", broken)
     with pytest.raises(OSError, match="Input/output error"):
         main(["evaluate", "--controller", "pid", "--env", "basic", "--out", str(tmp_path / "e")])
+
+
+def test_out_of_memory_is_one_line(tmp_path, capsys, monkeypatch):
+    def huge(*args):
+        raise MemoryError("Unable to allocate 298. GiB for an array with shape (100000000, 400)")
+
+    monkeypatch.setattr("cmpo.cli.run_evaluate", huge)
+    with pytest.raises(SystemExit) as err:
+        main(["evaluate", "--controller", "pid", "--env", "basic", "--out", str(tmp_path / "e")])
+    assert err.value.code == 1
+    message = capsys.readouterr().err
+    assert message.startswith("cmpo: error: out of memory: Unable to allocate 298. GiB")
+    assert "lower the sizes or durations" in message and "Traceback" not in message
+
+
+def test_experiment_refuses_an_out_that_is_a_file_and_a_field_given_twice(tmp_path, capsys):
+    (tmp_path / "tiny.txt").write_text("")
+    with pytest.raises(SystemExit):  # before --dry-run lists paths under the file
+        main(["experiment", "ablation", "--seeds", "1", "--dry-run",
+              "--out", str(tmp_path / "tiny.txt")])  # fmt: skip
+    assert "is a file: expected a folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # the last would have won silently
+        main(["experiment", "ablation", "--seeds", "1", "--dry-run", "--out", str(tmp_path),
+              "--override", "total_steps=100", "total_steps=200"])  # fmt: skip
+    assert "override total_steps is given 2 times: give each field once" in (
+        capsys.readouterr().err
+    )
 
 
 def test_overrides_of_one_section_are_validated_together(tmp_path, capsys):

@@ -1,5 +1,8 @@
 """Classical controllers, PID tuning and evaluation metrics."""
 
+import math
+import re
+
 import numpy as np
 import pytest
 
@@ -19,6 +22,21 @@ def metrics_of(controller, **overrides):
     config = TrackingConfig(duration=overrides.pop("duration", 30.0), **overrides)
     r = rollout(controller, config, seed=0)
     return r, tracking_metrics(r.t, r.error, r.torque, r.saturated, r.reward, config.dt)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"phi": math.nan}, "phi=nan: expected a finite number > 0"),
+        ({"lam": (-10.0, 10.0)}, "lam=(-10.0, 10.0): expected two finite numbers > 0"),
+        ({"lam": (10.0,)}, "lam=(10.0,): expected two"),
+        ({"k": (math.inf, 5.0)}, "k=(inf, 5.0): expected two"),
+        ({"model_error": -1.0}, "model_error=-1.0: expected a finite number > -1"),
+    ],
+)
+def test_sliding_mode_config_refuses_gains_without_a_sliding_mode(kwargs, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        SlidingModeConfig(**kwargs)
 
 
 def test_sliding_mode_torque_hand_computed():

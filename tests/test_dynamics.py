@@ -241,6 +241,8 @@ def test_model_error_perturbs_physical_parameters_only():
 def test_bad_parameters_and_step_are_rejected():
     with pytest.raises(ValueError, match="m1"):
         dataclasses.replace(arm_params("basic"), m1=-1.0)
+    with pytest.raises(ValueError, match=r"ArmParams\.m1=True: expected a finite number"):
+        dataclasses.replace(arm_params("basic"), m1=True)
     with pytest.raises(ValueError, match="unknown variant 'huge'"):
         arm_params("huge")
     arm = TwoLinkArm(arm_params("basic"))

@@ -314,6 +314,11 @@ def test_agent_evaluation_writes_scheduled_gains(tmp_path):
         (["--seed", "-1"], "seed=-1: expected an integer in [0, 2**32)"),
         (["--seed", "99999999999999999999"], "seed=99999999999999999999: expected an integer"),
         (["--task.eval-seed", "-1"], "eval_seed=-1"),
+        (["--task.eval-duration", "1e7"], "accepted at most 1,000,000 steps per episode"),
+        (["--task.action-hold", "100000"], "is longer than a training episode (200 steps"),
+        (["--train.buffer-size", "20"], "sac.batch_size=32 is larger than train.buffer_size=20"),
+        (["--algo", "cmpo", "--cmpo.xi-init", "0.9"], "xi_init=0.9; accepted: a float in [xi_min"),
+        (["--env", "Pendulum-v1", "--task.torque-limit", "3"], "task.torque_limit=3.0: options"),
     ],
 )
 def test_bad_train_input(tmp_path, capsys, argv, message):

@@ -318,6 +318,9 @@ def test_gain_mapping_round_trip_and_bad_gains_file(tmp_path):
     np.testing.assert_allclose(gains_to_action(action_to_gains(a, ranges), ranges), a)
     with pytest.raises(ValueError, match="Kp1=5000 not in"):
         gains_to_action([5000.0, 10, 10, 10, 30, 10], ranges)
+    for action in ([0.0] * 5, [math.nan] * 6):
+        with pytest.raises(ValueError, match="expected 6 finite values"):
+            action_to_gains(action, ranges)
     bad = tmp_path / "gains.json"
     bad.write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):

@@ -395,6 +395,12 @@ def test_rejects_unsupported_spaces() -> None:
         SAC(_box(3), gym.spaces.Discrete(3), TINY)
     with pytest.raises(ValueError, match="finite"):
         SAC(_box(3), _box(2, low=-np.inf, high=np.inf), TINY)
+    for seed in (1.5, -1, True):
+        with pytest.raises(ValueError, match=f"seed={seed!r}: expected None or an integer >= 0"):
+            SAC(_box(3), _box(2), TINY, seed=seed)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="config='x': expected a SACConfig"):
+        SAC(_box(3), _box(2), "x")  # type: ignore[arg-type]
+    SAC(_box(3), _box(2), TINY, seed=np.int64(3))  # a numpy integer is an integer
 
 
 def test_act_shapes_bounds_and_determinism() -> None:

@@ -195,6 +195,17 @@ def unread_option_notes(config: RunConfig, argv: list[str]) -> list[str]:
             f"--total-steps {config.total_steps} is below --train.learning-starts "
             f"{config.train.learning_starts}: no gradient step will be taken"
         )
+    model_based = config.algo != "sac"
+    utd = ("--mbpo.updates-per-step", config.mbpo.updates_per_step) if model_based else (
+        "--train.updates-per-step", config.train.updates_per_step)  # fmt: skip
+    if utd[1] == 0:
+        notes.append(f"{utd[0]} 0: no gradient step will be taken")
+    if model_based and config.total_steps < config.mbpo.model_train_freq:
+        notes.append(
+            f"--total-steps {config.total_steps} is below --mbpo.model-train-freq "
+            f"{config.mbpo.model_train_freq}: the world model is never trained, and the agent "
+            "trains only from the first retrain on"
+        )
     return notes
 
 
@@ -543,6 +554,14 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:  # Ctrl-C: what was written stays; say how to go on
         print(f"cmpo: interrupted{_resume_hint(argv)}", file=sys.stderr)
         raise SystemExit(130) from None
+    except MemoryError as err:  # numpy says how much it wanted; the machine lacks it
+        detail = f": {err}" if str(err) else ""
+        print(
+            f"cmpo: error: out of memory{detail}; lower the sizes or durations asked for"
+            f"{_resume_hint(argv)}",
+            file=sys.stderr,
+        )
+        raise SystemExit(1) from None
     except OSError as err:
         if not _unwritable(err):
             raise

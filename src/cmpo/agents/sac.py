@@ -25,6 +25,7 @@ from __future__ import annotations
 import copy
 import itertools
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol, cast
@@ -563,6 +564,13 @@ class SAC:
             raise ValueError(f"observation_space must be a Box, got {observation_space!r}")
         if not isinstance(action_space, gym.spaces.Box):
             raise ValueError(f"action_space must be a Box, got {action_space!r}")
+        if seed is not None and (
+            isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0
+        ):
+            raise ValueError(f"seed={seed!r}: expected None or an integer >= 0")
+        seed = int(seed) if seed is not None else None  # a numpy integer too
+        if config is not None and not isinstance(config, SACConfig):
+            raise ValueError(f"config={config!r}: expected a SACConfig (or None: the defaults)")
         low = np.asarray(action_space.low, dtype=np.float64).reshape(-1)
         high = np.asarray(action_space.high, dtype=np.float64).reshape(-1)
         if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
@@ -752,9 +760,10 @@ class SAC:
             bad = ", ".join(f"{k}={v}" for k, v in zip(METRIC_KEYS, values, strict=True))
             raise FloatingPointError(
                 f"SAC update {self.num_updates}: a non-finite loss ({bad}); the weights are "
-                "no longer usable. Check the batch's rewards and the learning rates "
+                "no longer usable. Check the batch's rewards, the learning rates "
                 f"(--sac.lr-actor {cfg.lr_actor:g}, --sac.lr-critic {cfg.lr_critic:g}, "
-                f"--sac.lr-alpha {cfg.lr_alpha:g})."
+                f"--sac.lr-alpha {cfg.lr_alpha:g}) and the temperature (now {self.alpha:g}; "
+                f"--sac.init-alpha {cfg.init_alpha:g})."
             )
         return dict(zip(METRIC_KEYS, values, strict=True))
 

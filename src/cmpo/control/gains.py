@@ -87,6 +87,8 @@ def action_to_gains(action: ArrayLike, ranges: GainRanges) -> NDArray[np.float64
     [10.0, 5.0, 1.0, 1.0, 150.0, 35.0]
     """
     a = np.asarray(action, dtype=np.float64)
+    if a.shape[-1:] != (6,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"action {a.tolist()}: expected 6 finite values {ACTION_LABELS}")
     lo, hi = ranges.low, ranges.high
     return np.asarray(log_scaled_gains(a, lo, 0.5 * np.log(hi / lo), np), dtype=np.float64)
 

@@ -6,6 +6,7 @@ under model error.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,6 +60,41 @@ class SlidingModeConfig:
     k: tuple[float, float] = (20.0, 5.0)
     phi: float = 0.1
     model_error: float = 0.0
+
+    def __post_init__(self) -> None:
+        """Reject a gain that would not give a sliding mode, naming it."""
+        for name in ("lam", "k"):
+            value = getattr(self, name)
+            if (
+                not isinstance(value, tuple | list)
+                or len(value) != 2
+                or not all(_positive_number(v) for v in value)
+            ):
+                raise ValueError(
+                    f"SlidingModeConfig.{name}={value!r}: expected two finite numbers > 0 (one "
+                    "per joint)"
+                )
+        if not _positive_number(self.phi):
+            raise ValueError(f"SlidingModeConfig.phi={self.phi!r}: expected a finite number > 0")
+        error = self.model_error
+        if (
+            isinstance(error, bool)
+            or not isinstance(error, int | float)
+            or not (math.isfinite(error) and error > -1)
+        ):
+            raise ValueError(
+                f"SlidingModeConfig.model_error={error!r}: expected a finite number > -1 "
+                "(a relative error of the model's masses and inertias)"
+            )
+
+
+def _positive_number(value: object) -> bool:
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and value > 0
+    )
 
 
 class SlidingModeController:

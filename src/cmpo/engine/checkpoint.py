@@ -153,7 +153,13 @@ def latest_checkpoint(folder: str | Path) -> Path | None:
     try:
         name = json.loads(pointer.read_text())["name"]
     except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise CheckpointError(f"{pointer} is corrupted ({err}); cannot resume") from None
+        why = "it has no 'name' of a checkpoint folder" if isinstance(err, KeyError) else err
+        raise CheckpointError(f"{pointer} is corrupted ({why}); cannot resume") from None
+    if not isinstance(name, str) or "/" in name or not name.startswith("ckpt-"):
+        raise CheckpointError(
+            f"{pointer} is corrupted: its name {name!r} is not a checkpoint folder (ckpt-…); "
+            "cannot resume"
+        )
     path = Path(folder) / name
     if not path.is_dir():
         raise CheckpointError(f"{pointer} points at {name!r}, which does not exist")

@@ -18,6 +18,7 @@ from typing import Any, Literal
 from cmpo.agents.sac import SACConfig
 from cmpo.control.gains import GainRanges
 from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
+from cmpo.envs.config import TrackingConfig
 from cmpo.envs.dynamics import ArmParams
 from cmpo.envs.presets import arm_params
 from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
@@ -360,19 +361,36 @@ class RunConfig:
                 f" inside an episode save the arm's state, and env={self.env!r} is a Gymnasium"
                 " id; expected 0 (checkpoints at episode ends) for it"
             )
+        if self.sac.batch_size > self.train.buffer_size:
+            raise ValueError(
+                f"sac.batch_size={self.sac.batch_size} is larger than train.buffer_size="
+                f"{self.train.buffer_size}: a batch cannot be drawn from a buffer that holds fewer"
+                " transitions; expected batch_size <= buffer_size"
+            )
         if self.is_arm:
             self.task.arm.params(self.env)  # raises on a bad value, before any run folder
-        elif (
-            self.task.arm.changes()
-            or self.task.torque_limit != TaskSettings().torque_limit
-            or self.task.gain_ranges != GainRanges()
-        ):
-            raise ValueError(
-                f"task.arm={self.task.arm.changes()}, task.torque_limit="
-                f"{self.task.torque_limit!r}, task.gain_ranges={self.task.gain_ranges} change "
-                f"the arm task, but env={self.env!r} is a Gymnasium id: they apply only to the "
-                "arm variants"
-            )
+            steps = round(self.task.train_duration / TrackingConfig.dt)
+            if self.task.action_hold > steps:
+                raise ValueError(
+                    f"task.action_hold={self.task.action_hold} plant steps is longer than a "
+                    f"training episode ({steps} steps of {TrackingConfig.dt} s); expected at "
+                    f"most {steps}"
+                )
+        else:
+            arm_options = [
+                f"task.{name}={value!r}"
+                for name, value, default in (
+                    ("arm", self.task.arm.changes(), {}),
+                    ("torque_limit", self.task.torque_limit, TaskSettings().torque_limit),
+                    ("gain_ranges", self.task.gain_ranges, GainRanges()),
+                )
+                if value != default
+            ]
+            if arm_options:
+                raise ValueError(
+                    f"{', '.join(arm_options)}: options of the arm task, but env={self.env!r} "
+                    "is a Gymnasium id; they apply only to the arm variants"
+                )
 
     @property
     def is_arm(self) -> bool:

@@ -20,6 +20,9 @@ BUMPLESS_TORQUE_UNIT = 60.0
 EVALUATION_DURATION = 30.0
 """Seconds of the evaluation "checkpoint simulation" (3000 steps, Section 7.1)."""
 
+MAX_EPISODE_STEPS = 1_000_000
+"""The longest episode accepted, in steps (2.8 h at dt = 10 ms; the paper's are 30-50 s)."""
+
 
 @dataclass(frozen=True)
 class TrackingConfig:
@@ -90,6 +93,20 @@ class TrackingConfig:
             raise ValueError(
                 f"duration={self.duration!r}: expected at least one step of dt={self.dt!r} s"
             )
+        if self.duration / self.dt > MAX_EPISODE_STEPS:
+            raise ValueError(
+                f"duration={self.duration!r} with dt={self.dt!r} is {self.duration / self.dt:.3g} "
+                f"steps: accepted at most {MAX_EPISODE_STEPS:,} steps per episode (the desired "
+                "trajectory and an evaluation's trajectory.csv hold one row per step)"
+            )
+        for name, kind in (("trajectory", SinusoidTrajectory), ("gains", GainRanges)):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(
+                    f"{name}={getattr(self, name)!r}: expected a {kind.__name__} "
+                    f"(from {kind.__module__})"
+                )
+        if not isinstance(self.anti_windup, bool):
+            raise ValueError(f"anti_windup={self.anti_windup!r}: expected True or False")
         if not (math.isfinite(self.tau_min) and math.isfinite(self.tau_max)):
             raise ValueError(f"torque limits ({self.tau_min!r}, {self.tau_max!r}): expected finite")
         if not self.tau_min < self.tau_max:

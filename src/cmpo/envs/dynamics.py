@@ -63,7 +63,11 @@ class ArmParams:
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
-            if not isinstance(value, int | float) or not math.isfinite(value):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not math.isfinite(value)
+            ):
                 raise ValueError(f"ArmParams.{field.name}={value!r}: expected a finite number")
         for name in ("m1", "m2", "l1", "l2"):
             if getattr(self, name) <= 0:

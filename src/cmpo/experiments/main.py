@@ -29,6 +29,7 @@ from cmpo.experiments.runner import (
     run_jobs,
 )
 from cmpo.experiments.spec import Budget, Layout, Plan, override_args
+from cmpo.io import check_output_folder
 
 __all__ = ["ExperimentResult", "run_experiment"]
 
@@ -124,6 +125,7 @@ def run_experiment(
     _check_int("--retries", retries, 0)
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}: expected one of {', '.join(BACKENDS)}")
+    check_output_folder(out)  # a file named as --out: before any plan lists paths under it
     budget = Budget(preset, tuple(overrides))
     layout = Layout(Path(out), budget)
     members: list[Experiment] = experiment.members()

@@ -165,6 +165,12 @@ def normalize_overrides(
     items = list(overrides.items() if isinstance(overrides, Mapping) else overrides)
     reference = base if base is not None else RunConfig()
     canonical = [(_canonical_key(key), value) for key, value in items]
+    keys = [key for key, _ in canonical]
+    twice = sorted({key for key in keys if keys.count(key) > 1})
+    if twice:
+        raise ValueError(
+            f"override {twice[0]} is given {keys.count(twice[0])} times: give each field once"
+        )
     # applied together: some fields are only valid in combination (eta_init <= eta_max)
     configured = apply_overrides(reference, canonical)
     typed = {key: config_value(configured, key) for key, _ in canonical}
