@@ -425,6 +425,18 @@ def test_resume_refuses_a_folder_its_checkpoint_does_not_match(tmp_path, capsys)
     state["env_steps"] = "abc"
     state_file.write_text(json.dumps(state))
     assert "env_steps='abc' in its state.json: expected an int >= 0" in resume_fails(typed)
+    # The newest checkpoint damaged: the error names the earlier one that loads, and how.
+    damaged = tmp_path / "damaged"
+    shutil.copytree(run, damaged)
+    newest = latest_checkpoint(damaged / "checkpoint")
+    (newest / "state.pt").write_bytes((newest / "state.pt").read_bytes()[:100])
+    message = resume_fails(damaged)
+    assert (
+        "cannot be loaded" in message and "the earlier checkpoint ckpt-000000200 loads" in message
+    )
+    (damaged / "checkpoint" / "latest.json").write_text(json.dumps({"name": "ckpt-000000200"}))
+    main(["train", "--resume", str(damaged)])
+    assert (damaged / "eval.csv").read_text() == reference
     # The debris of killed atomic writes is removed, and the run finishes as it would have.
     (run / ".metrics.csv.x1y2.tmp").write_text("half a row")
     (run / "checkpoint" / ".ckpt-000000399.abc").mkdir()

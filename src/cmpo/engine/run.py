@@ -428,7 +428,11 @@ class Run:
                 "start a new run, or fine-tune from it with --init-from"
             )
         path = latest_checkpoint(folder / "checkpoint")
-        checkpoint = load_checkpoint(path) if path is not None else None
+        try:
+            checkpoint = load_checkpoint(path) if path is not None else None
+        except CheckpointError as err:
+            assert path is not None
+            raise RunError(f"{err}{_older_checkpoint_hint(path)}") from None
         return cls(folder, config, checkpoint)
 
     # ----------------------------------------------------------------- env and agent
@@ -775,6 +779,27 @@ def _check_same_config(folder: Path, state: dict[str, Any], config: RunConfig) -
             f"under: {shown}; a run resumes only with its own config (restore config.json, or "
             "start a new run)"
         )
+
+
+def _older_checkpoint_hint(damaged: Path) -> str:
+    """How to resume from the newest earlier checkpoint that loads ("" if none does).
+
+    The choice is the user's: the run then repeats the steps since that checkpoint, and its
+    CSVs are cut back to it, as after a kill.
+    """
+    for older in sorted(damaged.parent.glob("ckpt-*"), reverse=True):
+        if older.name >= damaged.name or not older.is_dir():
+            continue
+        try:
+            load_checkpoint(older)
+        except CheckpointError:
+            continue
+        pointer = damaged.parent / "latest.json"
+        return (
+            f"; the earlier checkpoint {older.name} loads: to resume from it, point "
+            f"{pointer} at it ({json.dumps({'name': older.name})}) and resume again"
+        )
+    return ""
 
 
 def _remove_write_debris(folder: Path) -> None:
