@@ -13,6 +13,7 @@ from cmpo.control.tuning import TuneConfig, objective, score_actions, tune_pid
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.dynamics import TwoLinkArm
 from cmpo.envs.presets import arm_params
+from cmpo.envs.trajectory import SinusoidTrajectory
 from cmpo.evaluation.evaluate import evaluate
 from cmpo.evaluation.metrics import METRIC_KEYS, record_metrics, steady_start, tracking_metrics
 from cmpo.evaluation.rollout import rollout
@@ -37,6 +38,17 @@ def metrics_of(controller, **overrides):
 def test_sliding_mode_config_refuses_gains_without_a_sliding_mode(kwargs, message):
     with pytest.raises(ValueError, match=re.escape(message)):
         SlidingModeConfig(**kwargs)
+
+
+def test_controllers_name_a_wrong_argument():
+    with pytest.raises(ValueError, match=r"gains='abc': expected 6 numbers"):
+        FixedGainPID("abc")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"ranges='x': expected a GainRanges"):
+        FixedGainPID(ranges="x")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"nominal='basic': expected an ArmParams"):
+        SlidingModeController(nominal="basic")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"trajectory phase=\('a', 0\): expected two finite"):
+        SinusoidTrajectory(phase=("a", 0))  # type: ignore[arg-type]
 
 
 def test_sliding_mode_torque_hand_computed():

@@ -208,6 +208,10 @@ def test_predict_rejects_bad_arguments() -> None:
         model.predict(x, "bogus")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="elites"):
         model.elites = [0, 0, 1]
+    with pytest.raises(
+        ValueError, match=r"inputs of shape \(4, 7\): this ensemble takes 3 per row"
+    ):
+        model.predict(torch.zeros(4, 7))
 
 
 def test_input_transform_is_applied_and_not_registered() -> None:
@@ -222,9 +226,9 @@ def test_input_transform_is_applied_and_not_registered() -> None:
     with torch.no_grad():
         ref, _ = model(model.normalizer.normalize(phi(x)))
     torch.testing.assert_close(mean, ref[1])
-    # Without the hook the model reads x itself (a 2-D input to a 3-D normaliser fails).
+    # Without the hook the model reads x itself: 2 entries where it takes 3, named.
     model.input_transform = None
-    with pytest.raises(RuntimeError):
+    with pytest.raises(ValueError, match=r"inputs of shape \(6, 2\): this ensemble takes 3"):
         model.predict(x, "member", member=1)
 
 

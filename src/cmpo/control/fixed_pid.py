@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cmpo.control.gains import GainRanges, gains_to_action, load_gains
+from cmpo.control.gains import ACTION_LABELS, GainRanges, gains_to_action, load_gains
 
 DEFAULT_GAINS_RESOURCE = "pid_gains_basic.json"
 
@@ -35,7 +35,12 @@ class FixedGainPID:
     mode = "gains"
 
     def __init__(self, gains: ArrayLike | None = None, ranges: GainRanges | None = None) -> None:
-        self.gains = default_gains() if gains is None else np.asarray(gains, dtype=np.float64)
+        try:
+            self.gains = default_gains() if gains is None else np.asarray(gains, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"gains={gains!r}: expected 6 numbers {ACTION_LABELS}") from None
+        if ranges is not None and not isinstance(ranges, GainRanges):
+            raise ValueError(f"ranges={ranges!r}: expected a GainRanges (or None: SPEC's box)")
         self._action = gains_to_action(self.gains, ranges or GainRanges()).astype(np.float32)
 
     def reset(self) -> None:

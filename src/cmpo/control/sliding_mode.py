@@ -117,6 +117,11 @@ class SlidingModeController:
         if self.config.phi <= 0:
             raise ValueError(f"phi={self.config.phi!r}: expected a boundary layer > 0")
         self.trajectory = trajectory or SinusoidTrajectory()
+        if not isinstance(nominal, ArmParams):
+            raise ValueError(
+                f"nominal={nominal!r}: expected an ArmParams (e.g. cmpo.envs.presets.arm_params"
+                "('basic'))"
+            )
         self.nominal = nominal
         self.model = TwoLinkArm(model_error(nominal, self.config.model_error))
         self._lam = np.asarray(self.config.lam, dtype=np.float64)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -36,7 +37,14 @@ class SinusoidTrajectory:
     def __post_init__(self) -> None:
         for name in ("amplitude", "frequency", "phase", "offset"):
             value = getattr(self, name)
-            if len(value) != 2 or not all(math.isfinite(v) for v in value):
+            if (
+                not hasattr(value, "__len__")
+                or len(value) != 2
+                or not all(
+                    isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in value
+                )
+            ):
                 raise ValueError(f"trajectory {name}={value!r}: expected two finite numbers")
 
     def position(self, t: Any, sin: Trig = math.sin) -> tuple[Any, Any]:

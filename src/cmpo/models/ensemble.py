@@ -383,6 +383,11 @@ class GaussianEnsemble(nn.Module):
             Normalised float32 inputs, shape ``[..., in_dim]``.
         """
         x = x_raw if self._input_transform is None else self._input_transform(x_raw)
+        if x.shape[-1:] != (self.in_dim,):
+            given = "inputs" if self._input_transform is None else "transformed inputs"
+            raise ValueError(
+                f"{given} of shape {tuple(x.shape)}: this ensemble takes {self.in_dim} per row"
+            )
         return self.normalizer.normalize(x)
 
     def _expand(self, x: Tensor, members: Tensor | None) -> Tensor:
