@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import tyro
 
-from cmpo.cli import ExperimentName, Train
+from cmpo.cli import ExperimentName, Train, main
 from cmpo.engine.config import preset_config, to_dict
 from cmpo.experiments import EXPERIMENTS, get_experiment, run_experiment, stats
 from cmpo.experiments.base import eval_seed
@@ -94,6 +94,29 @@ def test_bad_declarations_name_the_value_and_what_is_accepted():
     assert parse_override("cmpo.no-expansion=False") == ("cmpo.no_expansion", False)
     with pytest.raises(ValueError, match=r"task\.arm_eval_runs=3.*accepted: 1"):
         threshold_eval(Budget("quick", (("task.arm_eval_runs", 3),)))
+
+
+def test_the_pid_threshold_is_scored_with_the_runs_own_reward(tmp_path, capsys):
+    # C4's "90 % of the tuned PID's return" must be on the scale of the runs' eval.csv: under
+    # pid-start (steep, tailed reward) a SPEC-reward PID return put the line at a third.
+    assert threshold_eval(Budget("quick")).reward == (0.35, 2.0, 0.0)
+    assert threshold_eval(Budget("quick")).name == "pid-basic-p0.75-d30-s10000"
+    steep = threshold_eval(Budget("pid-start"))
+    assert steep.reward == (0.02, 100.0, 0.1)
+    assert steep.name == "pid-basic-p0.75-d30-s10000-r0.02_100_0.1"
+    assert steep.args()[-6:] == [
+        "--reward-sigma", "0.02", "--reward-varsigma", "100.0", "--reward-tail", "0.1"
+    ]  # fmt: skip
+    returns = {}
+    for label, spec in (("spec", threshold_eval(Budget("quick"))), ("steep", steep)):
+        main(["evaluate", *spec.args(), "--duration", "6", "--out", str(tmp_path / label)])
+        returns[label] = json.loads((tmp_path / label / "metrics.json").read_text())
+    capsys.readouterr()
+    # The same run of the same PID (rmse equal), scored by another reward.
+    assert returns["spec"]["rmse"] == returns["steep"]["rmse"]
+    assert "reward" not in returns["spec"]
+    assert returns["steep"]["reward"] == {"sigma": 0.02, "varsigma": 100.0, "tail": 0.1}
+    assert returns["steep"]["return"] > 1.05 * returns["spec"]["return"]
 
 
 def test_generated_train_options_parse_to_the_declared_config(tmp_path):

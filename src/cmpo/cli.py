@@ -21,6 +21,7 @@ from cmpo.control.gains import GainRanges
 from cmpo.engine.config import ArmSettings, Preset, RunConfig, preset_config
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
 from cmpo.envs.presets import VARIANTS
+from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
 
 Variant = Literal["basic", "small-change", "large-change"]
 assert set(Variant.__args__) == set(VARIANTS)  # type: ignore[attr-defined]
@@ -56,6 +57,14 @@ class Evaluate:
     """The gain box (SPEC §2). An agent always acts in its run's box (this must be left at the
     default or equal it); a PID's gains must lie inside it (default: the box its gains.json
     was tuned in)."""
+    reward_sigma: float = SPEC_SIGMA
+    """σ of the reward that metrics.json's return sums (Eq. 27, SPEC §3); give a run's
+    --task.reward-* to compare with its periodic evaluations (eval.csv). Tracking metrics do
+    not depend on it."""
+    reward_varsigma: float = SPEC_VARSIGMA
+    """ς of that reward (its steepness)."""
+    reward_tail: float = 0.0
+    """Weight of the gentle tail of that reward (docs/spec-notes.md §70; 0: SPEC's)."""
 
 
 @dataclass(frozen=True)
@@ -309,6 +318,7 @@ def run_evaluate(args: Evaluate) -> None:
         args.arm.params(args.env),
         args.torque_limit,
         ranges,
+        (args.reward_sigma, args.reward_varsigma, args.reward_tail),
     )
     controller = build_controller(args.controller, config, args.run, args.gains, args.model_error)
     if args.run is not None:

@@ -17,6 +17,7 @@ from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
 from cmpo.envs.dynamics import ArmParams, arm_coefficients
 from cmpo.envs.presets import BASIC, arm_params
+from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
 from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, EpisodeRecord, loop_options, rollout
@@ -185,6 +186,12 @@ def evaluate(
         disturbance_prob=config.disturbance_prob,
         diverged=record.diverged,
     )
+    if (config.sigma, config.varsigma, config.reward_tail) != (SPEC_SIGMA, SPEC_VARSIGMA, 0.0):
+        metrics["reward"] = {
+            "sigma": config.sigma,
+            "varsigma": config.varsigma,
+            "tail": config.reward_tail,
+        }
     if isinstance(controller, FixedGainPID):
         metrics["gains"] = gains_dict(controller.gains)
     if isinstance(controller, SlidingModeController):
@@ -212,12 +219,16 @@ def evaluation_config(
     params: ArmParams | None = None,
     torque_limit: float = 60.0,
     gain_ranges: GainRanges | None = None,
+    reward: tuple[float, float, float] = (SPEC_SIGMA, SPEC_VARSIGMA, 0.0),
 ) -> TrackingConfig:
     """The evaluation task ("checkpoint simulation", 30 s by default) on variant ``env``.
 
     ``params`` replaces the variant's physical parameters (your own arm); ``torque_limit`` is
-    Eq. 12's symmetric actuator limit [N·m]; ``gain_ranges`` the gain box (SPEC §2's default).
+    Eq. 12's symmetric actuator limit [N·m]; ``gain_ranges`` the gain box (SPEC §2's default);
+    ``reward`` the ``(σ, ς, tail)`` of the reward whose sum is the ``return`` metric (SPEC
+    §3's by default; a run's ``task.reward_*`` to compare with its periodic evaluations).
     """
+    sigma, varsigma, tail = reward
     if not (math.isfinite(torque_limit) and torque_limit > 0):
         raise ValueError(f"torque_limit={torque_limit!r}: expected a finite number > 0 N·m")
     config = TrackingConfig(
@@ -228,6 +239,9 @@ def evaluation_config(
         tau_min=-torque_limit,
         tau_max=torque_limit,
         gains=gain_ranges if gain_ranges is not None else GainRanges(),
+        sigma=sigma,
+        varsigma=varsigma,
+        reward_tail=tail,
     )
     check_arm_dynamics(config)
     return config

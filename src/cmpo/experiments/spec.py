@@ -31,6 +31,7 @@ from typing import Any
 from cmpo.engine.config import ALGORITHMS, PRESETS, RunConfig, coerce, preset_config
 from cmpo.envs.config import EVALUATION_DURATION
 from cmpo.envs.presets import VARIANTS, arm_params
+from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
 
 __all__ = [
     "Budget",
@@ -447,6 +448,10 @@ class RunSpec:
         return f"{text}, seed {self.seed}"
 
 
+SPEC_REWARD = (SPEC_SIGMA, SPEC_VARSIGMA, 0.0)
+"""SPEC §3's reward as ``(σ, ς, tail)``: an evaluation's default."""
+
+
 @dataclass(frozen=True)
 class EvalSpec:
     """One ``cmpo evaluate``: a controller on a variant with a disturbance seed.
@@ -473,6 +478,9 @@ class EvalSpec:
     """Probability p_d that a joint is disturbed at a step."""
     duration: float = EVALUATION_DURATION
     """Seconds simulated."""
+    reward: tuple[float, float, float] = SPEC_REWARD
+    """``(σ, ς, tail)`` of the reward that the evaluation's ``return`` sums (SPEC §3's by
+    default; a budget's ``task.reward_*`` to compare with its runs' periodic evaluations)."""
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -489,6 +497,8 @@ class EvalSpec:
             raise ValueError(f"disturbance_prob={self.disturbance_prob!r}: expected [0, 1]")
         if not (math.isfinite(self.duration) and self.duration > 5.0):
             raise ValueError(f"duration={self.duration!r}: expected > 5 s (metrics skip 5 s)")
+        if len(self.reward) != 3:
+            raise ValueError(f"reward={self.reward!r}: expected (sigma, varsigma, tail)")
 
     @property
     def name(self) -> str:
@@ -498,7 +508,10 @@ class EvalSpec:
             who += f"-e{self.model_error:g}"
         if self.run is not None:
             who += f"_{self.run.name}"
-        return f"{who}-{self.env}-p{self.disturbance_prob:g}-d{self.duration:g}-s{self.seed}"
+        name = f"{who}-{self.env}-p{self.disturbance_prob:g}-d{self.duration:g}-s{self.seed}"
+        if self.reward != SPEC_REWARD:
+            name += "-r" + "_".join(f"{v:g}" for v in self.reward)
+        return name
 
     def args(self) -> list[str]:
         """``cmpo evaluate`` options, without ``--run`` and ``--out``."""
@@ -507,6 +520,9 @@ class EvalSpec:
         args += ["--duration", repr(float(self.duration))]
         if self.controller == "smc":
             args += ["--model-error", repr(float(self.model_error))]
+        if self.reward != SPEC_REWARD:
+            sigma, varsigma, tail = (repr(float(v)) for v in self.reward)
+            args += ["--reward-sigma", sigma, "--reward-varsigma", varsigma, "--reward-tail", tail]
         return args
 
 

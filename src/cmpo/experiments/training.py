@@ -62,7 +62,10 @@ def training_runs(budget: Budget, seeds: int) -> dict[str, list[RunSpec]]:
 
 
 def threshold_eval(budget: Budget) -> EvalSpec:
-    """The tuned PID on the runs' own periodic evaluation (same seed, duration, p_d).
+    """The tuned PID on the runs' own periodic evaluation (same seed, duration, p_d, reward).
+
+    Its return is summed with the runs' own reward (``task.reward_*``), so that the threshold
+    is on the scale of their ``eval.csv`` returns whatever the preset's reward.
 
     Raises:
         ValueError: If the budget averages its evaluations over several seeds
@@ -80,6 +83,7 @@ def threshold_eval(budget: Budget) -> EvalSpec:
         task.eval_seed,
         disturbance_prob=task.disturbance_prob,
         duration=task.eval_duration,
+        reward=(task.reward_sigma, task.reward_varsigma, task.reward_tail),
     )
 
 
