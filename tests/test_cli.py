@@ -328,6 +328,22 @@ def test_a_bad_experiment_override_fails_before_any_run_starts(tmp_path, capsys)
 TUNE_QUICK = ["tune-pid", "--population", "4", "--iterations", "1", "--starts", "1"]
 
 
+def test_gains_tuned_on_another_arm_are_noted(tmp_path, capsys):
+    arm = ["--arm.m2", "2.5", "--torque-limit", "80"]
+    main([*TUNE_QUICK, "--duration", "6", *arm, "--out", str(tmp_path / "tuned")])
+    capsys.readouterr()
+    gains = str(tmp_path / "tuned" / "gains.json")
+    ev = ["evaluate", "--controller", "pid", "--gains", gains, "--duration", "6"]
+    main([*ev, "--out", str(tmp_path / "basic")])
+    note = capsys.readouterr().err
+    assert (
+        "was tuned on another arm than this evaluation's (m2 2.5 -> 1.74, torque limit 80 -> 60"
+        in (note)
+    )
+    main([*ev, *arm, "--out", str(tmp_path / "own")])
+    assert "cmpo: note" not in capsys.readouterr().err
+
+
 def _run_folder(folder):
     """A run folder with a valid config.json and nothing trained (no agent.pt, no checkpoint)."""
     import dataclasses

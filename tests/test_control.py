@@ -1,5 +1,6 @@
 """Classical controllers, PID tuning and evaluation metrics."""
 
+import dataclasses
 import math
 import re
 
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 
 from cmpo.control.fixed_pid import FixedGainPID, default_gains
-from cmpo.control.gains import GainRanges
+from cmpo.control.gains import GainRanges, gains_to_action
 from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController, sliding_mode_torque
 from cmpo.control.tuning import TuneConfig, objective, score_actions, tune_pid
 from cmpo.envs.config import TrackingConfig
@@ -169,6 +170,35 @@ def test_tuning_improves_on_its_start():
     assert set(result) >= {"Kp", "Ki", "Kd", "objective", "tuning"}
     with pytest.raises(ValueError, match="elites=9 > population=8"):
         TuneConfig(population=8, elites=9)
+
+
+def test_a_candidate_that_diverges_early_does_not_zero_the_others_scores():
+    # The vector env restarts a diverged arm, so its clock restarts: scoring every arm by
+    # the first arm's time gave all the others rmse 0 ("feasible", objective 0) whenever the
+    # first (the search's current mean) diverged inside the transient.
+    light = dataclasses.replace(arm_params("basic"), m2=0.3, l2=0.3, lc2=0.15, I2=0.005)
+    config = TrackingConfig(params=light, duration=6.0)
+    unstable = gains_to_action(default_gains(), GainRanges())  # basic's gains: too high here
+    actions = np.array([unstable, -np.ones(6)])
+    batch = score_actions(actions, config, (100,))
+    alone = score_actions(actions[1:], config, (100,))
+    assert batch["diverged"][:, 0].tolist() == [True, False]
+    assert alone["rmse"][0, 0, 0] > 0.1  # the weakest gains track this arm badly
+    np.testing.assert_allclose(batch["rmse"][1], alone["rmse"][0])
+    np.testing.assert_allclose(batch["saturation_after"][1], alone["saturation_after"][0])
+
+
+def test_tuning_with_no_stable_candidate_says_so():
+    light = dataclasses.replace(arm_params("basic"), m2=0.3, l2=0.3, lc2=0.15, I2=0.005)
+    high = GainRanges(
+        kp=((2900.0, 3000.0), (1400.0, 1500.0)),
+        ki=((2900.0, 3000.0), (1400.0, 1500.0)),
+        kd=((140.0, 150.0), (30.0, 35.0)),
+    )
+    config = TrackingConfig(params=light, duration=6.0, gains=high)
+    tune = TuneConfig(seeds=(0,), population=4, elites=2, iterations=1, starts=1)
+    with pytest.raises(ValueError, match=r"every candidate PID diverged .*lower the upper bounds"):
+        tune_pid(config, tune)
 
 
 def test_tuning_refuses_an_episode_that_ends_inside_the_transient():

@@ -324,6 +324,8 @@ def run_evaluate(args: Evaluate) -> None:
     if args.run is not None:
         _note_unfinished(args.run, "--run")
         _note_other_task(args.run, config)
+    if args.controller == "pid" and args.gains is not None:
+        _note_other_tuning_arm(args.gains, config)
     if controller.mode != "gains" and args.gain_ranges != GainRanges():
         print(
             f"cmpo: note: --gain-ranges.* has no effect on --controller {args.controller}: it "
@@ -403,6 +405,36 @@ def _note_other_task(run: Path, config: TrackingConfig) -> None:
             f"cmpo: note: evaluating {run} on another arm than it was trained on "
             f"({', '.join(differ)}); give evaluate the run's --env, --arm.* and --torque-limit "
             "to evaluate it on its own arm",
+            file=sys.stderr,
+        )
+
+
+def _note_other_tuning_arm(gains: Path, config: TrackingConfig) -> None:
+    """Say so on stderr when a gains.json was tuned on another arm than the one evaluated.
+
+    ``cmpo tune-pid`` records its arm and torque limit; older files (and the shipped gains,
+    meant for every variant) record none, and get no note.
+    """
+    file = gains
+    try:
+        tuned = json.loads(file.read_text())
+    except (OSError, ValueError):
+        return  # load_gains has said what is wrong with it already
+    arm, limit = tuned.get("arm"), tuned.get("torque_limit")
+    if not isinstance(arm, dict):
+        return
+    differ = [
+        f"{name} {value:g} -> {getattr(config.arm, name):g}"
+        for name, value in arm.items()
+        if isinstance(value, int | float) and getattr(config.arm, name, value) != value
+    ]
+    if isinstance(limit, int | float) and limit != config.tau_max:
+        differ.append(f"torque limit {limit:g} -> {config.tau_max:g} N·m")
+    if differ:
+        print(
+            f"cmpo: note: {file} was tuned on another arm than this evaluation's "
+            f"({', '.join(differ)}); give evaluate the --env, --arm.* and --torque-limit it was "
+            "tuned with to evaluate it on its own arm",
             file=sys.stderr,
         )
 

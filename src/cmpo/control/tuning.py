@@ -77,22 +77,24 @@ def score_actions(
     env.reset(seed=[s for _ in range(b) for s in seeds])
     batch = np.repeat(np.asarray(actions, dtype=np.float64), n_seeds, axis=0)
     n = b * n_seeds
-    sq_err, sat, count = np.zeros((n, 2)), np.zeros(n), 0
+    sq_err, sat, count = np.zeros((n, 2)), np.zeros(n), np.zeros(n)
     done, diverged = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     for _ in range(config.episode_steps):
         _, _, terminated, truncated, info = env.step(batch)
         live = ~done
         diverged |= terminated & live
-        if info["t"][0] >= TRANSIENT:
-            sq_err += np.where(live[:, None], info["error"] ** 2, 0.0)
-            sat += live & info["saturated"].any(axis=1)
-            count += 1
+        # Each arm's own clock: the vector env restarts an arm that diverged, so one arm's
+        # time is not the others' (arm 0 diverging early once scored every arm at rmse 0).
+        measured = live & (info["t"] >= TRANSIENT)
+        sq_err += np.where(measured[:, None], info["error"] ** 2, 0.0)
+        sat += measured & info["saturated"].any(axis=1)
+        count += measured
         done |= terminated | truncated
         if done.all():
             break
-    count = max(count, 1)
+    count = np.maximum(count, 1)
     return {
-        "rmse": np.sqrt(sq_err / count).reshape(b, n_seeds, 2),
+        "rmse": np.sqrt(sq_err / count[:, None]).reshape(b, n_seeds, 2),
         "saturation_after": (sat / count).reshape(b, n_seeds),
         "diverged": diverged.reshape(b, n_seeds),
     }
@@ -159,6 +161,16 @@ def tune_pid(
                     f"start {start + 1}/{tune.starts} iteration {it + 1}/{tune.iterations}: "
                     f"best {values[order[0]]:.5f} (overall {best_value:.5f})"
                 )
+    if not np.isfinite(best_value):
+        box = ", ".join(
+            f"{name} {list(getattr(config.gains, name))}" for name in ("kp", "ki", "kd")
+        )
+        raise ValueError(
+            f"every candidate PID diverged on at least one seed in {tune.starts} start(s) of "
+            f"{tune.iterations} iteration(s): no stable gains found in the gain box ({box}). "
+            "A lighter arm than basic needs lower gains (lower the upper bounds with "
+            "--gain-ranges.*, Kd's first), or search longer (--iterations, --population)"
+        )
     final = score_actions(best_action[None], config, tune.seeds)
     gains = action_to_gains(best_action, config.gains)
     return {
