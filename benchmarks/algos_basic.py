@@ -23,9 +23,10 @@ import numpy as np
 import steps_to_pid
 
 from cmpo.engine.run import read_config, worst_eval_return
+from cmpo.experiments.figures import ALGO_COLOURS
 from cmpo.experiments.stats import area_under_curve, score_diverged, summarize
 
-COLORS = {"sac": "C0", "mbpo": "C1", "ampo": "C4", "cmpo": "C2"}
+COLORS = ALGO_COLOURS  # the experiments' colours: one per algorithm everywhere
 
 
 def read(path: Path) -> list[dict[str, str]]:
@@ -151,7 +152,7 @@ def main() -> None:
     for ax in (ax_rmse, ax_ret):
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
-    ax_rmse.axhline(pid, color="C3", ls="--", label=f"tuned PID ({1e3 * pid:.2f} mrad)")
+    ax_rmse.axhline(pid, color=COLORS["pid"], ls="--", label=f"tuned PID ({1e3 * pid:.2f} mrad)")
     ax_rmse.set_yscale("log")
     ax_rmse.set_ylabel("eval RMSE after 5 s, mean of joints [rad]")
     ax_ret.set_ylabel("eval return (30 s, Eq. 27)")

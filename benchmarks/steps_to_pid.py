@@ -42,6 +42,7 @@ from cmpo.envs.config import TrackingConfig
 from cmpo.evaluation.evaluate import build_controller
 from cmpo.evaluation.metrics import record_metrics
 from cmpo.evaluation.rollout import rollout
+from cmpo.experiments.figures import ALGO_COLOURS
 
 
 @functools.cache
@@ -179,7 +180,7 @@ def plot(curves: list[tuple[str, list[int], list[float], float]], out: Path, yli
     import matplotlib.pyplot as plt
 
     groups = list(dict.fromkeys(group for group, *_ in curves))
-    colours = {"sac": "tab:blue", "mbpo": "tab:green", "ampo": "tab:purple", "cmpo": "tab:red"}
+    colours = {a: c for a, c in ALGO_COLOURS.items() if a != "pid"}  # as in the experiments
     variants = any(g not in colours for g in groups)
     if variants:  # --group variant: one colour each, the long labels below the axes
         colours = {g: f"C{i % 10}" for i, g in enumerate(groups)}

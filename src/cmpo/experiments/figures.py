@@ -65,12 +65,22 @@ class Series:
     colour across panels)."""
 
 
+#: One colour per algorithm (and the PID's) in every figure: the experiments' and the
+#: benchmark scripts', so that a colour means the same algorithm wherever it is read.
+ALGO_COLOURS = {"sac": "C0", "mbpo": "C1", "ampo": "C2", "cmpo": "C3", "pid": "k"}
+
+
 def band_series(
-    label: str, curves: Sequence[tuple[ArrayLike, ArrayLike]], num: int | None = None
+    label: str,
+    curves: Sequence[tuple[ArrayLike, ArrayLike]],
+    num: int | None = None,
+    colour: str | None = None,
 ) -> Series | None:
     """Mean and 95 % bootstrap band of ``curves`` ``(x, y)``, or None if there are none.
 
-    The curves are interpolated onto the x range all of them cover.
+    The curves are interpolated onto the x range all of them cover. ``colour`` fixes the
+    line's colour (e.g. :data:`ALGO_COLOURS`), so that a missing series does not shift the
+    others' colours.
     """
     arrays = [
         (np.asarray(x, float).reshape(-1), np.asarray(y, float).reshape(-1)) for x, y in curves
@@ -81,7 +91,7 @@ def band_series(
     grid = common_grid([x for x, _ in usable], num)
     ys = interpolate_curves(usable, grid)
     mean, low, high = curve_band(ys)
-    return Series(f"{label} (n={len(usable)})", grid, mean, low, high, len(usable))
+    return Series(f"{label} (n={len(usable)})", grid, mean, low, high, len(usable), colour)
 
 
 @dataclass(frozen=True)

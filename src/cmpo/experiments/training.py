@@ -33,7 +33,7 @@ from cmpo.experiments.base import (
     summary_cell,
     tracking_table,
 )
-from cmpo.experiments.figures import Panel, band_series, curves_figure
+from cmpo.experiments.figures import ALGO_COLOURS, Panel, band_series, curves_figure
 from cmpo.experiments.report import (
     ClaimResult,
     Condition,
@@ -143,14 +143,24 @@ class Training(Experiment):
                     f"evaluation return ({ctx.budget.config().task.eval_duration:g} s, fixed "
                     "seed), mean and 95 % CI",
                     "eval return",
-                    [s for a in ALGOS if (s := band_series(LABELS[a], returns[a])) is not None],
+                    [
+                        s
+                        for a in ALGOS
+                        if (s := band_series(LABELS[a], returns[a], colour=ALGO_COLOURS[a]))
+                        is not None
+                    ],
                     hlines=hlines,
                     letter="A",
                 ),
                 Panel(
                     "evaluation rmse (t ≥ 5 s, mean over joints)",
                     "rmse [rad]",
-                    [s for a in ALGOS if (s := band_series(LABELS[a], rmses[a])) is not None],
+                    [
+                        s
+                        for a in ALGOS
+                        if (s := band_series(LABELS[a], rmses[a], colour=ALGO_COLOURS[a]))
+                        is not None
+                    ],
                     logy=True,
                     letter="A′",
                 ),
