@@ -141,7 +141,7 @@ def curves_figure(
     ncols = min(ncols, len(panels))
     nrows = -(-len(panels) // ncols)
     fig, axes = plt.subplots(
-        nrows, ncols, figsize=(6.0 * ncols, 3.8 * nrows), squeeze=False, sharey=sharey
+        nrows, ncols, figsize=(6.0 * ncols, 4.4 * nrows), squeeze=False, sharey=sharey
     )
     for i, panel in enumerate(panels):
         ax = axes[i // ncols, i % ncols]
@@ -164,8 +164,11 @@ def curves_figure(
             handles, labels = handles + h2, labels + l2
         if not panel.series and not panel.right:
             ax.text(0.5, 0.5, "no finished runs", ha="center", va="center", transform=ax.transAxes)
-        if handles:
-            ax.legend(handles, labels, fontsize=8)
+        if handles:  # below the axes: a legend inside would cover some curve
+            ax.legend(
+                handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16),
+                ncol=min(len(labels), 3), frameon=False,
+            )  # fmt: skip
     return _finish(fig, axes, len(panels), title, path)
 
 
