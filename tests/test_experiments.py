@@ -839,6 +839,17 @@ def test_a_diverged_evaluation_scores_the_worst_return(tmp_path):
     assert x.tolist() == [100, 200, 300] and y.tolist() == [500.0, -550.0, 600.0]
 
 
+def _finished_agent_eval(layout, spec, folder):
+    """An agent evaluation of the run ``spec`` (in ``folder``) as ``cmpo evaluate`` leaves it."""
+    evaluation = EvalSpec("agent", "basic", 1000, run=spec)
+    eval_folder = layout.eval_folder(evaluation)
+    eval_folder.mkdir(parents=True)
+    (eval_folder / "metrics.json").write_text(json.dumps({"rmse": [0.001, 0.002], "return": 9.0}))
+    (eval_folder / "trajectory.csv").write_text("t\n0\n")
+    (folder / "agent.pt").write_bytes(b"the agent")
+    return evaluation, eval_folder
+
+
 def test_reports_leave_out_an_evaluation_of_an_unfinished_or_retrained_run(tmp_path):
     # What the runner counts as done is what the reports read (runner.evaluation_done): an
     # agent's evaluation stops counting when its run is deleted to be trained again, or when
@@ -848,12 +859,7 @@ def test_reports_leave_out_an_evaluation_of_an_unfinished_or_retrained_run(tmp_p
 
     layout, spec, folder = _finished_cmpo_run(tmp_path)
     ctx = Context(layout, 1, tmp_path)
-    evaluation = EvalSpec("agent", "basic", 1000, run=spec)
-    eval_folder = layout.eval_folder(evaluation)
-    eval_folder.mkdir(parents=True)
-    (eval_folder / "metrics.json").write_text(json.dumps({"rmse": [0.001, 0.002], "return": 9.0}))
-    (eval_folder / "trajectory.csv").write_text("t\n0\n")
-    (folder / "agent.pt").write_bytes(b"the agent")
+    evaluation, eval_folder = _finished_agent_eval(layout, spec, folder)
     (eval_folder / SOURCE_FILE).write_text(json.dumps({"agent_sha256": agent_digest(folder)}))
     assert ctx.eval_value(evaluation, "return") == 9.0
     (folder / "agent.pt").write_bytes(b"another agent, trained since")
@@ -881,12 +887,7 @@ def test_a_non_finite_evaluation_stops_the_report_instead_of_dropping_a_seed(tmp
     x, y = ctx.curve(spec, "xi", "curiosity.csv")
     assert x.tolist() == [200] and y.tolist() == [0.5]
 
-    evaluation = EvalSpec("agent", "basic", 1000, run=spec)
-    eval_folder = layout.eval_folder(evaluation)
-    eval_folder.mkdir(parents=True)
-    (eval_folder / "metrics.json").write_text(json.dumps({"rmse": [0.001, 0.002], "return": 9.0}))
-    (eval_folder / "trajectory.csv").write_text("t\n0\n")
-    (folder / "agent.pt").write_bytes(b"the agent")
+    evaluation, eval_folder = _finished_agent_eval(layout, spec, folder)
     assert ctx.eval_values([evaluation], "rmse").tolist() == [0.0015]
     for bad in ({"rmse": [0.001, math.inf]}, {"rmse": [0.001, 0.002], "return": math.nan}):
         (eval_folder / "metrics.json").write_text(json.dumps(bad))
