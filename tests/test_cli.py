@@ -105,6 +105,8 @@ def test_tune_pid_writes_gains_json(tmp_path):
         (["evaluate", "--duration", "-1"], "duration=-1.0"),
         (["evaluate", "--disturbance-prob", "2"], "disturbance_prob=2.0"),
         (["evaluate", "--duration", "1e7"], "accepted at most 1,000,000 steps per episode"),
+        (["evaluate", "--reward-sigma", "0"], "--reward-sigma 0.0: expected a finite number > 0"),
+        (["evaluate", "--reward-tail", "2"], "--reward-tail 2.0: expected a finite number in"),
     ],
 )
 def test_bad_input_exits_with_a_clear_message(tmp_path, capsys, argv, message):
@@ -253,6 +255,33 @@ def test_a_folder_it_may_not_write_is_one_line_naming_it(tmp_path, capsys, monke
     monkeypatch.setattr("cmpo.cli.run_evaluate", broken)
     with pytest.raises(OSError, match="Input/output error"):
         main(["evaluate", "--controller", "pid", "--env", "basic", "--out", str(tmp_path / "e")])
+
+
+def test_degenerate_but_runnable_settings_are_notes_not_errors():
+    import dataclasses
+
+    from cmpo.cli import unread_option_notes
+    from cmpo.engine.config import preset_config
+
+    quick = dataclasses.replace(preset_config("quick"), algo="cmpo")
+
+    def notes(total_steps=quick.total_steps, **sections):
+        config = dataclasses.replace(quick, total_steps=total_steps)
+        for name, changes in sections.items():
+            config = dataclasses.replace(
+                config, **{name: dataclasses.replace(getattr(config, name), **changes)}
+            )
+        return " | ".join(unread_option_notes(config, []))
+
+    assert notes() == ""
+    # The first retrain: the first multiple of the frequency once learning starts, 1 200 here.
+    late = {"train": {"learning_starts": 1000}, "mbpo": {"model_train_freq": 300}}
+    assert notes(1200, **late) == ""
+    assert "ends before the world model's first retrain (at 1200 env steps" in notes(1100, **late)
+    assert "every agent step is a whole episode" in notes(task={"action_hold": 100000})
+    assert "it holds until the first retrain" in notes(cmpo={"xi_init": 0.9})
+    assert notes(cmpo={"xi_init": 0.9, "scheduler": False}) == ""  # the bounds are not read
+    assert "--mbpo.updates-per-step 0: no gradient step" in notes(mbpo={"updates_per_step": 0})
 
 
 def test_out_of_memory_is_one_line(tmp_path, capsys, monkeypatch):

@@ -41,6 +41,14 @@ def test_sliding_mode_config_refuses_gains_without_a_sliding_mode(kwargs, messag
         SlidingModeConfig(**kwargs)
 
 
+def test_sliding_mode_config_takes_numpy_numbers():
+    config = SlidingModeConfig(
+        lam=np.array([10.0, 10.0]), k=(np.int64(5), 5), phi=np.float32(0.1),
+        model_error=np.float32(0.2),
+    )  # fmt: skip
+    assert float(config.phi) == pytest.approx(0.1)
+
+
 def test_controllers_name_a_wrong_argument():
     with pytest.raises(ValueError, match=r"gains='abc': expected 6 numbers"):
         FixedGainPID("abc")  # type: ignore[arg-type]

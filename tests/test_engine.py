@@ -315,9 +315,6 @@ def test_agent_evaluation_writes_scheduled_gains(tmp_path):
         (["--seed", "99999999999999999999"], "seed=99999999999999999999: expected an integer"),
         (["--task.eval-seed", "-1"], "eval_seed=-1"),
         (["--task.eval-duration", "1e7"], "accepted at most 1,000,000 steps per episode"),
-        (["--task.action-hold", "100000"], "is longer than a training episode (200 steps"),
-        (["--train.buffer-size", "20"], "sac.batch_size=32 is larger than train.buffer_size=20"),
-        (["--algo", "cmpo", "--cmpo.xi-init", "0.9"], "xi_init=0.9; accepted: a float in [xi_min"),
         (["--env", "Pendulum-v1", "--task.torque-limit", "3"], "task.torque_limit=3.0: options"),
     ],
 )
@@ -417,6 +414,19 @@ def test_resume_refuses_a_folder_its_checkpoint_does_not_match(tmp_path, capsys)
     config["sac"]["gamma"] = 0.9
     (edited / "config.json").write_text(json.dumps(config))
     assert "sac.gamma: checkpoint 0.99, config.json 0.9" in resume_fails(edited)
+    # A run from a version without a field this one has (its default filled in on both
+    # sides) resumes: the comparison is of the configs as this version reads them.
+    older = tmp_path / "older"
+    shutil.copytree(run, older)
+    config = json.loads((older / "config.json").read_text())
+    del config["train"]["divergence"]
+    (older / "config.json").write_text(json.dumps(config))
+    for ckpt in (older / "checkpoint").glob("ckpt-*"):
+        state = json.loads((ckpt / "state.json").read_text())
+        del state["config"]["train"]["divergence"]
+        (ckpt / "state.json").write_text(json.dumps(state))
+    main(["train", "--resume", str(older)])
+    assert (older / "eval.csv").read_text() == reference
     # A state.json counter of the wrong type: named, instead of a TypeError in the loop.
     typed = tmp_path / "typed"
     shutil.copytree(run, typed)

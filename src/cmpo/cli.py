@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import errno
 import json
+import math
 import re
 import shlex
 import sys
@@ -20,6 +21,7 @@ import tyro._errors
 from cmpo.control.gains import GainRanges
 from cmpo.engine.config import ArmSettings, Preset, RunConfig, preset_config
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
+from cmpo.envs.dynamics import ArmParams
 from cmpo.envs.presets import VARIANTS
 from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
 
@@ -209,11 +211,28 @@ def unread_option_notes(config: RunConfig, argv: list[str]) -> list[str]:
         "--train.updates-per-step", config.train.updates_per_step)  # fmt: skip
     if utd[1] == 0:
         notes.append(f"{utd[0]} 0: no gradient step will be taken")
-    if model_based and config.total_steps < config.mbpo.model_train_freq:
+    # The first retrain: the first multiple of the frequency once learning has started.
+    freq = config.mbpo.model_train_freq
+    first_retrain = max(freq, math.ceil(config.train.learning_starts / freq) * freq)
+    if model_based and config.total_steps < first_retrain:
         notes.append(
-            f"--total-steps {config.total_steps} is below --mbpo.model-train-freq "
-            f"{config.mbpo.model_train_freq}: the world model is never trained, and the agent "
-            "trains only from the first retrain on"
+            f"--total-steps {config.total_steps} ends before the world model's first retrain "
+            f"(at {first_retrain} env steps: --mbpo.model-train-freq {freq}, "
+            f"--train.learning-starts {config.train.learning_starts}); the agent trains only "
+            "from that retrain on"
+        )
+    if config.is_arm:
+        steps = round(config.task.train_duration / TrackingConfig.dt)
+        if config.task.action_hold > steps:
+            notes.append(
+                f"--task.action-hold {config.task.action_hold} plant steps is longer than a "
+                f"training episode ({steps} steps): every agent step is a whole episode"
+            )
+    xi = config.cmpo
+    if config.algo == "cmpo" and xi.scheduler and not xi.xi_min <= xi.xi_init <= xi.xi_max:
+        notes.append(
+            f"--cmpo.xi-init {xi.xi_init:g} lies outside [xi-min, xi-max] = [{xi.xi_min:g}, "
+            f"{xi.xi_max:g}]: it holds until the first retrain, then Eq. 26 clips ξ into the range"
         )
     return notes
 
@@ -306,6 +325,13 @@ def run_evaluate(args: Evaluate) -> None:
     )
 
     check_seed(args.seed)
+    for option, value, ok, accepted in (
+        ("--reward-sigma", args.reward_sigma, args.reward_sigma > 0, "> 0 rad"),
+        ("--reward-varsigma", args.reward_varsigma, args.reward_varsigma > 0, "> 0 per rad"),
+        ("--reward-tail", args.reward_tail, 0 <= args.reward_tail <= 1, "in [0, 1]"),
+    ):
+        if not (ok and math.isfinite(value)):
+            raise ValueError(f"{option} {value!r}: expected a finite number {accepted}")
     ranges = args.gain_ranges
     if args.controller == "agent" and args.run is not None:
         ranges = _agent_gain_ranges(args.run, ranges)
@@ -391,22 +417,10 @@ def _note_unfinished(run: Path, option: str) -> None:
 def _note_other_task(run: Path, config: TrackingConfig) -> None:
     """Say so on stderr when an agent is evaluated on another arm than it was trained on."""
     from cmpo.engine.run import arm_task, read_config
-    from cmpo.evaluation.evaluate import arm_differences
 
     trained = arm_task(read_config(run), evaluation=True)
-    differ = [
-        f"{name} {old:g} -> {new:g}"
-        for name, (old, new) in arm_differences(trained.arm, config.arm).items()
-    ]
-    if trained.tau_max != config.tau_max:
-        differ.append(f"torque limit {trained.tau_max:g} -> {config.tau_max:g} N·m")
-    if differ:
-        print(
-            f"cmpo: note: evaluating {run} on another arm than it was trained on "
-            f"({', '.join(differ)}); give evaluate the run's --env, --arm.* and --torque-limit "
-            "to evaluate it on its own arm",
-            file=sys.stderr,
-        )
+    _note_other_arm(f"evaluating {run} on another arm than it was trained on", trained.arm,
+                    trained.tau_max, config, "the run's")  # fmt: skip
 
 
 def _note_other_tuning_arm(gains: Path, config: TrackingConfig) -> None:
@@ -415,26 +429,31 @@ def _note_other_tuning_arm(gains: Path, config: TrackingConfig) -> None:
     ``cmpo tune-pid`` records its arm and torque limit; older files (and the shipped gains,
     meant for every variant) record none, and get no note.
     """
-    file = gains
     try:
-        tuned = json.loads(file.read_text())
-    except (OSError, ValueError):
-        return  # load_gains has said what is wrong with it already
-    arm, limit = tuned.get("arm"), tuned.get("torque_limit")
-    if not isinstance(arm, dict):
-        return
+        tuned = json.loads(gains.read_text())
+        arm, limit = ArmParams(**tuned["arm"]), float(tuned["torque_limit"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # no record of its arm (or load_gains has said what is wrong with the file)
+    _note_other_arm(f"{gains} was tuned on another arm than this evaluation's", arm, limit,
+                    config, "the")  # fmt: skip
+
+
+def _note_other_arm(
+    what: str, arm: ArmParams, tau_max: float, config: TrackingConfig, whose: str
+) -> None:
+    """The note of :func:`_note_other_task` and :func:`_note_other_tuning_arm`, if they differ."""
+    from cmpo.evaluation.evaluate import arm_differences
+
     differ = [
-        f"{name} {value:g} -> {getattr(config.arm, name):g}"
-        for name, value in arm.items()
-        if isinstance(value, int | float) and getattr(config.arm, name, value) != value
+        f"{name} {old:g} -> {new:g}"
+        for name, (old, new) in arm_differences(arm, config.arm).items()
     ]
-    if isinstance(limit, int | float) and limit != config.tau_max:
-        differ.append(f"torque limit {limit:g} -> {config.tau_max:g} N·m")
+    if tau_max != config.tau_max:
+        differ.append(f"torque limit {tau_max:g} -> {config.tau_max:g} N·m")
     if differ:
         print(
-            f"cmpo: note: {file} was tuned on another arm than this evaluation's "
-            f"({', '.join(differ)}); give evaluate the --env, --arm.* and --torque-limit it was "
-            "tuned with to evaluate it on its own arm",
+            f"cmpo: note: {what} ({', '.join(differ)}); give evaluate {whose} --env, --arm.* "
+            "and --torque-limit to evaluate it on its own arm",
             file=sys.stderr,
         )
 

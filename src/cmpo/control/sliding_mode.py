@@ -7,6 +7,7 @@ under model error.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,7 +67,7 @@ class SlidingModeConfig:
         for name in ("lam", "k"):
             value = getattr(self, name)
             if (
-                not isinstance(value, tuple | list)
+                not hasattr(value, "__len__")
                 or len(value) != 2
                 or not all(_positive_number(v) for v in value)
             ):
@@ -79,7 +80,7 @@ class SlidingModeConfig:
         error = self.model_error
         if (
             isinstance(error, bool)
-            or not isinstance(error, int | float)
+            or not isinstance(error, numbers.Real)
             or not (math.isfinite(error) and error > -1)
         ):
             raise ValueError(
@@ -89,12 +90,10 @@ class SlidingModeConfig:
 
 
 def _positive_number(value: object) -> bool:
-    return (
-        isinstance(value, int | float)
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and value > 0
-    )
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        return False
+    number = float(value)
+    return math.isfinite(number) and number > 0
 
 
 class SlidingModeController:
@@ -113,9 +112,7 @@ class SlidingModeController:
         trajectory: SinusoidTrajectory | None = None,
         nominal: ArmParams = BASIC,
     ) -> None:
-        self.config = config or SlidingModeConfig()
-        if self.config.phi <= 0:
-            raise ValueError(f"phi={self.config.phi!r}: expected a boundary layer > 0")
+        self.config = config or SlidingModeConfig()  # its gains validated by the config
         self.trajectory = trajectory or SinusoidTrajectory()
         if not isinstance(nominal, ArmParams):
             raise ValueError(

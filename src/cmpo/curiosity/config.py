@@ -111,10 +111,6 @@ class CMPOSettings:
                 raise bad(name, "a float in [0, 1]")
         if self.xi_min > self.xi_max:
             raise bad("xi_min", f"a float <= xi_max={self.xi_max!r}")
-        if not self.xi_min <= self.xi_init <= self.xi_max:
-            raise bad(
-                "xi_init", f"a float in [xi_min, xi_max] = [{self.xi_min!r}, {self.xi_max!r}]"
-            )
         if not is_int(self.real_only_until) or self.real_only_until < 0:
             raise bad("real_only_until", "an int >= 0")
         if not is_int(self.novelty_samples) or self.novelty_samples < 1:

@@ -18,7 +18,6 @@ from typing import Any, Literal
 from cmpo.agents.sac import SACConfig
 from cmpo.control.gains import GainRanges
 from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
-from cmpo.envs.config import TrackingConfig
 from cmpo.envs.dynamics import ArmParams
 from cmpo.envs.presets import arm_params
 from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
@@ -361,21 +360,8 @@ class RunConfig:
                 f" inside an episode save the arm's state, and env={self.env!r} is a Gymnasium"
                 " id; expected 0 (checkpoints at episode ends) for it"
             )
-        if self.sac.batch_size > self.train.buffer_size:
-            raise ValueError(
-                f"sac.batch_size={self.sac.batch_size} is larger than train.buffer_size="
-                f"{self.train.buffer_size}: a batch cannot be drawn from a buffer that holds fewer"
-                " transitions; expected batch_size <= buffer_size"
-            )
         if self.is_arm:
             self.task.arm.params(self.env)  # raises on a bad value, before any run folder
-            steps = round(self.task.train_duration / TrackingConfig.dt)
-            if self.task.action_hold > steps:
-                raise ValueError(
-                    f"task.action_hold={self.task.action_hold} plant steps is longer than a "
-                    f"training episode ({steps} steps of {TrackingConfig.dt} s); expected at "
-                    f"most {steps}"
-                )
         else:
             arm_options = [
                 f"task.{name}={value!r}"

@@ -761,14 +761,21 @@ def _check_run_state(folder: Path, state: dict[str, Any]) -> None:
 def _check_same_config(folder: Path, state: dict[str, Any], config: RunConfig) -> None:
     """Refuse a ``config.json`` that differs from the one the checkpoint was written under.
 
-    Checkpoints from before the config was recorded in them (no ``config`` key) pass.
+    Both are compared as this version reads them (``from_dict`` fills a field added since
+    with its default), so that newer code resumes an older run. Checkpoints from before the
+    config was recorded in them (no ``config`` key), or with one this version cannot read,
+    pass: ``config.json`` itself was read and validated.
     """
     saved = state.get("config")
     if saved is None:
         return
+    try:
+        recorded = to_dict(from_dict(RunConfig, saved))
+    except ValueError:
+        return
     changed = [
         f"{key}: checkpoint {old!r}, config.json {new!r}"
-        for key, old, new in dict_differences(saved, to_dict(config))
+        for key, old, new in dict_differences(recorded, to_dict(config))
     ]
     if changed:
         shown = "; ".join(changed[:5]) + (

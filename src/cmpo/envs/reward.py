@@ -8,6 +8,8 @@ from typing import Any
 
 #: SPEC §3's σ and ς: the env's and the run config's defaults, and the gentle term of ``tail``.
 SPEC_SIGMA, SPEC_VARSIGMA = 0.35, 2.0
+#: SPEC §3's reward as ``(σ, ς, tail)``: what an evaluation's ``return`` sums by default.
+SPEC_REWARD = (SPEC_SIGMA, SPEC_VARSIGMA, 0.0)
 
 
 def tracking_reward(

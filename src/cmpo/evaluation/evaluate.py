@@ -17,7 +17,7 @@ from cmpo.control.sliding_mode import SlidingModeConfig, SlidingModeController
 from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
 from cmpo.envs.dynamics import ArmParams, arm_coefficients
 from cmpo.envs.presets import BASIC, arm_params
-from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
+from cmpo.envs.reward import SPEC_REWARD
 from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, EpisodeRecord, loop_options, rollout
@@ -186,7 +186,7 @@ def evaluate(
         disturbance_prob=config.disturbance_prob,
         diverged=record.diverged,
     )
-    if (config.sigma, config.varsigma, config.reward_tail) != (SPEC_SIGMA, SPEC_VARSIGMA, 0.0):
+    if (config.sigma, config.varsigma, config.reward_tail) != SPEC_REWARD:
         metrics["reward"] = {
             "sigma": config.sigma,
             "varsigma": config.varsigma,
@@ -219,7 +219,7 @@ def evaluation_config(
     params: ArmParams | None = None,
     torque_limit: float = 60.0,
     gain_ranges: GainRanges | None = None,
-    reward: tuple[float, float, float] = (SPEC_SIGMA, SPEC_VARSIGMA, 0.0),
+    reward: tuple[float, float, float] = SPEC_REWARD,
 ) -> TrackingConfig:
     """The evaluation task ("checkpoint simulation", 30 s by default) on variant ``env``.
 

@@ -31,7 +31,7 @@ from typing import Any
 from cmpo.engine.config import ALGORITHMS, PRESETS, RunConfig, coerce, preset_config
 from cmpo.envs.config import EVALUATION_DURATION
 from cmpo.envs.presets import VARIANTS, arm_params
-from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
+from cmpo.envs.reward import SPEC_REWARD
 
 __all__ = [
     "Budget",
@@ -448,10 +448,6 @@ class RunSpec:
         return f"{text}, seed {self.seed}"
 
 
-SPEC_REWARD = (SPEC_SIGMA, SPEC_VARSIGMA, 0.0)
-"""SPEC §3's reward as ``(σ, ς, tail)``: an evaluation's default."""
-
-
 @dataclass(frozen=True)
 class EvalSpec:
     """One ``cmpo evaluate``: a controller on a variant with a disturbance seed.
@@ -497,8 +493,13 @@ class EvalSpec:
             raise ValueError(f"disturbance_prob={self.disturbance_prob!r}: expected [0, 1]")
         if not (math.isfinite(self.duration) and self.duration > 5.0):
             raise ValueError(f"duration={self.duration!r}: expected > 5 s (metrics skip 5 s)")
-        if len(self.reward) != 3:
+        try:
+            reward = tuple(float(v) for v in self.reward)
+        except (TypeError, ValueError):
+            reward = ()
+        if len(reward) != 3:
             raise ValueError(f"reward={self.reward!r}: expected (sigma, varsigma, tail)")
+        object.__setattr__(self, "reward", reward)  # a list too: hashable, compared as SPEC's
 
     @property
     def name(self) -> str:
