@@ -207,10 +207,10 @@ def unread_option_notes(config: RunConfig, argv: list[str]) -> list[str]:
             f"{config.train.learning_starts}: no gradient step will be taken"
         )
     model_based = config.algo != "sac"
-    utd = ("--mbpo.updates-per-step", config.mbpo.updates_per_step) if model_based else (
-        "--train.updates-per-step", config.train.updates_per_step)  # fmt: skip
-    if utd[1] == 0:
-        notes.append(f"{utd[0]} 0: no gradient step will be taken")
+    utd_option = "--mbpo.updates-per-step" if model_based else "--train.updates-per-step"
+    utd = config.mbpo.updates_per_step if model_based else config.train.updates_per_step
+    if utd == 0:
+        notes.append(f"{utd_option} 0: no gradient step will be taken")
     # The first retrain: the first multiple of the frequency once learning has started.
     freq = config.mbpo.model_train_freq
     first_retrain = max(freq, math.ceil(config.train.learning_starts / freq) * freq)
