@@ -106,6 +106,8 @@ def test_tune_pid_writes_gains_json(tmp_path):
         (["evaluate", "--disturbance-prob", "2"], "disturbance_prob=2.0"),
         (["evaluate", "--duration", "1e7"], "accepted at most 1,000,000 steps per episode"),
         (["evaluate", "--reward-sigma", "0"], "--reward-sigma 0.0: expected a finite number > 0"),
+        (["tune-pid", "--population", "1"], "--population 1: expected an integer >= 2"),
+        (["experiment", "ablation", "--seeds", "100000000"], "expected an integer in [1, 1,000]"),
         (["evaluate", "--reward-tail", "2"], "--reward-tail 2.0: expected a finite number in"),
     ],
 )

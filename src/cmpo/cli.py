@@ -80,7 +80,8 @@ class TunePid:
     duration: float = EVALUATION_DURATION
     """Seconds per tuning run."""
     population: int = 48
-    """Candidates per iteration of the cross-entropy method."""
+    """Candidates per iteration of the cross-entropy method (at least 2: it refits to its best
+    sixth, and to at least two)."""
     iterations: int = 10
     """Iterations per start."""
     starts: int = 3
@@ -471,9 +472,14 @@ def run_tune_pid(args: TunePid) -> None:
             f"output folder {str(args.out)!r} is a training run's folder (it has config.json): "
             "tune-pid writes gains.json, so give it a folder of its own"
         )
+    if isinstance(args.population, bool) or args.population < 2:
+        raise ValueError(
+            f"--population {args.population!r}: expected an integer >= 2 (the search refits its "
+            "distribution to the best sixth of the candidates, and to at least two)"
+        )
     tune = TuneConfig(
         population=args.population,
-        elites=max(1, args.population // 6),
+        elites=max(2, args.population // 6),
         iterations=args.iterations,
         starts=args.starts,
         seed=args.seed,

@@ -59,11 +59,18 @@ class ExperimentResult:
         return [o for o in self.outcomes.values() if not o.ok]
 
 
-def _check_int(name: str, value: Any, minimum: int) -> None:
+#: The most seeds an experiment takes: its plan (runs x evaluations) is built in memory at once,
+#: and 1 000 quick runs are weeks of one core.
+MAX_SEEDS = 1000
+
+
+def _check_int(name: str, value: Any, minimum: int, maximum: int | None = None) -> None:
     if value is None:
         return
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ValueError(f"{name} {value!r}: expected an integer >= {minimum}")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} {value!r}: expected an integer in [{minimum}, {maximum:,}]")
 
 
 def _command_text(
@@ -120,7 +127,7 @@ def run_experiment(
     """
     say = echo or (lambda msg: print(msg, file=sys.stderr, flush=True))
     experiment = get_experiment(name)
-    _check_int("--seeds", seeds, 1)
+    _check_int("--seeds", seeds, 1, MAX_SEEDS)
     _check_int("--jobs", jobs, 1)
     _check_int("--retries", retries, 0)
     if backend not in BACKENDS:
