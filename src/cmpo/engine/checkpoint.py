@@ -23,6 +23,9 @@ import torch
 from cmpo.io import DIR_MODE, atomic_write_json, read_failure
 
 FORMAT_VERSION = 1
+#: What a save writes before it is complete, as ``glob`` patterns in the checkpoint folder: the
+#: checkpoint under its temporary name (``mkdtemp``'s prefix) and ``latest.json``'s atomic write.
+PARTIAL_CHECKPOINT, PARTIAL_POINTER = ".ckpt-*", ".latest.json.*.tmp"
 
 
 class CheckpointError(ValueError):
@@ -104,9 +107,9 @@ def remove_debris(folder: Path) -> None:
 
     One run writes its checkpoints, one save at a time, so none of them is being written now.
     """
-    for debris in folder.glob(".ckpt-*"):
+    for debris in folder.glob(PARTIAL_CHECKPOINT):
         shutil.rmtree(debris, ignore_errors=True)
-    for debris in folder.glob(".latest.json.*.tmp"):
+    for debris in folder.glob(PARTIAL_POINTER):
         debris.unlink(missing_ok=True)
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import fnmatch
 from pathlib import Path
 
+from cmpo.engine.checkpoint import PARTIAL_CHECKPOINT, PARTIAL_POINTER
 from cmpo.io import check_output_folder
 
 
@@ -58,9 +59,9 @@ def written_by_a_run(name: str) -> bool:
 #: checkpoint, ``.ckpt-*`` while one is written), ``tb/``
 #: (:class:`~cmpo.engine.tensorboard.EventWriter`) and ``best/`` (the run's own names).
 RUN_SUBFOLDERS: dict[str, tuple[str, ...]] = {
-    "checkpoint": ("latest.json", ".latest.json.*.tmp"),
+    "checkpoint": ("latest.json", PARTIAL_POINTER),
     "checkpoint/ckpt-*": ("state.pt", "state.json", "*.npz"),
-    "checkpoint/.ckpt-*": ("state.pt", "state.json", "*.npz", ".*.npz.*.tmp"),
+    f"checkpoint/{PARTIAL_CHECKPOINT}": ("state.pt", "state.json", "*.npz", ".*.npz.*.tmp"),
     "tb": ("events.out.tfevents.*",),
     "best": tuple(
         pattern
