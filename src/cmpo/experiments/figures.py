@@ -14,6 +14,7 @@ Every figure has a title, axis labels with units and a legend, so it reads witho
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -153,7 +154,7 @@ def curves_figure(
         ax.set_xlabel(panel.xlabel)
         ax.set_ylabel(panel.ylabel)
         letter = panel.letter if panel.letter is not None else LETTERS[i]
-        ax.set_title(f"({letter}) {panel.title}", fontsize=10, loc="left")
+        ax.set_title(_wrapped(f"({letter}) {panel.title}", 6.0), fontsize=10, loc="left")
         ax.grid(alpha=0.3)
         handles, labels = ax.get_legend_handles_labels()
         if panel.right:
@@ -207,14 +208,25 @@ def bars_figure(panels: Sequence[BarPanel], path: str | Path, title: str, ncols:
         pos = np.arange(len(labels))
         if panel.kind == "box":
             filled = [d if d.size else np.array([np.nan]) for d in data]
-            ax.boxplot(filled, positions=pos, widths=0.5, showmeans=True)
+            # No fliers: every seed is a dot already (a flier would show it twice).
+            ax.boxplot(filled, positions=pos, widths=0.5, showmeans=True, showfliers=False)
+            key = [
+                plt.Line2D([], [], color="C1", label="median (box: quartiles)"),
+                plt.Line2D([], [], color="C2", marker="^", ls="", label="mean"),
+                plt.Line2D([], [], color="k", marker=".", ls="", label="one seed"),
+            ]
+            ax.legend(handles=key, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2),
+                      ncol=3, frameon=False)  # fmt: skip
         else:
             means = np.array([d.mean() if d.size else np.nan for d in data])
             cis = [bootstrap_ci(d) if d.size else (np.nan, np.nan) for d in data]
             err = np.array(
                 [[m - lo, hi - m] for m, (lo, hi) in zip(means, cis, strict=True)]
             ).T.reshape(2, len(labels))
-            ax.bar(pos, means, yerr=err, capsize=4, color="C0", alpha=0.55)
+            if panel.logy:  # a bar's length means nothing on a log axis: the mean as a point
+                ax.errorbar(pos, means, yerr=err, fmt="o", color="C0", capsize=4, ms=7)
+            else:
+                ax.bar(pos, means, yerr=err, capsize=4, color="C0", alpha=0.55)
         for p, d in zip(pos, data, strict=True):
             ax.plot(p + rng.uniform(-0.12, 0.12, d.size), d, "k.", ms=5, alpha=0.8)
             if d.size == 0:  # at the group's x, just above the axes' bottom, whatever the y range
@@ -225,7 +237,7 @@ def bars_figure(panels: Sequence[BarPanel], path: str | Path, title: str, ncols:
         if panel.logy:
             ax.set_yscale("log")
         ax.set_ylabel(panel.ylabel)
-        ax.set_title(f"({LETTERS[i]}) {panel.title}", fontsize=10, loc="left")
+        ax.set_title(_wrapped(f"({LETTERS[i]}) {panel.title}", width), fontsize=10, loc="left")
         ax.grid(alpha=0.3, axis="y")
     return _finish(fig, axes, len(panels), title, path)
 
@@ -245,6 +257,17 @@ def tracking_from_files(files: Mapping[str, Path], path: str | Path, title: str)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return plot_tracking(records, path, title=title)
+
+
+def _wrapped(title: str, inches: float) -> str:
+    """``title`` in lines that fit a panel ``inches`` wide (10 pt: ~10 characters per inch).
+
+    A long title is otherwise cut off by its neighbour.
+
+    >>> _wrapped("(A) a title of some length", 1.5).splitlines()
+    ['(A) a title of', 'some length']
+    """
+    return textwrap.fill(title, width=max(10, int(9.5 * inches)))
 
 
 def _finish(fig: Any, axes: Any, used: int, title: str, path: str | Path) -> Path:
