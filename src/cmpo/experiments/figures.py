@@ -260,14 +260,14 @@ def tracking_from_files(files: Mapping[str, Path], path: str | Path, title: str)
 
 
 def _wrapped(title: str, inches: float) -> str:
-    """``title`` in lines that fit a panel ``inches`` wide (10 pt: ~10 characters per inch).
+    """``title`` in lines that fit a panel ``inches`` wide (10 pt: ~12 characters per inch).
 
     A long title is otherwise cut off by its neighbour.
 
     >>> _wrapped("(A) a title of some length", 1.5).splitlines()
     ['(A) a title of', 'some length']
     """
-    return textwrap.fill(title, width=max(10, int(9.5 * inches)))
+    return textwrap.fill(title, width=max(10, int(12.5 * inches)))
 
 
 def _finish(fig: Any, axes: Any, used: int, title: str, path: str | Path) -> Path:
