@@ -121,7 +121,8 @@ class Finetune(Experiment):
                 )
             ],
             path,
-            f"Fig. 7B: fine-tuning takes {FINETUNE_SHARE:.0%} of the original env steps",
+            f"Fig. 7B: fine-tuning on large-change with {FINETUNE_SHARE:.0%} of the original "
+            "env steps (the claim and its verdict: report.md)",
         )
         figures.append(path.name)
 
