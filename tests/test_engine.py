@@ -457,6 +457,44 @@ def test_resume_refuses_a_folder_its_checkpoint_does_not_match(tmp_path, capsys)
     assert sorted(p.name for p in (run / "checkpoint").iterdir() if p.name.startswith(".")) == []
 
 
+def test_a_cmpo_variant_runs_from_python_and_resumes_only_with_its_learner(tmp_path, capsys):
+    # The extension point: a CuriosityLearner whose intrinsic() is plain forward-error
+    # curiosity (no sign), run with the CMPO loop as it is.
+    import tyro
+
+    from cmpo.algos import cmpo as cmpo_loop
+    from cmpo.cli import Train
+    from cmpo.curiosity.learner import CuriosityLearner
+    from cmpo.engine.run import Run
+
+    class PlainCuriosity(CuriosityLearner):
+        def intrinsic(self, error, extrinsic, predicted, is_real):
+            return error
+
+    folder = tmp_path / "variant"
+    args = tyro.cli(
+        Train, args=[*TINY, *TINY_CMPO, "--total-steps", "400", "--train.no-progress", "--out",
+                     str(folder)],
+        default=Train(config=preset_config("quick")),
+    )  # fmt: skip
+    cmpo_loop.train(Run.start(folder, args.config), learner=PlainCuriosity)
+    rows = read_csv(folder / "curiosity.csv")
+    shaped = [r for r in rows if r["negative_share"] not in ("", "nan")]
+    assert shaped and all(float(r["negative_share"]) == 0.0 for r in shaped)  # no sign rule
+    assert all(float(r["ro_real"]) > 0 for r in shaped)
+    # A stock resume of the variant's run is refused, naming the learner, not run as CMPO.
+    (folder / "summary.json").unlink()
+    (folder / "agent.pt").unlink()
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(folder)])
+    err = capsys.readouterr().err
+    assert "this run's curiosity was trained by" in err and "PlainCuriosity" in err
+    with pytest.raises(ValueError, match=r"trained by .*PlainCuriosity, not .*\.CuriosityLearner"):
+        cmpo_loop.train(Run.resume(folder))
+    cmpo_loop.train(Run.resume(folder), learner=PlainCuriosity)  # its own learner resumes it
+    assert (folder / "summary.json").is_file()
+
+
 def test_config_round_trip_and_presets():
     for name in PRESETS:
         config = preset_config(name)

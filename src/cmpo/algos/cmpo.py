@@ -43,8 +43,13 @@ EPISODE_KEYS = (
 )
 
 
-def train(run: Run) -> None:
-    """Train CMPO for ``run.config.total_steps`` env steps (resuming where ``run`` stopped)."""
+def train(run: Run, learner: type[CuriosityLearner] = CuriosityLearner) -> None:
+    """Train CMPO for ``run.config.total_steps`` env steps (resuming where ``run`` stopped).
+
+    ``learner`` builds the curiosity part; a subclass of :class:`CuriosityLearner` that
+    overrides :meth:`~CuriosityLearner.intrinsic` is a CMPO variant with another intrinsic
+    reward (its checkpoints record it, so that a resume needs the same class).
+    """
     cfg, c = run.config, run.config.cmpo
     assert cfg.seed is not None
     env, eval_env = run.make_env(), run.make_env(evaluation=True)
@@ -53,7 +58,7 @@ def train(run: Run) -> None:
     obs_dim = real.obs_shape[0]
     act_dim = real.action_shape[0]
     space = env.action_space
-    curiosity = CuriosityLearner(
+    curiosity = learner(
         obs_dim,
         np.asarray(space.low),  # type: ignore[attr-defined]
         np.asarray(space.high),  # type: ignore[attr-defined]

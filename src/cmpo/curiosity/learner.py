@@ -205,12 +205,9 @@ class CuriosityLearner:
         elif error.shape != (n,):
             raise ValueError(f"error has shape {tuple(error.shape)}; expected ({n},)")
         is_real = torch.arange(n) < n_real
-        if self.schedule.posneg:
-            full = torch.zeros(n)
-            full[:n_real] = predicted_reward
-            curiosity = positive_negative_intrinsic(error, batch.reward, full, is_real)
-        else:
-            curiosity = error  # --no-posneg: every sign +1
+        full = torch.zeros(n)
+        full[:n_real] = predicted_reward
+        curiosity = self.intrinsic(error, batch.reward, full, is_real)
         reward = total_reward(batch.reward, curiosity, self.eta)
         nan = float("nan")
         real_part, model_part = curiosity[:n_real], curiosity[n_real:]
@@ -224,9 +221,36 @@ class CuriosityLearner:
         return replace(batch, reward=reward), stats
 
     # ------------------------------------------------------------------ checkpoints
+    def intrinsic(
+        self, error: Tensor, extrinsic: Tensor, predicted: Tensor, is_real: Tensor
+    ) -> Tensor:
+        """The intrinsic signal ``r^o`` of every row of an agent batch.
+
+        Eq. 20's sign times Eq. 17's forward error (:func:`positive_negative_intrinsic`), or,
+        with ``--no-posneg``, the error itself. The extension point for another intrinsic
+        reward: a subclass that overrides this changes ``r^o`` and nothing else of CMPO (η's
+        dual update, ξ and the logs read it), and runs with
+        ``cmpo.algos.cmpo.train(run, learner=Subclass)``.
+
+        Args:
+            error: Eq. 17's forward error of every row, ``[N]``.
+            extrinsic: The rows' rewards ``r^e``, ``[N]``.
+            predicted: The world model's reward ``r̂`` for the real rows (0 for model rows).
+            is_real: Which rows are real, ``[N]``.
+        """
+        if self.schedule.posneg:
+            return positive_negative_intrinsic(error, extrinsic, predicted, is_real)
+        return error  # --no-posneg: every sign +1
+
+    @classmethod
+    def qualified_name(cls) -> str:
+        """``module.Class``: what a checkpoint records of the learner that wrote it."""
+        return f"{cls.__module__}.{cls.__qualname__}"
+
     def state_dict(self) -> dict[str, Any]:
         """Tensors and plain numbers only (``torch.load(weights_only=True)`` reads them)."""
         return {
+            "learner": self.qualified_name(),
             "module": self.module.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "snapshot": self.snapshot.state_dict(),
@@ -235,7 +259,18 @@ class CuriosityLearner:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state_dict`'s output."""
+        """Restore :meth:`state_dict`'s output.
+
+        Raises:
+            ValueError: If another learner class wrote it (a run trained with a subclass
+                resumes only with that subclass; before, it silently went on as stock CMPO).
+        """
+        written = state.get("learner", CuriosityLearner.qualified_name())
+        if written != self.qualified_name():
+            raise ValueError(
+                f"this run's curiosity was trained by {written}, not {self.qualified_name()}: "
+                f"resume it with cmpo.algos.cmpo.train(run, learner=<{written}>) from Python"
+            )
         self.module.load_state_dict(state["module"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.snapshot.load_state_dict(state["snapshot"])
