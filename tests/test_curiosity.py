@@ -41,6 +41,28 @@ def learner(settings=None, config=SMALL, obs_dim=4, act_dim=2, seed=0):
     )
 
 
+def test_a_learner_subclass_is_recorded_as_itself_and_gets_the_models_reward():
+    class Plain(CuriosityLearner):
+        def intrinsic(self, error, extrinsic, predicted, is_real):
+            return error
+
+    class Named(CuriosityLearner):
+        checkpoint_name = "my.variant"
+
+    stock = "cmpo.curiosity.learner.CuriosityLearner"
+    assert CuriosityLearner.qualified_name() == stock
+    assert Plain.qualified_name().endswith(".Plain")  # not its parent's name
+    assert Named.qualified_name() == "my.variant"
+    with pytest.raises(ValueError, match=r"trained by my\.variant, not cmpo\.curiosity"):
+        learner().load_state_dict(
+            Named(4, -np.ones(2), np.ones(2), SMALL, CMPOSettings(), 0).state_dict()
+        )
+    # Without the sign rule CMPO's own learner needs no r̂ (not computed); a variant may.
+    off = CMPOSettings(posneg=False)
+    assert learner().needs_predicted_reward and not learner(off).needs_predicted_reward
+    assert Plain(4, -np.ones(2), np.ones(2), SMALL, off, 0).needs_predicted_reward
+
+
 # ----------------------------------------------------------------------- the equations
 def test_inverse_loss_eq16_hand_value():
     a = torch.tensor([[1.0, -1.0], [0.5, 0.0]])

@@ -690,6 +690,17 @@ def _write_fixture(out: Path, seeds: int) -> Layout:
     return layout
 
 
+def test_bar_figures_survive_empty_and_unloggable_panels(tmp_path):
+    from cmpo.experiments.figures import BarPanel, bars_figure
+
+    panels = [
+        BarPanel("no groups", "x", {}, "box"),
+        BarPanel("nothing finished", "y", {"a": [math.nan], "b": []}, logy=True),
+        BarPanel("one group", "z", {"SMC": [0.1, 0.2]}, logy=True),
+    ]
+    assert bars_figure(panels, tmp_path / "edge.png", "edge cases").is_file()
+
+
 def test_figures_and_reports_from_a_fixture_of_csvs(tmp_path):
     out = tmp_path / "results"
     _write_fixture(out, seeds=2)

@@ -174,9 +174,9 @@ def predicted_reward(
 ) -> torch.Tensor:
     """Eq. 20's ``r̂_t`` of real rows: the world model's elite-mean reward (SPEC.md §7).
 
-    Not needed (and not computed: zeros) with ``--no-posneg``.
+    Not needed (and not computed: zeros) with ``--no-posneg`` by CMPO's own learner.
     """
-    if obs.shape[0] == 0 or not curiosity.schedule.posneg:
+    if obs.shape[0] == 0 or not curiosity.needs_predicted_reward:
         return torch.zeros(obs.shape[0])
     return world.model.predict(torch.cat([obs, action], dim=-1), "mean")[0][:, -1]
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -220,7 +220,7 @@ class CuriosityLearner:
         )
         return replace(batch, reward=reward), stats
 
-    # ------------------------------------------------------------------ checkpoints
+    # --------------------------------------------------------------- intrinsic reward
     def intrinsic(
         self, error: Tensor, extrinsic: Tensor, predicted: Tensor, is_real: Tensor
     ) -> Tensor:
@@ -242,10 +242,29 @@ class CuriosityLearner:
             return positive_negative_intrinsic(error, extrinsic, predicted, is_real)
         return error  # --no-posneg: every sign +1
 
+    @property
+    def needs_predicted_reward(self) -> bool:
+        """Whether :meth:`intrinsic` reads ``predicted`` (Eq. 20's sign rule, or any override).
+
+        Only CMPO's own rule with ``--no-posneg`` does without the world model's reward,
+        which then is not computed (zeros).
+        """
+        return self.schedule.posneg or type(self).intrinsic is not CuriosityLearner.intrinsic
+
+    # ------------------------------------------------------------------ checkpoints
+    #: The name a checkpoint records of its learner. A class that sets its own keeps it
+    #: wherever it is defined or imported from; one that does not records ``module.Class``.
+    checkpoint_name: ClassVar[str] = "cmpo.curiosity.learner.CuriosityLearner"
+
     @classmethod
     def qualified_name(cls) -> str:
-        """``module.Class``: what a checkpoint records of the learner that wrote it."""
-        return f"{cls.__module__}.{cls.__qualname__}"
+        """What a checkpoint records of the learner that wrote it.
+
+        The class's own :attr:`checkpoint_name` (not an inherited one, so that a subclass is
+        never taken for its parent), else ``module.Class``.
+        """
+        own = cls.__dict__.get("checkpoint_name")
+        return own if isinstance(own, str) else f"{cls.__module__}.{cls.__qualname__}"
 
     def state_dict(self) -> dict[str, Any]:
         """Tensors and plain numbers only (``torch.load(weights_only=True)`` reads them)."""

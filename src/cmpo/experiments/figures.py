@@ -206,7 +206,7 @@ def bars_figure(panels: Sequence[BarPanel], path: str | Path, title: str, ncols:
         data = [np.asarray(panel.groups[k], dtype=float).reshape(-1) * panel.scale for k in labels]
         data = [d[np.isfinite(d)] for d in data]
         pos = np.arange(len(labels))
-        if panel.kind == "box":
+        if panel.kind == "box" and labels:
             filled = [d if d.size else np.array([np.nan]) for d in data]
             # No fliers: every seed is a dot already (a flier would show it twice).
             ax.boxplot(filled, positions=pos, widths=0.5, showmeans=True, showfliers=False)
@@ -217,7 +217,7 @@ def bars_figure(panels: Sequence[BarPanel], path: str | Path, title: str, ncols:
             ]
             ax.legend(handles=key, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2),
                       ncol=3, frameon=False)  # fmt: skip
-        else:
+        elif panel.kind == "bar":
             means = np.array([d.mean() if d.size else np.nan for d in data])
             cis = [bootstrap_ci(d) if d.size else (np.nan, np.nan) for d in data]
             err = np.array(
@@ -234,7 +234,8 @@ def bars_figure(panels: Sequence[BarPanel], path: str | Path, title: str, ncols:
                     p, 0.04, "missing", ha="center", fontsize=7, transform=ax.get_xaxis_transform()
                 )
         ax.set_xticks(pos, labels, rotation=20 if len(labels) > 3 else 0, fontsize=8)
-        if panel.logy:
+        ax.set_xlim(-0.6, max(len(labels), 1) - 0.4)  # a bar's room for every group, points too
+        if panel.logy and any(np.any(d > 0) for d in data):  # log of nothing fails
             ax.set_yscale("log")
         ax.set_ylabel(panel.ylabel)
         ax.set_title(_wrapped(f"({LETTERS[i]}) {panel.title}", width), fontsize=10, loc="left")
