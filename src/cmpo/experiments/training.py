@@ -124,6 +124,7 @@ class Training(Experiment):
     # ----------------------------------------------------------------- C4
     def _c4(self, ctx: Context, runs: dict[str, list[RunSpec]]) -> ClaimResult:
         pid_return = ctx.eval_value(threshold_eval(ctx.budget), "return")
+        pid_rmse = ctx.eval_value(threshold_eval(ctx.budget), "rmse")
         threshold = THRESHOLD_SHARE * pid_return if math.isfinite(pid_return) else math.nan
         returns = {a: ctx.curves(runs[a], "return") for a in ALGOS}
         rmses = {a: ctx.curves(runs[a], "rmse") for a in ALGOS}
@@ -154,14 +155,21 @@ class Training(Experiment):
                 ),
                 Panel(
                     "evaluation rmse (t ≥ 5 s, mean over joints)",
-                    "rmse [rad]",
+                    "rmse [mrad]",
                     [
                         s
                         for a in ALGOS
-                        if (s := band_series(LABELS[a], rmses[a], colour=ALGO_COLOURS[a]))
+                        if (
+                            s := band_series(
+                                LABELS[a],
+                                [(x, y * MRAD) for x, y in rmses[a]],
+                                colour=ALGO_COLOURS[a],
+                            )
+                        )
                         is not None
                     ],
                     logy=True,
+                    hlines={"tuned PID": pid_rmse * MRAD} if math.isfinite(pid_rmse) else {},
                     letter="A′",
                 ),
             ],
