@@ -205,7 +205,9 @@ def test_tuning_with_no_stable_candidate_says_so():
     )
     config = TrackingConfig(params=light, duration=6.0, gains=high)
     tune = TuneConfig(seeds=(0,), population=4, elites=2, iterations=1, starts=1)
-    with pytest.raises(ValueError, match=r"every candidate PID diverged .*lower the upper bounds"):
+    with pytest.raises(
+        ValueError, match=r"every candidate PID diverged .*lower the box with --gain-ranges"
+    ):
         tune_pid(config, tune)
 
 

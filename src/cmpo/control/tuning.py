@@ -168,8 +168,9 @@ def tune_pid(
         raise ValueError(
             f"every candidate PID diverged on at least one seed in {tune.starts} start(s) of "
             f"{tune.iterations} iteration(s): no stable gains found in the gain box ({box}). "
-            "A lighter arm than basic needs lower gains (lower the upper bounds with "
-            "--gain-ranges.*, Kd's first), or search longer (--iterations, --population)"
+            "A lighter arm than basic needs lower gains: lower the box with --gain-ranges.*, "
+            "Kd's first, and for a very light arm Kp's and Ki's too, lower bounds included; "
+            "or search longer (--iterations, --population)"
         )
     final = score_actions(best_action[None], config, tune.seeds)
     gains = action_to_gains(best_action, config.gains)

@@ -228,8 +228,9 @@ class CuriosityLearner:
 
         Eq. 20's sign times Eq. 17's forward error (:func:`positive_negative_intrinsic`), or,
         with ``--no-posneg``, the error itself. The extension point for another intrinsic
-        reward: a subclass that overrides this changes ``r^o`` and nothing else of CMPO (η's
-        dual update, ξ and the logs read it), and runs with
+        reward: a subclass that overrides this changes the ``r^o`` of the agent's rewards
+        (Eq. 25) and of the curiosity log, and nothing else of CMPO (η's update, Eq. 24, and
+        ξ, Eq. 26, keep reading Eq. 17's forward error); it runs with
         ``cmpo.algos.cmpo.train(run, learner=Subclass)``.
 
         Args:
