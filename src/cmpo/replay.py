@@ -8,7 +8,6 @@ truncation is bootstrapped through, a termination (the arm diverged) is not. The
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -18,7 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from cmpo.io import FILE_MODE, read_failure
+from cmpo.io import atomic_write, read_failure
 
 __all__ = ["Batch", "ReplayBuffer", "concat_batches"]
 
@@ -276,7 +275,6 @@ class ReplayBuffer:
             path: Destination file (conventionally ending in ``.npz``).
         """
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         size = self._size
         counters = self.state_dict()
         payload: dict[str, np.ndarray] = {
@@ -292,18 +290,12 @@ class ReplayBuffer:
         }
         for key in ("capacity", "pos", "size", "total_added"):
             payload[key] = np.asarray(counters[key], dtype=np.int64)
-        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            os.chmod(tmp_name, FILE_MODE)  # mkstemp's own 0600
-            with os.fdopen(fd, "wb") as f:
-                # A file object stops np.savez from appending its own ".npz" to the temp name.
+
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as f:  # a file object: np.savez appends no ".npz" to it
                 np.savez(f, **payload)  # type: ignore[arg-type]
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp_name, path)
-        except BaseException:
-            Path(tmp_name).unlink(missing_ok=True)
-            raise
+
+        atomic_write(path, write)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> ReplayBuffer:
