@@ -131,7 +131,11 @@ def test_a_resume_drops_a_best_kept_after_its_checkpoint(runs, tmp_path):
     for step, expected in ((200, None), (400, 300)):
         copy = shutil.copytree(on, tmp_path / f"copy{step}")
         unfinish(copy, step)
+        best = (copy / "best" / "best.json").read_text()
         run = Run.resume(copy)
+        # best/ changes when the loop starts (its first reset), not when the run is read
+        assert (copy / "best" / "best.json").read_text() == best
+        run.reset_env(run.make_env())
         run.logger.close()
         if expected is None:
             assert not (copy / "best").exists()

@@ -124,6 +124,11 @@ def test_bad_input_exits_with_a_clear_message(tmp_path, capsys, argv, message):
         (["--sac.gamma", "2"], "--sac.gamma: SACConfig.gamma=2.0; accepted: a float in [0, 1]"),
         (["--algo", "cmpo", "--cmpo.xi-max", "3"], "--cmpo.xi-max: CMPOSettings.xi_max=3.0;"),
         (["--total-steps", "-5"], "--total-steps: RunConfig.total_steps=-5: expected"),
+        (
+            ["--total-steps", "1000000000"],
+            "total_steps=1000000000: expected an integer from 1 "
+            "to 999_999_999 (checkpoint folders are named by the env step in nine digits)",
+        ),
         (["--model-trainer.patience", "0"], "--model-trainer.patience: TrainerConfig.patience=0"),
         (["--task.arm.m1", "-3"], "--task.arm.m1: ArmParams.m1=-3.0: expected > 0"),
     ],

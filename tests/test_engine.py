@@ -26,7 +26,7 @@ from cmpo.engine.config import (
     to_dict,
 )
 from cmpo.engine.logger import Logger
-from cmpo.engine.run import export_policy
+from cmpo.engine.run import Run, export_policy
 from cmpo.engine.tensorboard import crc32c, read_scalars
 from cmpo.experiments.results import read_csv as read_table
 
@@ -435,6 +435,18 @@ def test_resume_refuses_a_folder_its_checkpoint_does_not_match(tmp_path, capsys)
     state["env_steps"] = "abc"
     state_file.write_text(json.dumps(state))
     assert "env_steps='abc' in its state.json: expected an int >= 0" in resume_fails(typed)
+    # Killed between the first checkpoint's rename and its pointer (here: the pointer gone):
+    # the newest checkpoint folder, complete once renamed, is the one to go on from.
+    pointerless = tmp_path / "pointerless"
+    shutil.copytree(run, pointerless)
+    newest = latest_checkpoint(pointerless / "checkpoint")
+    (pointerless / "checkpoint" / "latest.json").unlink()
+    assert latest_checkpoint(pointerless / "checkpoint") == newest
+    resumed = Run.resume(pointerless)
+    assert resumed.env_steps == int(newest.name.removeprefix("ckpt-")) > 0
+    resumed.logger.close()
+    main(["train", "--resume", str(pointerless)])
+    assert (pointerless / "eval.csv").read_text() == reference
     # The newest checkpoint damaged: the error names the earlier one that loads, and how.
     damaged = tmp_path / "damaged"
     shutil.copytree(run, damaged)
@@ -465,7 +477,6 @@ def test_a_cmpo_variant_runs_from_python_and_resumes_only_with_its_learner(tmp_p
     from cmpo.algos import cmpo as cmpo_loop
     from cmpo.cli import Train
     from cmpo.curiosity.learner import CuriosityLearner
-    from cmpo.engine.run import Run
 
     class PlainCuriosity(CuriosityLearner):
         def intrinsic(self, error, extrinsic, predicted, is_real):
@@ -485,10 +496,16 @@ def test_a_cmpo_variant_runs_from_python_and_resumes_only_with_its_learner(tmp_p
     # A stock resume of the variant's run is refused, naming the learner, not run as CMPO.
     (folder / "summary.json").unlink()
     (folder / "agent.pt").unlink()
+    # From its first checkpoint, so that a resume would cut the CSVs back to its rows.
+    first = sorted((folder / "checkpoint").glob("ckpt-*"))[0]
+    (folder / "checkpoint" / "latest.json").write_text(json.dumps({"name": first.name}))
+    before = {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
     with pytest.raises(SystemExit):
         main(["train", "--resume", str(folder)])
     err = capsys.readouterr().err
     assert "this run's curiosity was trained by" in err and "PlainCuriosity" in err
+    # The refused resume changed nothing: no CSV cut back, no new TensorBoard file.
+    assert {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()} == before
     with pytest.raises(ValueError, match=r"trained by .*PlainCuriosity, not .*\.CuriosityLearner"):
         cmpo_loop.train(Run.resume(folder))
     cmpo_loop.train(Run.resume(folder), learner=PlainCuriosity)  # its own learner resumes it
@@ -577,18 +594,26 @@ def test_logger_csv_truncate_and_tensorboard(tmp_path):
         log.record("return", 1.0)
     log.close()
     again = Logger(tmp_path, tensorboard=False)
+    files = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
     again.truncate({"train": 2})
+    assert again.rows() == {"train": 2}
+    # Checked now, cut at the first write: a resume refused in between changes nothing.
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == files
+    again.record("train/return", 5.0)
+    again.dump(50)
     assert (
         tmp_path / "metrics.csv"
-    ).read_text() == "env_steps,return,episode,new\n10,1.0,1,\n20,2.0,2,\n"
+    ).read_text() == "env_steps,return,episode,new\n10,1.0,1,\n20,2.0,2,\n50,5.0,,\n"
     assert not (tmp_path / "eval.csv").exists()
+    assert again.rows() == {"train": 3}
+    with pytest.raises(ValueError, match="has 3 rows but the checkpoint expects 4"):
+        Logger(tmp_path, tensorboard=False).truncate({"train": 4})
     scalars = read_scalars(next((tmp_path / "tb").iterdir()))
     assert (30, "eval/rmse_1", 0.5) in scalars and (20, "train/return", 2.0) in scalars
     assert crc32c(b"123456789") == 0xE3069283  # the CRC-32C check value
 
 
 def test_divergence_is_learned_as_an_absorbing_worst_state(tmp_path):
-    from cmpo.engine.run import Run
 
     config = preset_config("quick")
     run = Run.start(tmp_path / "run", config)
@@ -606,7 +631,6 @@ def test_collect_stores_the_learning_reward_and_logs_the_env_reward(tmp_path, mo
     # The loop, not only Run.learning_reward: a diverged step is stored as -1/(1 - γ) = -100
     # while the episode's return counts the env's own reward.
     from cmpo.engine.episodes import EpisodeLog, collect
-    from cmpo.engine.run import Run
 
     run = Run.start(tmp_path / "run", preset_config("quick"))
     env = run.make_env()

@@ -149,10 +149,16 @@ def load_tensors(path: Path) -> Any:
 
 
 def latest_checkpoint(folder: str | Path) -> Path | None:
-    """The folder that ``latest.json`` points at, or ``None`` when no checkpoint exists yet."""
+    """The folder that ``latest.json`` points at, or ``None`` when no checkpoint exists yet.
+
+    Without ``latest.json`` it is the newest ``ckpt-*`` folder: a kill between the first
+    checkpoint's rename and its pointer leaves that state, and a folder gets its ``ckpt-``
+    name only once complete (the names sort by env step: ``ckpt-<env_steps:09d>``).
+    """
     pointer = Path(folder) / "latest.json"
     if not pointer.exists():
-        return None
+        written = sorted(p for p in Path(folder).glob("ckpt-*") if p.is_dir())
+        return written[-1] if written else None
     try:
         name = json.loads(pointer.read_text())["name"]
     except (json.JSONDecodeError, KeyError, TypeError) as err:

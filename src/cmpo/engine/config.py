@@ -328,7 +328,11 @@ class RunConfig:
             self, "seed", self.seed is None or is_seed(self.seed),
             "an integer in [0, 2**32) (or None: draw one)",
         )  # fmt: skip
-        _check(self, "total_steps", self.total_steps >= 1, "an integer >= 1")
+        _check(
+            self, "total_steps", 1 <= self.total_steps <= MAX_TOTAL_STEPS,
+            f"an integer from 1 to {MAX_TOTAL_STEPS:_} (checkpoint folders are named by the "
+            "env step in nine digits)",
+        )  # fmt: skip
         if self.train.init_policy == "pid":
             clash = [
                 f"{name}={value!r}"
@@ -384,6 +388,10 @@ class RunConfig:
         from cmpo.envs.presets import VARIANTS
 
         return self.env in VARIANTS
+
+
+#: The most env steps of a run: ``ckpt-<env_steps:09d>`` names sort by step up to it.
+MAX_TOTAL_STEPS = 10**9 - 1
 
 
 def _check(obj: object, name: str, ok: bool, accepted: str) -> None:

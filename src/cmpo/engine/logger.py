@@ -36,6 +36,10 @@ def _fmt(value: float) -> str:
 class Logger:
     """Buffered scalar logging to per-namespace CSVs and TensorBoard.
 
+    Nothing in the folder changes before the first :meth:`dump`: a resume that is refused after
+    the logger was made (a checkpoint part that does not load, another curiosity learner)
+    leaves the CSVs as they were and adds no TensorBoard file.
+
     Args:
         folder: The run folder.
         tensorboard: Also write TensorBoard events under ``folder/tb``.
@@ -50,7 +54,10 @@ class Logger:
             header, rows = self._read(namespace)
             self._headers[namespace] = header
             self._rows[namespace] = len(rows)
-        self._tb = EventWriter(self.folder / "tb") if tensorboard else None
+        self._tensorboard = tensorboard
+        self._tb: EventWriter | None = None
+        # Rows each CSV is cut back to before the first write (set by truncate).
+        self._cut: dict[str, int] | None = None
 
     def record(self, key: str, value: float) -> None:
         """Remember ``value`` for ``key`` (``namespace/name``) until the next :meth:`dump`."""
@@ -61,6 +68,7 @@ class Logger:
 
     def dump(self, env_steps: int) -> None:
         """Write one row per namespace recorded since the last dump."""
+        self._apply_cut()
         scalars: dict[str, float] = {}
         for namespace, values in self._pending.items():
             header = self._headers.get(namespace)
@@ -76,7 +84,9 @@ class Logger:
             self._rows[namespace] = self._rows.get(namespace, 0) + 1
             scalars.update({f"{namespace}/{k}": float(v) for k, v in values.items()})
         self._pending.clear()
-        if self._tb is not None and scalars:
+        if self._tensorboard and scalars:
+            if self._tb is None:
+                self._tb = EventWriter(self.folder / "tb")
             self._tb.add_scalars(env_steps, scalars)
 
     def rows(self) -> dict[str, int]:
@@ -86,8 +96,9 @@ class Logger:
     def truncate(self, rows: dict[str, int]) -> None:
         """Cut every CSV back to ``rows`` data rows (resuming from a checkpoint).
 
-        A CSV the checkpoint counts rows of must exist: a resume without it would lose those
-        rows for good.
+        The files are checked now and cut at the first :meth:`dump`, so that
+        a resume refused before it writes anything leaves them untouched. A CSV the checkpoint
+        counts rows of must exist: a resume without it would lose those rows for good.
         """
         existing = self._existing_namespaces()
         lost = [
@@ -101,28 +112,37 @@ class Logger:
             )
         for namespace in existing:
             keep = rows.get(namespace, 0)
-            header, data = self._read(namespace)
+            if self._rows[namespace] < keep:
+                raise ValueError(
+                    f"{csv_name(namespace)} has {self._rows[namespace]} rows but the checkpoint "
+                    f"expects {keep}: the run folder is inconsistent"
+                )
+        self._cut = {namespace: rows.get(namespace, 0) for namespace in existing}
+        for namespace, keep in self._cut.items():
+            self._rows[namespace] = keep
             if keep == 0:
-                (self.folder / csv_name(namespace)).unlink()
                 self._headers.pop(namespace, None)
                 self._rows.pop(namespace, None)
+
+    def _apply_cut(self) -> None:
+        """Cut the CSVs as :meth:`truncate` asked (once, before anything is written)."""
+        cut, self._cut = self._cut, None
+        for namespace, keep in (cut or {}).items():
+            if keep == 0:
+                (self.folder / csv_name(namespace)).unlink()
                 continue
-            if len(data) < keep:
-                raise ValueError(
-                    f"{csv_name(namespace)} has {len(data)} rows but the checkpoint expects "
-                    f"{keep}: the run folder is inconsistent"
-                )
+            header, data = self._read(namespace)
             buf = io.StringIO()
             writer = csv.writer(buf, lineterminator="\n")
             writer.writerow(header)
             writer.writerows(data[:keep])
             atomic_write_text(self.folder / csv_name(namespace), buf.getvalue())
-            self._rows[namespace] = keep
 
     def close(self) -> None:
         """Close the TensorBoard file."""
         if self._tb is not None:
             self._tb.close()
+            self._tb = None
 
     def _append(self, namespace: str, line: str) -> None:
         with open(self.folder / csv_name(namespace), "a") as f:

@@ -376,8 +376,11 @@ class Run:
         self.last_eval_step: int = state.get("last_eval_step", -1)
         self.best_eval: dict[str, float] = state.get("best_eval", {})
         self._best_state: dict[str, Any] | None = None
-        if checkpoint is not None:
-            self._restore_best(checkpoint.tensors.get("best_agent"))
+        # What a resume changes in the folder waits for the loop's first reset_env, when it
+        # has loaded every part of the checkpoint: a resume refused before (another curiosity
+        # learner, a part that does not load) leaves the folder as it was. The logger cuts its
+        # CSVs at its first write for the same reason.
+        self._resume_pending = checkpoint is not None
         # A checkpoint inside an episode: the env, observation and sums to continue from.
         self._mid_episode: dict[str, Any] | None = state.get("mid_episode")
         # What the first reset_env restores from it for the loop (EpisodeLog.resume).
@@ -471,6 +474,10 @@ class Run:
         Resumed from a checkpoint inside an episode, the first call continues that episode
         instead: the arm's saved state, and the observation it had reached.
         """
+        if self._resume_pending:
+            assert self.checkpoint is not None
+            self._resume_pending = False
+            self._restore_best(self.checkpoint.tensors.get("best_agent"))
         mid, self._mid_episode = self._mid_episode, None
         if mid is not None:
             assert self.checkpoint is not None
