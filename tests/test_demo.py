@@ -90,3 +90,15 @@ def test_demo_evaluates_the_shipped_agent_and_the_classical_controllers(tmp_path
     # The demo's own check, not `cmpo train --total-steps -3` failing further down.
     assert exit_info.value.code == 2
     assert "--train-steps -3: expected an integer >= 0" in capsys.readouterr().err
+
+
+def test_the_readmes_python_snippets_run(tmp_path, monkeypatch):
+    """Every ```python block of README.md runs as written (docs that drift fail here)."""
+    from pathlib import Path
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    blocks = [block.split("```", 1)[0] for block in readme.split("```python\n")[1:]]
+    assert len(blocks) >= 2
+    monkeypatch.chdir(tmp_path)
+    for block in blocks:
+        exec(compile(block, "README.md", "exec"), {"__name__": "readme"})
