@@ -442,8 +442,24 @@ def test_evaluate_and_tune_pid_refuse_to_write_into_a_training_run(tmp_path, cap
 def test_evaluate_replaces_an_earlier_evaluation(tmp_path):
     # An earlier evaluation's folder is replaced, as the experiments rely on.
     main(["evaluate", "--duration", "6", "--out", str(tmp_path / "ev")])
+    (tmp_path / "ev" / ".metrics.json.x1y2.tmp").write_text("{")  # a killed write's debris
     main(["evaluate", "--duration", "6", "--seed", "3", "--out", str(tmp_path / "ev")])
     assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["seed"] == 3
+
+
+def test_evaluate_refuses_a_folder_holding_other_files(tmp_path, capsys):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    (mine / "pid").mkdir()
+    with pytest.raises(SystemExit) as err:
+        main(["evaluate", "--duration", "6", "--out", str(mine)])
+    assert err.value.code == 2
+    assert (
+        f"output folder {str(mine)!r} holds notes.txt, pid, which an evaluation does not write"
+        in capsys.readouterr().err
+    )
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt", "pid"]
 
 
 def test_evaluate_gains_that_name_a_folder(tmp_path, capsys):

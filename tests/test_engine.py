@@ -364,6 +364,11 @@ def test_resume_errors(tmp_path, capsys):
     train(run, "--total-steps", "400")
     (run / "summary.json").unlink()
     ckpt = latest_checkpoint(run / "checkpoint")
+    for inside in (ckpt, run / "checkpoint"):  # a checkpoint given for its run: named
+        with pytest.raises(SystemExit):
+            main(["evaluate", "--controller", "agent", "--run", str(inside), "--out",
+                  str(tmp_path / "ev")])  # fmt: skip
+        assert f"lies in the checkpoints of the run {str(run)!r}" in capsys.readouterr().err
     state = json.loads((ckpt / "state.json").read_text())
     (ckpt / "state.json").write_text(json.dumps({k: v for k, v in state.items() if k != "rows"}))
     with pytest.raises(SystemExit):  # not a resume that silently empties every CSV
@@ -549,7 +554,9 @@ def test_pid_start_preset_is_quick_with_the_measured_options(monkeypatch, capsys
     # the PID start needs the arm: a Gymnasium task is refused, naming why
     with pytest.raises(SystemExit):
         main(["train", "--preset", "pid-start", "--env", "Pendulum-v1", *out])
-    assert "init_policy='pid'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "init_policy='pid' (set by --preset pid-start)" in err
+    assert "cannot go with env='Pendulum-v1'" in err and "--train.init-policy random" in err
 
 
 @pytest.mark.parametrize(
@@ -827,6 +834,15 @@ def test_a_non_finite_loss_is_a_clear_error_and_the_checkpoint_stays(tmp_path, c
     message = capsys.readouterr().err
     assert message.startswith("cmpo: error: SAC update") and "non-finite loss" in message
     assert latest_checkpoint(run / "checkpoint") is not None  # the first episode's (200 steps)
+    # A rate so large that the first step leaves NaN weights while its losses were finite: the
+    # actor's next action says so, naming the rates, not the env's "action has nan".
+    with pytest.raises(SystemExit):
+        train(tmp_path / "huge", "--total-steps", "600", "--train.learning-starts", "250",
+              "--sac.lr-actor", "1e30", "--sac.lr-critic", "1e30")  # fmt: skip
+    message = capsys.readouterr().err
+    assert message.startswith("cmpo: error: the actor's action [nan") and (
+        "is not finite after SAC update 1:" in message and "--sac.lr-actor 1e+30" in message
+    )
 
 
 @pytest.mark.parametrize(

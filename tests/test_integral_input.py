@@ -193,6 +193,12 @@ def test_bumpless_run_evaluates_with_its_own_integral(tmp_path):
 
     controller = load_agent_controller(run)
     assert loop_options(controller) == {"integral": "bumpless", "observe_integral": True}
+    # Driven from a user's loop, the arm's 8 values without I are named as the mistake.
+    with pytest.raises(ValueError, match=r"reads 10 inputs, and this observation makes 8: pass "
+                       r"the arm's observation \(q, q_d, q̇, q̇_d\) with the integral I appended, "
+                       r"10 values$"):  # fmt: skip
+        controller.act(np.zeros(8), 0.0)
+    assert controller.act(np.zeros(10), 0.0).shape == (6,)
     main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",
           "--out", str(tmp_path / "ev")])  # fmt: skip
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())

@@ -34,15 +34,18 @@ class Evaluate:
     """Evaluate a controller: writes OUT/metrics.json, OUT/trajectory.csv, OUT/tracking.png."""
 
     out: Path
-    """Output folder."""
+    """Output folder: a new one, or an earlier evaluation's (its files are replaced)."""
     controller: Literal["pid", "smc", "agent"] = "pid"
     """Tuned fixed-gain PID, sliding mode with model error, or a trained agent (needs --run)."""
     env: Variant = "basic"
     """Arm variant of the plant."""
     run: Path | None = None
     """Run folder of a trained agent (for --controller agent)."""
-    gains: Path | None = None
-    """gains.json for --controller pid (default: the shipped gains tuned on basic)."""
+    gains: Annotated[
+        Path | None,
+        tyro.conf.arg(help_behavior_hint="(default: the shipped gains, tuned on basic)"),
+    ] = None
+    """gains.json for --controller pid."""
     model_error: float = 0.0
     """Relative error ε of the sliding-mode controller's model (masses and inertias × (1+ε))."""
     disturbance_prob: float = 0.75
@@ -56,9 +59,9 @@ class Evaluate:
     arm: ArmSettings = field(default_factory=ArmSettings)
     """Your own arm: physical parameters replacing --env's (unset ones keep it)."""
     gain_ranges: GainRanges = field(default_factory=GainRanges)
-    """The gain box (SPEC §2). An agent always acts in its run's box (this must be left at the
-    default or equal it); a PID's gains must lie inside it (default: the box its gains.json
-    was tuned in)."""
+    """The gain box (SPEC §2). Left at SPEC's box (the default, also when typed out), an agent
+    acts in its run's box and a PID in the box its gains.json was tuned in. Another box must
+    equal an agent's run's, and a PID's gains must lie inside it."""
     reward_sigma: float = SPEC_SIGMA
     """σ of the reward that metrics.json's return sums (Eq. 27, SPEC §3); give a run's
     --task.reward-* to compare with its periodic evaluations (eval.csv). Tracking metrics do
@@ -122,17 +125,22 @@ class RunExperiment:
     """Experiment (claim group) to run."""
     out: Path
     """Output folder: runs/, evals/, logs/, one folder per experiment, REPORT.md."""
-    seeds: int | None = None
-    """Seeds 0 … K−1 (default: the experiment's own, 5 for training and ablation, else 3)."""
+    seeds: Annotated[
+        int | None,
+        tyro.conf.arg(help_behavior_hint="(default: 5 for training and ablation, else 3)"),
+    ] = None
+    """Seeds 0 … K−1."""
     preset: Preset = "quick"
     """Preset of every `cmpo train` run."""
     backend: Literal["local", "ray"] = "local"
     """local (a pool of subprocesses) or ray (Ray Tune trials; RAY_ADDRESS joins a cluster)."""
-    jobs: int | None = None
-    """Runs at once (and CPUs of a local Ray; default: the machine's CPU count)."""
+    jobs: Annotated[
+        int | None, tyro.conf.arg(help_behavior_hint="(default: the machine's CPU count)")
+    ] = None
+    """Runs at once (and CPUs of a local Ray)."""
     retries: int = 1
     """Retries of a failed run before it is reported as failed."""
-    override: tuple[str, ...] = ()
+    override: Annotated[tuple[str, ...], tyro.conf.arg(help_behavior_hint="(default: none)")] = ()
     """KEY=VALUE config overrides for every run, e.g. total_steps=2000 sac.hidden-sizes=64,64."""
     dry_run: bool = False
     """Only list the runs and evaluations with their states."""
@@ -682,11 +690,18 @@ def _with_option(message: str, command: list[str]) -> str:
     '--arm.m1: ArmParams.m1=-3.0: expected > 0'
     >>> _with_option("--resume takes the run's own config.json", ["train"])
     "--resume takes the run's own config.json"
+    >>> _with_option("duration=0.0: expected a finite number > 0", ["evaluate"])
+    '--duration: duration=0.0: expected a finite number > 0'
     """
     roots = {"train": (RunConfig, "--"), "evaluate": (Evaluate, "--"), "tune-pid": (TunePid, "--")}
     if not command or command[0] not in roots:
         return message
     cls, prefix = roots[command[0]]
+    # A message of the env's or the tuner's own config names a field of the same name as one
+    # of the command's options (``duration=0.0: …``).
+    bare = re.match(r"(\w+)=", message)
+    if bare is not None and bare.group(1) in {f.name for f in dataclasses.fields(cls)}:
+        return f"{prefix}{bare.group(1).replace('_', '-')}: {message}"
     prefixes = {cls.__name__: prefix, **_option_prefixes(cls, prefix)}
     match = re.match(r"(\w+)\.(\w+)=", message)
     if match is None or match.group(1) not in prefixes:

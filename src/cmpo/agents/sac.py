@@ -76,11 +76,11 @@ class SACConfig:
     batch_size: int = 256
     """Transitions per gradient step; read by the training loop that draws the batches."""
     init_alpha: float = 1.0
-    """Initial temperature alpha (> 0); the fixed value when ``learn_alpha`` is False."""
+    """Initial temperature alpha (> 0); the fixed value when `learn_alpha` is False."""
     target_entropy: float | None = None
     """Entropy lower bound H-bar of Eq. 10; None means -dim(A)."""
     learn_alpha: bool = True
-    """Whether alpha is learned by Eq. 10 (otherwise it stays ``init_alpha``)."""
+    """Whether alpha is learned by Eq. 10 (otherwise it stays `init_alpha`)."""
     log_std_min: float = -20.0
     """Lower clamp of the actor's log standard deviation (the SAC reference value)."""
     log_std_max: float = 2.0
@@ -96,9 +96,9 @@ class SACConfig:
     """How the three learning rates move over a run: constant (SPEC §6), or falling linearly
     from their values to 0 at the run's last env step (Stable-Baselines3's linear schedule;
     off-paper, docs/spec-notes.md §76). The training loop applies it through
-    :meth:`SAC.set_lr_fraction`."""
+    `set_lr_fraction`."""
     policy_reg: float = 0.0
-    """Weight of ``mean(μ² + (log σ)²)`` of the actor's pre-squash Gaussian added to Eq. 8 (the
+    """Weight of `mean(μ² + (log σ)²)` of the actor's pre-squash Gaussian added to Eq. 8 (the
     1e-3 policy regulariser of softlearning and rlkit): keeps the tanh from drifting into
     saturation, where its gradient vanishes, when Q is nearly flat in the action. 0 is off."""
 
@@ -760,12 +760,32 @@ class SAC:
             bad = ", ".join(f"{k}={v}" for k, v in zip(METRIC_KEYS, values, strict=True))
             raise FloatingPointError(
                 f"SAC update {self.num_updates}: a non-finite loss ({bad}); the weights are "
-                "no longer usable. Check the batch's rewards, the learning rates "
-                f"(--sac.lr-actor {cfg.lr_actor:g}, --sac.lr-critic {cfg.lr_critic:g}, "
-                f"--sac.lr-alpha {cfg.lr_alpha:g}) and the temperature (now {self.alpha:g}; "
-                f"--sac.init-alpha {cfg.init_alpha:g})."
+                f"no longer usable. Check the batch's rewards, {self.settings_to_check()}."
             )
         return dict(zip(METRIC_KEYS, values, strict=True))
+
+    def settings_to_check(self) -> str:
+        """The settings that make the weights non-finite, with their values, for an error."""
+        cfg = self.config
+        return (
+            f"the learning rates (--sac.lr-actor {cfg.lr_actor:g}, --sac.lr-critic "
+            f"{cfg.lr_critic:g}, --sac.lr-alpha {cfg.lr_alpha:g}) and the temperature (now "
+            f"{self.alpha:g}; --sac.init-alpha {cfg.init_alpha:g})"
+        )
+
+    def check_action(self, action: np.ndarray) -> np.ndarray:
+        """``action``, or a :class:`FloatingPointError` if it is not finite.
+
+        An update whose losses were finite can still leave non-finite weights (a step of a huge
+        learning rate); the actor's next action is where that shows first.
+        """
+        if not np.isfinite(action).all():
+            raise FloatingPointError(
+                f"the actor's action {np.asarray(action).tolist()} is not finite after "
+                f"SAC update {self.num_updates}: the weights are no longer usable. Check "
+                f"{self.settings_to_check()}."
+            )
+        return action
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume bit-exactly, as tensors and plain data.

@@ -27,10 +27,10 @@ class GainRanges:
     """Per-joint ``(low, high)`` bounds of each gain (SPEC §2 defaults).
 
     Attributes:
-        kp: ``((lo, hi) joint 1, (lo, hi) joint 2)`` of the proportional gain.
+        kp: `((lo, hi) joint 1, (lo, hi) joint 2)` of the proportional gain.
         ki: Bounds of the integral gain.
         kd: Bounds of the derivative gain; the upper ones stay inside the sampled loop's
-            stability limit at ``dt = 0.01`` s.
+            stability limit at `dt = 0.01` s.
     """
 
     kp: tuple[Range, Range] = ((10.0, 3000.0), (5.0, 1500.0))

@@ -20,7 +20,7 @@ class CuriosityConfig:
     """Architecture, loss weight and optimiser of the curiosity module (SPEC.md section 7)."""
 
     feature_dim: int = 32
-    """Size of the L2-normalised feature ``φ(s)``."""
+    """Size of the L2-normalised feature `φ(s)`."""
     hidden_size: int = 128
     """Width of the hidden layers of the feature, inverse and forward networks."""
     feature_layers: int = 2
@@ -28,7 +28,7 @@ class CuriosityConfig:
     forward_blocks: int = 2
     """Residual blocks of the forward model; the action enters every block."""
     beta: float = 0.2
-    """Weight of the forward loss in Eq. 18, ``β L_fwd + (1 − β) L_inv``, in [0, 1]."""
+    """Weight of the forward loss in Eq. 18, `β L_fwd + (1 − β) L_inv`, in [0, 1]."""
     lr: float = 1e-3
     """Adam learning rate of the curiosity network (the paper's λ_icm, Fig. 12C)."""
     batch_size: int = 256
@@ -63,7 +63,7 @@ class CMPOSettings:
     """CMPO's curiosity expansion, buffer schedule and ablations (Eqs. 20-26; SPEC.md §7)."""
 
     eta_init: float = 0.1
-    """Initial curiosity ratio η; the fixed ratio when ``expansion`` is off (Fig. 7D's "fixed")."""
+    """Initial curiosity ratio η; the fixed ratio when `expansion` is off (Fig. 7D's "fixed")."""
     eta_lr: float = 1e-3
     """Step size λ_η of the η update (the gradient of Eq. 24), one step per curiosity batch."""
     eta_target: float = 0.1
@@ -77,7 +77,7 @@ class CMPOSettings:
     xi_max: float = 0.5
     """Upper clip ξ_max of the real-data share (Eq. 26)."""
     xi_init: float = 0.05
-    """Real-data share before the first Eq. 26 evaluation; the fixed share when ``scheduler``
+    """Real-data share before the first Eq. 26 evaluation; the fixed share when `scheduler`
     is off (MBPO's real ratio)."""
     real_only_until: int = 0
     """Env steps before model samples enter agent batches: until then every batch is real, as
@@ -85,13 +85,13 @@ class CMPOSettings:
     novelty_samples: int = 1024
     """Fresh samples drawn from each buffer for Eq. 26's means."""
     model_input: Literal["state_features", "features"] = "state_features"
-    """World-model input (Eq. 14): ``(s, φ(s).detach(), a)`` or, as printed, ``(φ(s), a)``."""
+    """World-model input (Eq. 14): `(s, φ(s).detach(), a)` or, as printed, `(φ(s), a)`."""
     expansion: bool = True
-    """Curiosity expansion (Eqs. 21-24): adapt η; off (``--no-expansion``) keeps η = eta_init."""
+    """Curiosity expansion (Eqs. 21-24): adapt η; off (`--no-expansion`) keeps η = eta_init."""
     posneg: bool = True
-    """Positive-negative intrinsic (Eq. 20); off (``--no-posneg``) makes every sign +1."""
+    """Positive-negative intrinsic (Eq. 20); off (`--no-posneg`) makes every sign +1."""
     scheduler: bool = True
-    """Adaptive buffer schedule (Eq. 26); off (``--no-scheduler``) keeps ξ = xi_init."""
+    """Adaptive buffer schedule (Eq. 26); off (`--no-scheduler`) keeps ξ = xi_init."""
 
     def __post_init__(self) -> None:
         """Reject values outside the accepted ranges with the field, value and range."""

@@ -120,7 +120,7 @@ def collect(
     if run.env_steps < cfg.train.learning_starts and cfg.train.warmup == "uniform":
         action = run.random_action(env)
     else:
-        action = agent.act(obs)
+        action = agent.check_action(agent.act(obs))
     next_obs, reward, terminated, truncated, info = env.step(action)
     stored = run.learning_reward(env, float(reward), info, cfg.sac.gamma)
     buffer.add(obs, action, stored, next_obs, terminated, truncated)

@@ -173,7 +173,16 @@ def read_config(folder: Path) -> RunConfig:
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
-        raise RunError(f"{str(folder)!r} is not a run folder: it has no config.json") from None
+        run = _run_of_checkpoint(folder)
+        hint = (
+            f"; it lies in the checkpoints of the run {str(run)!r}: give that folder (a run that "
+            "has not finished is read from its latest checkpoint)"
+            if run is not None
+            else ""
+        )
+        raise RunError(
+            f"{str(folder)!r} is not a run folder: it has no config.json{hint}"
+        ) from None
     except json.JSONDecodeError as err:
         raise RunError(f"{path} is corrupted: {err}") from None
     try:
@@ -183,6 +192,15 @@ def read_config(folder: Path) -> RunConfig:
     if config.seed is None:
         raise RunError(f"{path} has no resolved seed")
     return config
+
+
+def _run_of_checkpoint(folder: Path) -> Path | None:
+    """The run folder above ``folder`` if it is a run's ``checkpoint/`` or one of its ckpts."""
+    for run in (folder.parent, folder.parent.parent):
+        inside = folder.resolve().relative_to(run.resolve()).parts
+        if inside[:1] == ("checkpoint",) and (run / "config.json").is_file():
+            return run
+    return None
 
 
 def trained_agent_state(folder: Path) -> dict[str, Any]:
@@ -548,7 +566,7 @@ class Run:
         task = self.config.task
 
         def policy(obs: np.ndarray) -> np.ndarray:
-            return agent.act(obs, deterministic=True)
+            return agent.check_action(agent.act(obs, deterministic=True))
 
         if isinstance(eval_env, ManipulatorTrackingEnv):
             controller = arm_controller(_PolicyController(policy), self.config)

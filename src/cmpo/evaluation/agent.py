@@ -18,16 +18,23 @@ class AgentController:
     name = "agent"
     mode = "gains"
 
-    def __init__(self, agent: SAC, run: Path | None = None) -> None:
+    def __init__(self, agent: SAC, run: Path | None = None, expects: str = "") -> None:
         self.agent = agent
         self.run = run
+        self.expects = expects  # what a caller passes, for the error of a wrong observation
 
     def reset(self) -> None:
         """The policy is memoryless."""
 
     def act(self, obs: NDArray[np.floating], t: float) -> NDArray[np.float32]:
         """The gains the agent chooses for ``obs``."""
-        return self.agent.act(np.asarray(obs, dtype=np.float32), deterministic=True)
+        o = np.asarray(obs, dtype=np.float32)
+        if o.shape[-1:] != self.agent.obs_shape and self.expects:
+            raise ValueError(
+                f"the agent of {self.run} reads {self.agent.obs_dim} inputs, and this "
+                f"observation makes {o.shape[-1] if o.ndim else 1}: {self.expects}"
+            )
+        return self.agent.act(o, deterministic=True)
 
 
 def load_agent_controller(run: Path, gains: GainRanges | None = None) -> Controller:
@@ -48,4 +55,11 @@ def load_agent_controller(run: Path, gains: GainRanges | None = None) -> Control
             f"the task's gain box {gains} differs from the box {config.task.gain_ranges} that "
             f"{run} was trained in: an agent's actions mean gains only in its own box"
         )
-    return arm_controller(AgentController(agent, run), config)
+    task = config.task
+    raw = "(q, q_d, q̇, q̇_d)" + (" with the integral I appended" if task.observe_integral else "")
+    expects = f"pass the arm's observation {raw}, {8 + 2 * task.observe_integral} values" + (
+        "; the controller adds the 4 tracking-error inputs to them"
+        if task.agent_inputs == "errors"
+        else ""
+    )
+    return arm_controller(AgentController(agent, run, expects), config)

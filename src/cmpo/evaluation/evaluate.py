@@ -36,9 +36,9 @@ def check_seed(seed: int, option: str = "--seed") -> None:
 def check_evaluation_folder(out: Path) -> None:
     """Refuse to write an evaluation into a folder that is not one (see :func:`evaluate`).
 
-    A file, or a training run's folder (it has ``config.json``): ``metrics.json``,
-    ``trajectory.csv`` and ``tracking.png`` would land among the run's files. An earlier
-    evaluation's folder is fine: its files are replaced.
+    A file, a training run's folder (it has ``config.json``) or any folder holding other
+    files: ``metrics.json``, ``trajectory.csv`` and ``tracking.png`` would land among them.
+    An earlier evaluation's folder is fine: its files are replaced.
     """
     check_output_folder(out)
     if (out / "config.json").is_file():
@@ -47,6 +47,27 @@ def check_evaluation_folder(out: Path) -> None:
             "evaluation writes metrics.json, trajectory.csv and tracking.png, so give it a "
             "folder of its own (a new one, or an earlier evaluation's)"
         )
+    foreign = sorted(
+        p.name for p in (out.iterdir() if out.is_dir() else ()) if not _evaluation_file(p.name)
+    )
+    if foreign:
+        more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+        raise ValueError(
+            f"output folder {str(out)!r} holds {', '.join(foreign[:3])}{more}, which an "
+            "evaluation does not write: give it a folder of its own (a new one, or an earlier "
+            "evaluation's, whose files are replaced)"
+        )
+
+
+#: What :func:`evaluate` writes into its folder.
+EVALUATION_FILES = ("metrics.json", "trajectory.csv", "tracking.png")
+
+
+def _evaluation_file(name: str) -> bool:
+    """One of :data:`EVALUATION_FILES`, or what a killed atomic write of one left."""
+    return name in EVALUATION_FILES or (
+        name.endswith(".tmp") and any(name.startswith(f".{own}.") for own in EVALUATION_FILES)
+    )
 
 
 def build_controller(

@@ -61,7 +61,7 @@ class EnsembleConfig:
     """Members with the lowest hold-out MSE used for prediction, in [1, ensemble_size]."""
     hidden_sizes: tuple[int, ...] = (200, 200, 200, 200)
     """Widths of the hidden layers of every member (MBPO's 4 x 200)."""
-    activation: str = "silu"
+    activation: Literal["silu", "relu", "tanh"] = "silu"
     """Hidden activation: "silu" (MBPO's swish, the default), "relu" or "tanh"."""
     learn_logvar_bounds: bool = True
     """Whether the soft log-variance bounds are trained (PETS) or stay at their initial values."""
@@ -72,11 +72,11 @@ class EnsembleConfig:
     lr: float = 1e-3
     """Adam learning rate of the model (MBPO's 1e-3)."""
     weight_decay: float = 5e-5
-    """L2 coefficient on the weight matrices (not biases or bounds): adds ``wd/2 * ||W||^2``
+    """L2 coefficient on the weight matrices (not biases or bounds): adds `wd/2 * ||W||^2`
     to the loss. MBPO's TF code uses 2.5e-5 ... 1e-4 from the first to the last layer; one
     value, their middle, keeps the configuration flat."""
     logvar_bound_weight: float = 0.01
-    """Weight of the regulariser ``sum(max_logvar) - sum(min_logvar)`` that keeps the learned
+    """Weight of the regulariser `sum(max_logvar) - sum(min_logvar)` that keeps the learned
     bounds tight (PETS, MBPO: 0.01); unused when the bounds are frozen."""
 
     def __post_init__(self) -> None:
