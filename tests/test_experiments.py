@@ -246,7 +246,7 @@ STUB = textwrap.dedent(
         maybe_fail(folder.name)
         if os.environ.get("STUB_HANG") == folder.name:
             time.sleep(120)
-        (folder / "eval.csv").write_text("env_steps,return\\n100,1.0\\n200,2.0\\n")
+        (folder / "eval.csv").write_text("env_steps,return,diverged\\n100,1.0,0\\n200,2.0,0\\n")
         (folder / "agent.pt").write_text(str(time.time_ns()))  # each training its own weights
         (folder / "summary.json").write_text(json.dumps({"env_steps": 200, "wall_time_s": 1.0}))
     else:
@@ -616,9 +616,9 @@ def _write_fixture(out: Path, seeds: int) -> Layout:
         k = speed[spec.algo] * (0.6 if spec.overrides and spec.init_from is None else 1.0)
         ret = 900 * (1 - np.exp(-k * steps / 1000)) + rng.normal(0, 5, steps.size)
         rmse = 0.5 * np.exp(-k * steps / 1000) + 0.002
-        lines = ["env_steps,rmse_1,rmse_2,input_cost_1,input_cost_2,return"]
+        lines = ["env_steps,rmse_1,rmse_2,input_cost_1,input_cost_2,return,diverged"]
         lines += [
-            f"{s},{r:.6g},{r * 0.8:.6g},{800 - 20 * k:.6g},{90:.6g},{v:.6g}"
+            f"{s},{r:.6g},{r * 0.8:.6g},{800 - 20 * k:.6g},{90:.6g},{v:.6g},0"
             for s, r, v in zip(steps, rmse, ret, strict=True)
         ]
         (folder / "eval.csv").write_text("\n".join(lines) + "\n")
@@ -848,6 +848,20 @@ def test_a_diverged_evaluation_scores_the_worst_return(tmp_path):
     x, y = Context(layout, 1, tmp_path).curve(spec)
     # TINY's evaluation: 5.5 s = 550 steps at the reward's lower bound of -1
     assert x.tolist() == [100, 200, 300] and y.tolist() == [500.0, -550.0, 600.0]
+
+
+def test_a_finished_runs_missing_column_is_an_error_not_an_unfinished_run(tmp_path):
+    from cmpo.experiments.base import Context
+
+    layout, spec, folder = _finished_cmpo_run(tmp_path)
+    (folder / "eval.csv").write_text("env_steps,rmse_1,rmse_2,return\n100,0.1,0.1,5.0\n")
+    ctx = Context(layout, 1, tmp_path)
+    with pytest.raises(ValueError, match=r"eval.csv has no column 'diverged'"):
+        ctx.curve(spec)  # its diverged evaluations could not be scored
+    with pytest.raises(ValueError, match=r"eval.csv of a finished run has no column 'rmse_x'"):
+        ctx.curve(spec, "rmse_x")
+    (folder / "summary.json").unlink()  # unfinished: it may not have logged the column yet
+    assert ctx.curve(spec, "rmse_x", finished=False) is None
 
 
 def _finished_agent_eval(layout, spec, folder):

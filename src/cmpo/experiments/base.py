@@ -190,7 +190,7 @@ class Context:
         values = []
         for spec in specs:
             metrics = self.eval_metrics(spec)
-            if metrics is None or key not in metrics:
+            if metrics is None:
                 continue
             if joint is not None:
                 values.append(float(metrics[key][joint]))
@@ -231,8 +231,18 @@ class Context:
         try:
             y = joint_column(table, column)
         except KeyError:
-            return None
-        if file == "eval.csv" and column == "return" and np.any(table.get("diverged", 0) > 0):
+            if self.summary(spec) is None:
+                return None  # an unfinished run may not have logged it yet
+            raise ValueError(
+                f"{self.layout.run_folder(spec) / file} of a finished run has no column "
+                f"{column!r} (columns: {', '.join(table)}): a run of another version?"
+            ) from None
+        if file == "eval.csv" and column == "return" and "diverged" not in table:
+            raise ValueError(
+                f"{self.layout.run_folder(spec) / file} has no column 'diverged': its diverged "
+                "evaluations could not be scored as the worst return (docs/spec-notes.md §60)"
+            )
+        if file == "eval.csv" and column == "return" and np.any(table["diverged"] > 0):
             # A diverged evaluation's return stops at the divergence: score it as the worst
             # return the evaluation allows (docs/spec-notes.md §60).
             # The declared config (the runner checked config.json against it).

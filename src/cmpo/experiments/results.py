@@ -135,7 +135,8 @@ def joint_metric(metrics: Mapping[str, Any], key: str) -> float:
     """One number for metric ``key`` from ``metrics.json`` or from an ``eval.csv`` row.
 
     Accepts lists per joint (``{"rmse": [a, b]}``) and flat columns (``rmse_1``, ``rmse_2``),
-    reduced by :data:`JOINT_REDUCTION`; scalars are returned as they are. NaN if absent.
+    reduced by :data:`JOINT_REDUCTION`; scalars are returned as they are. A key in neither
+    form raises :class:`ValueError` naming the keys there are (a misspelt metric is not NaN).
 
     >>> joint_metric({"rmse": [0.002, 0.004], "return": 900.0}, "rmse")
     0.003
@@ -143,6 +144,9 @@ def joint_metric(metrics: Mapping[str, Any], key: str) -> float:
     150.0
     >>> joint_metric({"return": 900.0}, "return")
     900.0
+    >>> joint_metric({"return": 900.0}, "retrun")
+    Traceback (most recent call last):
+    ValueError: no metric 'retrun' (nor retrun_1, retrun_2, …) among ['return']
     """
     how = JOINT_REDUCTION.get(key, "mean")
     if key in metrics:
@@ -155,7 +159,7 @@ def joint_metric(metrics: Mapping[str, Any], key: str) -> float:
         key=lambda k: int(k[len(key) + 1 :]),
     )
     if not columns:
-        return math.nan
+        raise ValueError(f"no metric {key!r} (nor {key}_1, {key}_2, …) among {sorted(metrics)}")
     return _reduce([float(metrics[k]) for k in columns], how)
 
 
