@@ -38,6 +38,15 @@ def test_evaluate_pid_writes_the_three_files(tmp_path, capsys):
     for col in ("t", "q_1", "q_2", "q_d_1", "q_d_2", "e_1", "e_2", "tau_1", "tau_2"):
         assert col in rows.dtype.names
     np.testing.assert_allclose(rows["e_1"], rows["q_d_1"] - rows["q_1"], atol=1e-8)
+    # the applied torque is the commanded one saturated (Eq. 12), and the metrics are the
+    # trajectory's (rmse after the 5 s transient, the input cost over the whole run)
+    for j in (1, 2):
+        tau, cmd = rows[f"tau_{j}"], rows[f"tau_cmd_{j}"]
+        np.testing.assert_allclose(tau, np.clip(cmd, -60.0, 60.0), rtol=1e-8)
+        steady = rows["e_" + str(j)][rows["t"] >= 5.0]
+        np.testing.assert_allclose(np.sqrt(np.mean(steady**2)), metrics["rmse"][j - 1], rtol=1e-6)
+        np.testing.assert_allclose(np.mean(tau**2), metrics["input_cost"][j - 1], rtol=1e-6)
+    assert np.any(np.abs(rows["tau_cmd_1"]) > 60.0)  # the clip was exercised
     assert (out / "tracking.png").stat().st_size > 10_000
     assert "rmse" in capsys.readouterr().out
 
@@ -72,12 +81,18 @@ def test_tune_pid_writes_gains_json(tmp_path):
             "1",
             "--starts",
             "1",
+            "--seed",
+            "3",
             "--out",
             str(tmp_path),
         ]
     )
     gains = json.loads((tmp_path / "gains.json").read_text())
     assert all(len(gains[k]) == 2 for k in ("Kp", "Ki", "Kd"))
+    tuning = gains["tuning"]
+    assert {k: tuning[k] for k in ("population", "elites", "iterations", "starts", "seed")} == {
+        "population": 4, "elites": 2, "iterations": 1, "starts": 1, "seed": 3
+    }  # fmt: skip
     main(
         [
             "evaluate",
@@ -539,3 +554,26 @@ def test_an_unfinished_run_used_as_an_agent_is_noted(tmp_path, capsys):
     out = capsys.readouterr().out
     assert f"sac on basic: 300 env steps (resumed at {steps}) in " in out
     assert re.search(r"final eval rmse \(t>=5 s\) = \[\d+\.\d{3}, \d+\.\d{3}\] mrad", out)
+
+
+def test_experiment_passes_every_option_to_run_experiment(tmp_path, monkeypatch):
+    import types
+
+    import cmpo.experiments
+
+    seen = {}
+
+    def fake(name, out, **options):
+        seen.update(name=name, out=out, **options)
+        return types.SimpleNamespace(failed=[])
+
+    monkeypatch.setattr(cmpo.experiments, "run_experiment", fake)
+    main(["experiment", "ablation", "--out", str(tmp_path), "--seeds", "2", "--preset",
+          "paper", "--jobs", "3", "--retries", "4", "--override", "total_steps=50",
+          "--dry-run"])  # fmt: skip
+    overrides = seen.pop("overrides")
+    assert overrides == [("total_steps", 50)]
+    assert seen == {
+        "name": "ablation", "out": tmp_path, "seeds": 2, "preset": "paper", "backend": "local",
+        "jobs": 3, "retries": 4, "dry_run": True, "report_only": False,
+    }  # fmt: skip

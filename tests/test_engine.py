@@ -517,6 +517,25 @@ def test_a_cmpo_variant_runs_from_python_and_resumes_only_with_its_learner(tmp_p
     assert (folder / "summary.json").is_file()
 
 
+def test_the_presets_hold_their_documented_values():
+    # docs/spec-notes.md §23 and SPEC §6: the quick preset's lighter schedule, paper's MBPO's
+    quick, paper = preset_config("quick"), preset_config("paper")
+    assert (quick.total_steps, paper.total_steps) == (20_000, 500_000)
+    assert (quick.mbpo.model_train_freq, paper.mbpo.model_train_freq) == (500, 250)
+    assert (quick.mbpo.updates_per_step, paper.mbpo.updates_per_step) == (3, 5)
+    for config in (quick, paper):
+        m = config.mbpo
+        assert (m.rollout_batch_size, m.rollout_schedule, m.retain_rollouts) == (
+            1000, (5000, 15000, 1, 5), 20
+        )  # fmt: skip
+        assert m.real_ratio == 0.05 and (config.model.ensemble_size, config.model.num_elites) == (
+            7, 5
+        )  # fmt: skip
+    assert quick.model.hidden_sizes == (128,) * 3 and quick.model_trainer.max_epochs == 10
+    assert paper.model.hidden_sizes == (200,) * 4 and paper.model_trainer.max_epochs is None
+    assert (quick.train.eval_every, paper.train.eval_every) == (2500, 5000)
+
+
 def test_config_round_trip_and_presets():
     for name in PRESETS:
         config = preset_config(name)

@@ -829,6 +829,32 @@ def test_ablation_tests_the_one_effect_the_paper_reports_per_module(tmp_path):
     assert claim.verdict == "partly"
 
 
+def test_c4_reads_the_area_for_speed_and_the_last_evaluation_for_the_asymptote(tmp_path):
+    # CMPO rises fastest but ends below SAC, whose curve starts lowest: CMPO learns faster than
+    # every baseline (area) and its asymptote is not at least SAC's (last evaluation).
+    from cmpo.experiments.base import Context
+    from cmpo.experiments.training import training_runs
+
+    out = tmp_path / "results"
+    layout = _write_fixture(out, seeds=5)
+    steps = np.arange(20, 220, 20)
+    shapes = {
+        "cmpo": 800 * (1 - np.exp(-steps / 10)),
+        "sac": 900 * (1 - np.exp(-steps / 60)),
+        "mbpo": 700 * (1 - np.exp(-steps / 60)),
+        "ampo": 700 * (1 - np.exp(-steps / 60)),
+    }
+    for algo, specs in training_runs(TINY_BUDGET, 5).items():
+        for spec in specs:
+            noise = np.random.default_rng(spec.seed).normal(0, 2, steps.size)
+            _write_curve(layout.run_folder(spec), steps, shapes[algo] + noise)
+    ctx = Context(layout, 5, out / "training")
+    ctx.folder.mkdir(parents=True, exist_ok=True)
+    c4 = next(c for c in get_experiment("training").analyse(ctx) if c.claim == "C4")
+    assert [cond.status for cond in c4.conditions] == ["holds", "holds", "holds", "fails"]
+    assert c4.verdict == "partly"
+
+
 def _finished_cmpo_run(tmp_path: Path) -> tuple[Layout, RunSpec, Path]:
     """A layout with CMPO seed 0's run folder marked finished (its CSVs are the test's)."""
     layout = Layout(tmp_path, TINY_BUDGET)

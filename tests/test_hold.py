@@ -55,6 +55,32 @@ def test_held_controller_recomputes_every_k_calls_and_forgets_on_reset():
     assert held.act(np.zeros(8), 0.0)[0] == 4
 
 
+def test_each_rollout_starts_a_held_controller_afresh():
+    # rollout resets the controller: a second evaluation run (task.arm_eval_runs) does not
+    # begin with the gains the first one held last
+    from cmpo.evaluation.rollout import rollout
+
+    class Ramp:
+        name, mode = "ramp", "gains"
+
+        def __init__(self):
+            self.calls = 0
+
+        def reset(self):
+            self.calls = 0
+
+        def act(self, obs, t):
+            self.calls += 1
+            return np.full(6, np.tanh(self.calls / 50.0) - 0.5, dtype=np.float32)
+
+    config = TrackingConfig(duration=1.37)  # 137 steps: the last hold of 3 is cut short
+    held = HeldController(Ramp(), 3)
+    rollout(held, config, seed=4)
+    again = rollout(held, config, seed=5)
+    fresh = rollout(HeldController(Ramp(), 3), config, seed=5)
+    assert np.array_equal(again.gains, fresh.gains) and np.array_equal(again.q, fresh.q)
+
+
 @pytest.mark.parametrize("hold", [0, -2, 1.5, True])
 def test_bad_hold_is_named(hold):
     with pytest.raises(ValueError, match="action_hold="):

@@ -232,7 +232,17 @@ def test_data_returns_the_stored_transitions_and_concat_batches() -> None:
     a, b = buf.sample(4, rng), buf.sample(2, rng)
     both = concat_batches(a, b)
     assert both.obs.shape == (6, 2)
-    assert torch.equal(both.reward, torch.cat([a.reward, b.reward]))
+    # every field is its own fields' concatenation (terminated is the critic's mask, Eq. 9)
+    flags = ReplayBuffer(2, obs_shape=(2,), action_shape=(1,))
+    flags.add(np.zeros(2), np.zeros(1), 0.0, np.ones(2), True, False)
+    flags.add(np.ones(2), np.ones(1), 1.0, np.zeros(2), False, True)
+    c = flags.sample(6, rng)
+    assert c.terminated.tolist() != c.truncated.tolist()
+    for parts in ((a, b), (a, c), (c, b, a)):
+        joined = concat_batches(*parts)
+        for name in ("obs", "action", "reward", "next_obs", "terminated", "truncated"):
+            expected = torch.cat([getattr(x, name) for x in parts])
+            assert torch.equal(getattr(joined, name), expected), name
 
 
 def test_row_memo_recomputes_overwritten_rows_and_round_trips(tmp_path):

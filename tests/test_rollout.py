@@ -74,6 +74,9 @@ def test_branched_rollout_stops_terminated_samples_and_uses_the_policy():
 def test_rollout_length_schedule_and_termination_functions():
     assert [rollout_length(s, (0, 100, 1, 15)) for s in (0, 50, 100, 10**6)] == [1, 8, 15, 15]
     assert rollout_length(10, (20, 20, 1, 4)) == 1 and rollout_length(30, (20, 20, 1, 4)) == 4
+    # between integers: rounded to the nearest (MBPO's reference truncates: 2 here)
+    assert rollout_length(3500, (1000, 5000, 1, 4)) == 3  # 1 + 0.625·3 = 2.875
+    assert rollout_length(2000, (1000, 5000, 1, 4)) == 2  # 1.75
     x = torch.tensor([[0.0] * 8, [float("inf")] + [0.0] * 7])
     assert no_termination(x).tolist() == [False, True]
 
@@ -164,3 +167,29 @@ def test_world_model_retrain_learns_a_known_delta_and_reward(tmp_path):
     mean, _ = world.model.predict(x, "mean")
     assert torch.allclose(mean[:, :8], 0.1 * x[:, 8:9].expand(-1, 8), atol=0.02)
     assert torch.allclose(mean[:, 8], x[:, 0], atol=0.1)
+
+
+def test_world_model_retrains_from_learning_starts_and_keeps_its_rounds(tmp_path):
+    from dataclasses import replace
+
+    from cmpo.engine.config import MBPOSettings, preset_config
+    from cmpo.engine.run import Run
+    from cmpo.models.world import WorldModel
+
+    settings = MBPOSettings(rollout_batch_size=10, rollout_schedule=(0, 0, 1, 3), retain_rollouts=4)
+    assert settings.model_buffer_size == 10 * 3 * 4  # 4 rounds of the longest rollouts
+    quick = preset_config("quick")
+    config = replace(
+        quick,
+        algo="mbpo",
+        train=replace(quick.train, learning_starts=1000),
+        mbpo=replace(settings, model_train_freq=250),
+    )
+    run = Run.start(tmp_path / "run", config)
+    world = WorldModel(run, run.make_env())
+    assert world.buffer.capacity == 120
+    due = []
+    for step in (250, 500, 750, 1000, 1100, 1250, 1500):
+        run.env_steps = step
+        due.append(world.due(run))
+    assert due == [False, False, False, True, False, True, True]  # not before learning starts
