@@ -489,3 +489,18 @@ def test_diverging_training_raises_naming_epoch_loss_and_learning_rate() -> None
         trainer.train(x, y)
     assert issubclass(ModelTrainingError, FloatingPointError)
     assert issubclass(ModelTrainingError, ValueError)  # the CLI prints it as `cmpo: error:`
+
+
+@pytest.mark.parametrize(("ratio", "cap", "n_hold"), [(0.2, 10, 10), (0.2, 5000, 200)])
+def test_the_normaliser_is_fitted_on_the_training_rows_of_a_capped_holdout(ratio, cap, n_hold):
+    x, y = _toy_data(1000)
+    x[:, 1] += np.arange(1000) / 100  # a trend: every row changes the mean
+    tcfg = TrainerConfig(batch_size=64, max_epochs=1, holdout_ratio=ratio, max_holdout=cap)
+    model = GaussianEnsemble(3, 2, SMALL, seed=0)
+    trainer = ModelTrainer(model, tcfg, seed=4)
+    split = torch.Generator().manual_seed(4)  # the trainer's split, drawn the same way
+    perm = torch.randperm(1000, generator=split).numpy()
+    trainer.train(x, y)
+    train_rows = x[perm[n_hold:]]
+    np.testing.assert_allclose(model.normalizer.mean.numpy(), train_rows.mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(model.normalizer.std.numpy(), train_rows.std(axis=0), rtol=1e-12)
