@@ -89,9 +89,10 @@ class SACConfig:
     """How the actor's loss combines the twin critics: their minimum (Eq. 8, SAC) or their mean
     (REDQ's policy update; off-paper, docs/spec-notes.md §73)."""
     init_action: tuple[float, ...] | None = None
-    """Where the untrained actor starts, in env action units (None: the random init). The mean
-    head's weights are zeroed and its bias set so that the deterministic policy outputs this
-    action in every state; each component must lie strictly inside the action box."""
+    """Where the untrained actor starts, in env action units, one float per action component
+    (the arm's 6: Kp1 Kp2 Ki1 Ki2 Kd1 Kd2 in [-1, 1]; None: the random init). The mean head's
+    weights are zeroed and its bias set so that the deterministic policy outputs this action
+    in every state; each component must lie strictly inside the action box."""
     lr_schedule: Literal["constant", "linear"] = "constant"
     """How the three learning rates move over a run: constant (SPEC §6), or falling linearly
     from their values to 0 at the run's last env step (Stable-Baselines3's linear schedule;

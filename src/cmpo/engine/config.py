@@ -49,21 +49,21 @@ class ArmSettings:
     """
 
     m1: float | None = None
-    """Mass of link 1 [kg] (None: the variant's)."""
+    """Mass of link 1 [kg] (None: the variant's; basic 2.6)."""
     m2: float | None = None
-    """Mass of link 2 [kg] (None: the variant's)."""
+    """Mass of link 2 [kg] (None: the variant's; basic 1.74)."""
     l1: float | None = None
-    """Length of link 1 [m] (None: the variant's)."""
+    """Length of link 1 [m] (None: the variant's; basic 1.0)."""
     l2: float | None = None
-    """Length of link 2 [m] (None: the variant's)."""
+    """Length of link 2 [m] (None: the variant's; basic 1.0)."""
     lc1: float | None = None
-    """Joint 1 to link 1's centre of mass [m] (None: the variant's)."""
+    """Joint 1 to link 1's centre of mass [m] (None: the variant's; basic 0.5)."""
     lc2: float | None = None
-    """Joint 2 to link 2's centre of mass [m] (None: the variant's)."""
+    """Joint 2 to link 2's centre of mass [m] (None: the variant's; basic 0.5)."""
     I1: float | None = None
-    """Inertia of link 1 about its centre of mass [kg m²] (None: the variant's)."""
+    """Inertia of link 1 about its centre of mass [kg m²] (None: the variant's; basic 0.51)."""
     I2: float | None = None
-    """Inertia of link 2 about its centre of mass [kg m²] (None: the variant's)."""
+    """Inertia of link 2 about its centre of mass [kg m²] (None: the variant's; basic 0.325)."""
     g: float | None = None
     """Gravitational acceleration [m/s²] (None: the variant's, 9.8)."""
     payload: float | None = None
@@ -303,7 +303,7 @@ class RunConfig:
     """Arm variant (basic, small-change, large-change) or a Gymnasium id with a Box action
     space (e.g. Pendulum-v1)."""
     seed: int | None = 0
-    """Seeds the env, numpy, torch and every sampler (None: draw one; config.json records it)."""
+    """Seeds the env, numpy, torch and every sampler (`--seed None`: draw one, in config.json)."""
     preset: Preset = "quick"
     """Named preset the defaults came from: quick (fits a 2-core laptop), paper, or pid-start
     (quick's budget, started at the tuned PID: `pid_start_preset`)."""
