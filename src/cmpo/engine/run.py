@@ -196,9 +196,8 @@ def read_config(folder: Path) -> RunConfig:
 
 def _run_of_checkpoint(folder: Path) -> Path | None:
     """The run folder above ``folder`` if it is a run's ``checkpoint/`` or one of its ckpts."""
-    for run in (folder.parent, folder.parent.parent):
-        inside = folder.resolve().relative_to(run.resolve()).parts
-        if inside[:1] == ("checkpoint",) and (run / "config.json").is_file():
+    for run, below in ((folder.parent, folder), (folder.parent.parent, folder.parent)):
+        if below.name == "checkpoint" and (run / "config.json").is_file():
             return run
     return None
 

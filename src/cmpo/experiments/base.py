@@ -193,6 +193,8 @@ class Context:
             if metrics is None:
                 continue
             if joint is not None:
+                if key not in metrics:
+                    raise ValueError(f"no metric {key!r} among {sorted(metrics)}")
                 values.append(float(metrics[key][joint]))
             else:
                 values.append(joint_metric(metrics, key))
