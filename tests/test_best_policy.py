@@ -159,7 +159,7 @@ def test_the_best_folder_fine_tunes_but_does_not_resume(runs, tmp_path, capsys):
 
 def test_checkpoints_carry_the_best_evaluation_so_far(runs, tmp_path):
     """A resumed run compares new evaluations with the best before the kill, not from zero."""
-    on = shutil.copytree(runs[0], tmp_path / "on")  # a Run truncates its CSVs to the checkpoint
+    on = shutil.copytree(runs[0], tmp_path / "on")  # a resumed Run cuts its CSVs back
     path = latest_checkpoint(on / "checkpoint")
     checkpoint = load_checkpoint(path)
     step = checkpoint.state["env_steps"]

@@ -475,6 +475,13 @@ def test_evaluate_refuses_a_folder_holding_other_files(tmp_path, capsys):
         in capsys.readouterr().err
     )
     assert sorted(p.name for p in mine.iterdir()) == ["notes.txt", "pid"]
+    # an experiment's evaluation: its source.json vouches for the agent the reports read
+    (tmp_path / "ev").mkdir()
+    (tmp_path / "ev" / "metrics.json").write_text("{}")
+    (tmp_path / "ev" / "source.json").write_text("{}")
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--duration", "6", "--out", str(tmp_path / "ev")])
+    assert "is an evaluation of `cmpo experiment`" in capsys.readouterr().err
 
 
 def test_evaluate_gains_that_name_a_folder(tmp_path, capsys):

@@ -913,6 +913,11 @@ def test_reports_leave_out_an_evaluation_of_an_unfinished_or_retrained_run(tmp_p
     evaluation, eval_folder = _finished_agent_eval(layout, spec, folder)
     (eval_folder / SOURCE_FILE).write_text(json.dumps({"agent_sha256": agent_digest(folder)}))
     assert ctx.eval_value(evaluation, "return") == 9.0
+    missing = re.escape(f"{eval_folder / 'metrics.json'}: no metric 'input_cost'")
+    for read in (lambda: ctx.eval_value(evaluation, "input_cost"),
+                 lambda: ctx.eval_values([evaluation], "input_cost", joint=0)):  # fmt: skip
+        with pytest.raises(ValueError, match=missing):  # a misspelt or absent metric: named
+            read()
     (folder / "agent.pt").write_bytes(b"another agent, trained since")
     assert math.isnan(ctx.eval_value(evaluation, "return"))
     assert ctx.eval_values([evaluation], "rmse").size == 0

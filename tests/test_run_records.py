@@ -124,3 +124,25 @@ def test_a_row_cut_by_a_kill_is_not_counted_and_the_next_row_is_whole(tmp_path):
     assert (tmp_path / "metrics.csv").read_text() == (
         "env_steps,return\n10,1.0\n20,2.0\n30,3.0\n50,5.0\n"
     )
+
+
+def test_a_resume_refused_at_the_mid_episode_env_state_leaves_best_as_it_was(tmp_path, capsys):
+    from cmpo.cli import main
+
+    run = tmp_path / "run"
+    train(run, "--total-steps", "350", "--train.eval-every", "100",
+          "--train.checkpoint-every-steps", "70", "--train.keep-checkpoints", "10")  # fmt: skip
+    (run / "summary.json").unlink()
+    (run / "agent.pt").unlink()
+    ckpt = run / "checkpoint" / "ckpt-000000280"  # inside the second 200-step episode
+    (run / "checkpoint" / "latest.json").write_text(json.dumps({"name": ckpt.name}))
+    state = json.loads((ckpt / "state.json").read_text())
+    kept = json.loads((run / "best" / "best.json").read_text())["env_steps"]
+    assert state["best_eval"]["env_steps"] != kept  # a resume that went on would rewrite best/
+    state["mid_episode"]["env"]["loop"] = state["mid_episode"]["env"]["loop"][:-1]  # damaged
+    (ckpt / "state.json").write_text(json.dumps(state))
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(run)])
+    assert "loop values" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before

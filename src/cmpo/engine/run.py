@@ -393,10 +393,11 @@ class Run:
         self.last_eval_step: int = state.get("last_eval_step", -1)
         self.best_eval: dict[str, float] = state.get("best_eval", {})
         self._best_state: dict[str, Any] | None = None
-        # What a resume changes in the folder waits for the loop's first reset_env, when it
-        # has loaded every part of the checkpoint: a resume refused before (another curiosity
-        # learner, a part that does not load) leaves the folder as it was. The logger cuts its
-        # CSVs at its first write for the same reason.
+        # What a resume changes in the folder waits for the end of the loop's first reset_env,
+        # when it has loaded every part of the checkpoint and the env's state: a resume refused
+        # before (another curiosity learner, a part that does not load) leaves the folder as it
+        # was, but for the debris of killed writes. The logger cuts its CSVs at its first write
+        # for the same reason.
         self._resume_pending = checkpoint is not None
         # A checkpoint inside an episode: the env, observation and sums to continue from.
         self._mid_episode: dict[str, Any] | None = state.get("mid_episode")
@@ -491,26 +492,26 @@ class Run:
         Resumed from a checkpoint inside an episode, the first call continues that episode
         instead: the arm's saved state, and the observation it had reached.
         """
-        if self._resume_pending:
-            assert self.checkpoint is not None
-            self._resume_pending = False
-            self._restore_best(self.checkpoint.tensors.get("best_agent"))
         mid, self._mid_episode = self._mid_episode, None
         if mid is not None:
             assert self.checkpoint is not None
             self.checkpoint.state.pop("env_rng", None)  # the env's state holds its generator
             env.unwrapped.set_state(mid["env"])  # type: ignore[attr-defined]
             self.resumed_episode, self.resumed_extra = mid["episode"], mid["extra"]
-            return np.asarray(mid["obs"], dtype=env.observation_space.dtype)
-        if self.env_steps == 0 and self.episode == 0:
-            obs, _ = env.reset(seed=self.config.seed)
+            obs = np.asarray(mid["obs"], dtype=env.observation_space.dtype)
+        elif self.env_steps == 0 and self.episode == 0:
+            obs = np.asarray(env.reset(seed=self.config.seed)[0])
             env.action_space.seed(self.config.seed)
         else:
             if self.checkpoint is not None and "env_rng" in self.checkpoint.state:
                 env.unwrapped.np_random.bit_generator.state = self.checkpoint.state["env_rng"]
                 self.checkpoint.state.pop("env_rng")
-            obs, _ = env.reset()
-        return np.asarray(obs)
+            obs = np.asarray(env.reset()[0])
+        if self._resume_pending:  # the checkpoint's env state was accepted: now change best/
+            assert self.checkpoint is not None
+            self._resume_pending = False
+            self._restore_best(self.checkpoint.tensors.get("best_agent"))
+        return obs
 
     def learning_reward(
         self, env: gym.Env[Any, Any], reward: float, info: dict[str, Any], gamma: float

@@ -50,6 +50,12 @@ def check_evaluation_folder(out: Path) -> None:
     foreign = sorted(
         p.name for p in (out.iterdir() if out.is_dir() else ()) if not _evaluation_file(p.name)
     )
+    if "source.json" in foreign:
+        raise ValueError(
+            f"output folder {str(out)!r} is an evaluation of `cmpo experiment` (its "
+            "source.json names the agent the experiment's reports read): run the experiment "
+            "again to redo it, or give this evaluation a folder of its own"
+        )
     if foreign:
         more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
         raise ValueError(
@@ -186,8 +192,8 @@ def evaluate(
     Returns the metrics dictionary written to ``metrics.json``.
 
     Raises:
-        ValueError: If ``out`` is a file or a training run's folder
-            (:func:`check_evaluation_folder`).
+        ValueError: If ``out`` is a file, a training run's folder, an experiment's evaluation
+            or a folder holding other files (:func:`check_evaluation_folder`).
     """
     out = Path(out)
     check_evaluation_folder(out)

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cmpo.engine.run import worst_eval_return
+from cmpo.envs.presets import VARIANTS
 from cmpo.experiments.figures import tracking_from_files
 from cmpo.experiments.report import ClaimResult, fmt, markdown_table
 from cmpo.experiments.results import (
@@ -192,18 +193,26 @@ class Context:
             metrics = self.eval_metrics(spec)
             if metrics is None:
                 continue
-            if joint is not None:
-                if key not in metrics:
-                    raise ValueError(f"no metric {key!r} among {sorted(metrics)}")
-                values.append(float(metrics[key][joint]))
-            else:
-                values.append(joint_metric(metrics, key))
+            values.append(self._metric(spec, metrics, key, joint))
         return np.asarray(values, dtype=np.float64)
 
     def eval_value(self, spec: EvalSpec, key: str) -> float:
         """Metric ``key`` of one evaluation (NaN if it has not finished)."""
         metrics = self.eval_metrics(spec)
-        return joint_metric(metrics, key) if metrics is not None else math.nan
+        return self._metric(spec, metrics, key) if metrics is not None else math.nan
+
+    def _metric(
+        self, spec: EvalSpec, metrics: Mapping[str, Any], key: str, joint: int | None = None
+    ) -> float:
+        """One metric of a finished evaluation; a missing one names its ``metrics.json``."""
+        try:
+            if joint is None:
+                return joint_metric(metrics, key)
+            if key not in metrics:
+                raise ValueError(f"no metric {key!r} among {sorted(metrics)}")
+            return float(metrics[key][joint])
+        except ValueError as err:
+            raise ValueError(f"{self.layout.eval_folder(spec) / 'metrics.json'}: {err}") from None
 
     def trajectory_file(self, spec: EvalSpec) -> Path:
         """``trajectory.csv`` of an evaluation (it may not exist)."""
@@ -239,12 +248,13 @@ class Context:
                 f"{self.layout.run_folder(spec) / file} of a finished run has no column "
                 f"{column!r} (columns: {', '.join(table)}): a run of another version?"
             ) from None
-        if file == "eval.csv" and column == "return" and "diverged" not in table:
+        arm = spec.env in VARIANTS  # a Gymnasium run's eval.csv has no diverged column
+        if file == "eval.csv" and column == "return" and arm and "diverged" not in table:
             raise ValueError(
                 f"{self.layout.run_folder(spec) / file} has no column 'diverged': its diverged "
                 "evaluations could not be scored as the worst return (docs/spec-notes.md §60)"
             )
-        if file == "eval.csv" and column == "return" and np.any(table["diverged"] > 0):
+        if file == "eval.csv" and column == "return" and arm and np.any(table["diverged"] > 0):
             # A diverged evaluation's return stops at the divergence: score it as the worst
             # return the evaluation allows (docs/spec-notes.md §60).
             # The declared config (the runner checked config.json against it).
