@@ -255,6 +255,8 @@ def at_least(
     'holds'
     >>> at_least("ratio >= 0.1", [0.05, 0.06], 0.1, "ratio").status
     'fails'
+    >>> at_least("ratio >= 0.1", [0.1, 0.1], 0.1, "ratio").status  # on the bound
+    'weak'
     """
     return _against_bound(text, samples, bound, name, scale, unit, above=True)
 
@@ -270,6 +272,8 @@ def at_most(
     'weak'
     >>> at_most("ratio <= 1.25", [1.2, 1.4], 1.25, "ratio").status
     'fails'
+    >>> at_most("ratio <= 1.25", [1.25, 1.25], 1.25, "ratio").status  # on the bound
+    'weak'
     """
     return _against_bound(text, samples, bound, name, scale, unit, above=False)
 
@@ -290,7 +294,7 @@ def _against_bound(
     low, high = bootstrap_ci(x)
     mean = float(x.mean())
     status = _side(low - bound, high - bound, mean - bound, above, x.size)
-    if above and mean == bound:
+    if mean == bound:  # on the bound: met, but by no margin, either way
         status = "weak"
     numbers = (
         f"{name} {fmt(mean, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit} "
