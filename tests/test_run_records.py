@@ -146,3 +146,24 @@ def test_a_resume_refused_at_the_mid_episode_env_state_leaves_best_as_it_was(tmp
         main(["train", "--resume", str(run)])
     assert "loop values" in capsys.readouterr().err
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+
+
+def test_the_warmup_draws_uniform_actions_for_exactly_learning_starts_steps(tmp_path):
+    from cmpo.engine.episodes import collect
+
+    config = RunConfig(train=TrainSettings(learning_starts=5), sac=SACConfig(hidden_sizes=(8,)))
+    run = Run.start(tmp_path / "run", config)
+    env = run.make_env()
+    agent, buffer = run.make_agent(env), run.real_buffer(env)
+    draws = np.random.default_rng(config.seed)  # the run's generator, replayed
+    obs, log = run.reset_env(env), EpisodeLog()
+    for step in range(7):
+        before = run.rng.bit_generator.state
+        obs, _, _ = collect(run, env, agent, buffer, obs, log)
+        stored = buffer.data()["action"][step]
+        if step < 5:  # uniform in the box, from the run's generator
+            expected = draws.uniform(env.action_space.low, env.action_space.high)
+            np.testing.assert_array_equal(stored, expected.astype(np.float32))
+        else:  # the actor's: the run's generator is not drawn from
+            assert run.rng.bit_generator.state == before
+    run.logger.close()
