@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +20,19 @@ def _umask() -> int:
 FILE_MODE = 0o666 & ~_umask()
 #: Permissions of a created folder: what ``mkdir`` would give (mkdtemp's own are 0700).
 DIR_MODE = 0o777 & ~_umask()
+
+
+def written_by(name: str, names: Collection[str]) -> bool:
+    """Whether a folder entry ``name`` is one of ``names`` or a killed write's leftover of one.
+
+    :func:`atomic_write` leaves ``.NAME.<random>.tmp`` when it is killed before its rename.
+
+    >>> [written_by(n, ("eval.csv",)) for n in ("eval.csv", ".eval.csv.x1.tmp", "notes.txt")]
+    [True, True, False]
+    """
+    return name in names or (
+        name.endswith(".tmp") and any(name.startswith(f".{known}.") for known in names)
+    )
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:

@@ -10,7 +10,7 @@ import fnmatch
 from pathlib import Path
 
 from cmpo.engine.checkpoint import PARTIAL_CHECKPOINT, PARTIAL_POINTER
-from cmpo.io import check_output_folder
+from cmpo.io import check_output_folder, written_by
 
 
 class RunError(ValueError):
@@ -46,11 +46,7 @@ def written_by_a_run(name: str) -> bool:
 
     Also the temporary file ``.NAME.<random>.tmp`` that a killed atomic write leaves.
     """
-    if name in RUN_FOLDER_NAMES:
-        return True
-    return any(
-        name.startswith(f".{known}.") and name.endswith(".tmp") for known in RUN_FOLDER_NAMES
-    )
+    return written_by(name, RUN_FOLDER_NAMES)
 
 
 #: The folders a run creates inside its folder (paths with ``fnmatch`` patterns per part) and

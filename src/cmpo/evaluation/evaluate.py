@@ -21,7 +21,7 @@ from cmpo.envs.reward import SPEC_REWARD
 from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, EpisodeRecord, loop_options, rollout
-from cmpo.io import atomic_write_json, atomic_write_text, check_output_folder
+from cmpo.io import atomic_write_json, atomic_write_text, check_output_folder, written_by
 from cmpo.validation import is_seed
 
 CONTROLLERS = ("pid", "smc", "agent")
@@ -48,7 +48,9 @@ def check_evaluation_folder(out: Path) -> None:
             "folder of its own (a new one, or an earlier evaluation's)"
         )
     foreign = sorted(
-        p.name for p in (out.iterdir() if out.is_dir() else ()) if not _evaluation_file(p.name)
+        p.name
+        for p in (out.iterdir() if out.is_dir() else ())
+        if not written_by(p.name, EVALUATION_FILES)
     )
     if "source.json" in foreign:
         raise ValueError(
@@ -67,13 +69,6 @@ def check_evaluation_folder(out: Path) -> None:
 
 #: What :func:`evaluate` writes into its folder.
 EVALUATION_FILES = ("metrics.json", "trajectory.csv", "tracking.png")
-
-
-def _evaluation_file(name: str) -> bool:
-    """One of :data:`EVALUATION_FILES`, or what a killed atomic write of one left."""
-    return name in EVALUATION_FILES or (
-        name.endswith(".tmp") and any(name.startswith(f".{own}.") for own in EVALUATION_FILES)
-    )
 
 
 def build_controller(
