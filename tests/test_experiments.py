@@ -23,7 +23,16 @@ from cmpo.cli import ExperimentName, Train, main
 from cmpo.engine.config import preset_config, to_dict
 from cmpo.experiments import EXPERIMENTS, get_experiment, run_experiment, stats
 from cmpo.experiments.base import eval_seed
-from cmpo.experiments.report import Condition, compare, verdict, verdict_table, within
+from cmpo.experiments.report import (
+    Condition,
+    at_least,
+    compare,
+    compare_statistic,
+    sign,
+    verdict,
+    verdict_table,
+    within,
+)
 from cmpo.experiments.results import read_csv, read_json
 from cmpo.experiments.runner import (
     Outcome,
@@ -544,6 +553,26 @@ def test_paired_bootstrap_removes_the_shared_seed_variation():
     gap_b = np.array([b[0], math.nan, b[2]])
     kept = within("similar", gap_b, a, 0.05, ("b", "a"), paired=True)
     assert kept.status == "holds" and "0.98 [0.98, 0.98]" in kept.numbers
+    assert kept.numbers.endswith("left out as not finite: 1 of 3 seed pairs")
+
+
+def test_conditions_say_which_samples_they_left_out():
+    # A seed that never reached a threshold (inf) or was not measured (NaN) is not a sample;
+    # every condition says how many it set aside, so a group is not read as complete.
+    never = [1.0, math.inf, 2.0]
+    assert compare("", never, [3.0, 3.0], "lower", ("A", "B")).numbers.endswith(
+        "left out as not finite: 1 of 3 samples of A"
+    )
+    assert within("", [1.0, 1.0], [1.0, math.nan], 0.25, ("A", "B")).numbers.endswith(
+        "1 of 2 samples of B"
+    )
+    assert at_least("", never, 0.5, "steps").numbers.endswith("1 of 3 samples of steps")
+    assert sign("", [math.nan, 0.2, 0.3], True, "slope").numbers.endswith("1 of 3 samples of slope")
+    missing = compare("", [math.inf, math.inf], [3.0], "lower", ("A", "B"))
+    assert missing.status == "missing" and missing.numbers.endswith("2 of 2 samples of A")
+    spread = compare_statistic("", lambda g: 1.0, [[1.0, math.nan], [2.0, 3.0]], True, "d")
+    assert spread.numbers.endswith("1 of 2 samples of group 1")
+    assert "left out" not in compare("", [1.0, 2.0], [3.0, 3.0], "lower", ("A", "B")).numbers
 
 
 def test_settling_cell_says_when_nothing_settled():

@@ -127,6 +127,7 @@ def fmt(value: float, scale: float = 1.0, digits: int = 3) -> str:
 
 
 def _arr(x: ArrayLike) -> np.ndarray:
+    """The finite samples of ``x`` (NaN: not measured; inf: never reached): :func:`_left_out`."""
     arr = np.asarray(x, dtype=np.float64).reshape(-1)
     return arr[np.isfinite(arr)]
 
@@ -139,6 +140,35 @@ def _pair(a: ArrayLike, b: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"paired samples need equal sizes, got {xa.size} and {xb.size}")
     keep = np.isfinite(xa) & np.isfinite(xb)
     return xa[keep], xb[keep]
+
+
+def _left_out(
+    raw: Sequence[ArrayLike], kept: Sequence[np.ndarray], names: Sequence[str], paired: bool = False
+) -> str:
+    """What a condition's numbers add when samples were not finite and so left out.
+
+    A condition is computed on the finite samples only; the count of the others is written
+    next to the numbers, so that a group whose seeds never got there is not read as complete.
+    ``paired``: ``raw[0]`` and ``kept[0]`` are the first group of pairs (a pair goes when
+    either of its samples is not finite).
+
+    >>> _left_out([[1.0, math.nan, math.inf], [2.0]], [np.array([1.0]), np.array([2.0])], "ab")
+    '; left out as not finite: 2 of 3 samples of a'
+    >>> _left_out([[1.0, math.nan]], [np.array([1.0])], ["a"], paired=True)
+    '; left out as not finite: 1 of 2 seed pairs'
+    >>> _left_out([[1.0]], [np.array([1.0])], ["a"])
+    ''
+    """
+    if paired:
+        total = np.asarray(raw[0], dtype=np.float64).size
+        gone = total - kept[0].size
+        return f"; left out as not finite: {gone} of {total} seed pairs" if gone else ""
+    parts = []
+    for x, k, name in zip(raw, kept, names, strict=True):
+        total = np.asarray(x, dtype=np.float64).size
+        if total > k.size:
+            parts.append(f"{total - k.size} of {total} samples of {name}")
+    return f"; left out as not finite: {', '.join(parts)}" if parts else ""
 
 
 #: Fewest samples in every group for a condition to *hold*: one seed's bootstrap interval has
@@ -193,7 +223,10 @@ def compare(
     xa, xb = _pair(a, b) if paired else (_arr(a), _arr(b))
     if xa.size == 0 or xb.size == 0:
         return Condition(
-            text, "missing", f"no finished runs for {names[0] if xa.size == 0 else names[1]}"
+            text,
+            "missing",
+            f"no finished runs for {names[0] if xa.size == 0 else names[1]}"
+            f"{_left_out([a, b], [xa, xb], names, paired)}",
         )
     diff = float(xa.mean() - xb.mean())
     low, high = bootstrap_diff_ci(xa, xb, paired=paired)
@@ -203,6 +236,7 @@ def compare(
         f"{_summary_text(names[1], xb, scale, unit)}; "
         f"difference {fmt(diff, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit}"
         f"{' (paired by seed)' if paired else ''}"
+        f"{_left_out([a, b], [xa, xb], names, paired)}"
     )
     return Condition(text, status, numbers)
 
@@ -226,7 +260,11 @@ def within(
     """
     xa, xb = _pair(a, b) if paired else (_arr(a), _arr(b))
     if xa.size == 0 or xb.size == 0:
-        return Condition(text, "missing", "no finished runs for one of the groups")
+        return Condition(
+            text,
+            "missing",
+            f"no finished runs for one of the groups{_left_out([a, b], [xa, xb], names, paired)}",
+        )
     if np.any(xb <= 0):
         return Condition(text, "fails", f"{names[1]} has non-positive values {xb.tolist()}")
     ratio = float(xa.mean() / xb.mean())
@@ -242,6 +280,7 @@ def within(
         f"{names[0]}/{names[1]} = {fmt(ratio, digits=4)} [{fmt(low, digits=4)}, "
         f"{fmt(high, digits=4)}]"
         f"{' (paired by seed)' if paired else ''}, accepted {fmt(lo_ok)}–{fmt(hi_ok)}"
+        f"{_left_out([a, b], [xa, xb], names, paired)}"
     )
     return Condition(text, status, numbers)
 
@@ -290,7 +329,9 @@ def _against_bound(
     """:func:`at_least` (``above``) or :func:`at_most`: the mean's CI against ``bound``."""
     x = _arr(samples)
     if x.size == 0:
-        return Condition(text, "missing", f"no finished runs for {name}")
+        return Condition(
+            text, "missing", f"no finished runs for {name}{_left_out([samples], [x], [name])}"
+        )
     low, high = bootstrap_ci(x)
     mean = float(x.mean())
     status = _side(low - bound, high - bound, mean - bound, above, x.size)
@@ -298,7 +339,7 @@ def _against_bound(
         status = "weak"
     numbers = (
         f"{name} {fmt(mean, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit} "
-        f"(n={x.size}), bound {fmt(bound, scale)}{unit}"
+        f"(n={x.size}), bound {fmt(bound, scale)}{unit}{_left_out([samples], [x], [name])}"
     )
     return Condition(text, status, numbers)
 
@@ -320,12 +361,15 @@ def sign(
     """
     x = _arr(samples)
     if x.size == 0:
-        return Condition(text, "missing", f"no finished runs for {name}")
+        return Condition(
+            text, "missing", f"no finished runs for {name}{_left_out([samples], [x], [name])}"
+        )
     low, high = bootstrap_ci(x)
     mean = float(x.mean())
     status = _side(low, high, mean, positive, x.size)
     numbers = (
         f"{name} {fmt(mean, scale)} [{fmt(low, scale)}, {fmt(high, scale)}]{unit} (n={x.size})"
+        f"{_left_out([samples], [x], [name])}"
     )
     return Condition(text, status, numbers)
 
@@ -351,7 +395,10 @@ def compare_statistic(
     value = float(statistic(arrays))
     low, high = bootstrap_statistic_ci(statistic, arrays)
     status = _side(low, high, value, positive, min(a.size for a in arrays))
-    return Condition(text, status, f"{description} = {fmt(value)} [{fmt(low)}, {fmt(high)}]")
+    dropped = _left_out(groups, arrays, [f"group {i + 1}" for i in range(len(arrays))])
+    return Condition(
+        text, status, f"{description} = {fmt(value)} [{fmt(low)}, {fmt(high)}]{dropped}"
+    )
 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
