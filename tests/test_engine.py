@@ -419,6 +419,16 @@ def test_resume_refuses_a_folder_its_checkpoint_does_not_match(tmp_path, capsys)
     config["sac"]["gamma"] = 0.9
     (edited / "config.json").write_text(json.dumps(config))
     assert "sac.gamma: checkpoint 0.99, config.json 0.9" in resume_fails(edited)
+    # The checkpoint's own record unreadable (a field this version does not know) while
+    # config.json reads: the two were one, so they differ; refused, not passed unchecked.
+    unread = tmp_path / "unread"
+    shutil.copytree(run, unread)
+    for ckpt in (unread / "checkpoint").glob("ckpt-*"):
+        state = json.loads((ckpt / "state.json").read_text())
+        state["config"]["sac"]["momentum"] = 0.5
+        (ckpt / "state.json").write_text(json.dumps(state))
+    err = resume_fails(unread)
+    assert "records a config this version cannot read" in err and "momentum" in err
     # A run from a version without a field this one has (its default filled in on both
     # sides) resumes: the comparison is of the configs as this version reads them.
     older = tmp_path / "older"

@@ -788,16 +788,22 @@ def _check_same_config(folder: Path, state: dict[str, Any], config: RunConfig) -
 
     Both are compared as this version reads them (``from_dict`` fills a field added since
     with its default), so that newer code resumes an older run. Checkpoints from before the
-    config was recorded in them (no ``config`` key), or with one this version cannot read,
-    pass: ``config.json`` itself was read and validated.
+    config was recorded in them (no ``config`` key) pass: ``config.json`` itself was read and
+    validated. A recorded config this version cannot read, next to a ``config.json`` it can,
+    is refused: the two were written as one, so they differ.
     """
     saved = state.get("config")
     if saved is None:
         return
     try:
         recorded = to_dict(from_dict(RunConfig, saved))
-    except ValueError:
-        return
+    except ValueError as err:
+        raise RunError(
+            f"the checkpoint of {str(folder)!r} records a config this version cannot read "
+            f"({err}), so config.json, which it reads, is not the config the checkpoint was "
+            "written under; a run resumes only with its own config (restore config.json, or "
+            "start a new run)"
+        ) from None
     changed = [
         f"{key}: checkpoint {old!r}, config.json {new!r}"
         for key, old, new in dict_differences(recorded, to_dict(config))
