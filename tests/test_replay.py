@@ -318,3 +318,22 @@ def test_load_of_a_missing_file_or_a_single_array_names_it(tmp_path: Path) -> No
     np.save(tmp_path / "one.npy", np.zeros(3))
     with pytest.raises(ValueError, match=r"one\.npy is not a ReplayBuffer file: a single array"):
         ReplayBuffer.load(tmp_path / "one.npy")
+
+
+def test_load_needs_every_counter(tmp_path: Path) -> None:
+    # total_added numbers the rows (serials of the shaping memo, AMPO's newest rows): a file
+    # without it, or with fewer rows added than it holds, is damaged, not defaulted.
+    buf = ReplayBuffer(4, obs_shape=(3,), action_shape=(2,))
+    buf.add(**_batch_of(range(3)))
+    buf.save(tmp_path / "full.npz")
+    with np.load(tmp_path / "full.npz") as data:
+        arrays = dict(data)
+    np.savez(tmp_path / "lacking.npz", **{k: v for k, v in arrays.items() if k != "total_added"})
+    with pytest.raises(
+        ValueError, match=r"lacking\.npz is not a ReplayBuffer file: missing \['total_added'\]"
+    ):
+        ReplayBuffer.load(tmp_path / "lacking.npz")
+    np.savez(tmp_path / "fewer.npz", **{**arrays, "total_added": np.asarray(2)})
+    with pytest.raises(ValueError, match="total_added=2 is less than size=3"):
+        ReplayBuffer.load(tmp_path / "fewer.npz")
+    assert ReplayBuffer.load(tmp_path / "full.npz").total_added == 3

@@ -330,7 +330,8 @@ class ReplayBuffer:
     @classmethod
     def _from_npz(cls, path: str | os.PathLike[str], data: Any) -> ReplayBuffer:
         """The buffer held by the opened ``.npz`` ``data`` of ``path`` (see :meth:`load`)."""
-        missing = [k for k in (*_ARRAY_KEYS, "capacity", "pos", "size") if k not in data]
+        counters = ("capacity", "pos", "size", "total_added")
+        missing = [k for k in (*_ARRAY_KEYS, *counters) if k not in data]
         if missing:
             raise ValueError(f"{path} is not a ReplayBuffer file: missing {missing}")
         version = int(data["format_version"]) if "format_version" in data else 0
@@ -353,7 +354,10 @@ class ReplayBuffer:
             getattr(buf, f"_{key}")[:size] = arr
         buf._size = size
         buf._pos = pos
-        buf._total_added = int(data["total_added"]) if "total_added" in data else size
+        total = int(data["total_added"])
+        if total < size:
+            raise ValueError(f"{path}: total_added={total} is less than size={size}")
+        buf._total_added = total
         return buf
 
 
