@@ -205,6 +205,41 @@ def test_installed_entry_point_runs():
     assert "evaluate" in done.stdout and "tune-pid" in done.stdout
 
 
+def _config_field_names() -> set[str]:
+    import dataclasses
+
+    from cmpo.engine.config import RunConfig
+
+    names, todo = set(), [RunConfig]
+    while todo:
+        for f in dataclasses.fields(todo.pop()):
+            names.add(f.name)
+            if isinstance(f.default_factory, type) and dataclasses.is_dataclass(f.default_factory):
+                todo.append(f.default_factory)
+    return names
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate", "tune-pid", "experiment"])
+def test_help_names_options_not_config_fields_or_sphinx_markup(command, capsys, monkeypatch):
+    # The options' texts are the config fields' docstrings; a user types flags, so a text
+    # that points at another setting names its flag (`--task.pid-integral bumpless`), not
+    # the Python field (`pid_integral="bumpless"`), and no ``…`` or :func: reaches the screen.
+    monkeypatch.setenv("COLUMNS", "200")
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    text = capsys.readouterr().out
+    assert "--help" in text and "``" not in text and not re.search(r":(func|class|meth):", text)
+    fields = {n for n in _config_field_names() if "_" in n}
+    assert {"pid_integral", "arm_eval_runs", "init_policy_bound"} <= fields
+    named = [
+        quoted
+        for quoted in re.findall(r"`([^`]+)`", text)
+        if re.fullmatch(r"(\w+\.)?(\w+)(=.*)?", quoted)
+        and re.fullmatch(r"(\w+\.)?(\w+)(=.*)?", quoted).group(2) in fields
+    ]
+    assert named == []
+
+
 def test_configure_torch_uses_one_thread_and_flushes_subnormals():
     import torch
 

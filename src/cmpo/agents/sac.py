@@ -76,11 +76,11 @@ class SACConfig:
     batch_size: int = 256
     """Transitions per gradient step; read by the training loop that draws the batches."""
     init_alpha: float = 1.0
-    """Initial temperature alpha (> 0); the fixed value when `learn_alpha` is False."""
+    """Initial temperature alpha (> 0); the fixed value under `--sac.no-learn-alpha`."""
     target_entropy: float | None = None
     """Entropy lower bound H-bar of Eq. 10; None means -dim(A)."""
     learn_alpha: bool = True
-    """Whether alpha is learned by Eq. 10 (otherwise it stays `init_alpha`)."""
+    """Whether alpha is learned by Eq. 10 (otherwise it stays `--sac.init-alpha`)."""
     log_std_min: float = -20.0
     """Lower clamp of the actor's log standard deviation (the SAC reference value)."""
     log_std_max: float = 2.0

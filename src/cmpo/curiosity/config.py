@@ -63,7 +63,7 @@ class CMPOSettings:
     """CMPO's curiosity expansion, buffer schedule and ablations (Eqs. 20-26; SPEC.md §7)."""
 
     eta_init: float = 0.1
-    """Initial curiosity ratio η; the fixed ratio when `expansion` is off (Fig. 7D's "fixed")."""
+    """Initial curiosity ratio η; the fixed ratio under `--no-expansion` (Fig. 7D's "fixed")."""
     eta_lr: float = 1e-3
     """Step size λ_η of the η update (the gradient of Eq. 24), one step per curiosity batch."""
     eta_target: float = 0.1
@@ -77,8 +77,8 @@ class CMPOSettings:
     xi_max: float = 0.5
     """Upper clip ξ_max of the real-data share (Eq. 26)."""
     xi_init: float = 0.05
-    """Real-data share before the first Eq. 26 evaluation; the fixed share when `scheduler`
-    is off (MBPO's real ratio)."""
+    """Real-data share before the first Eq. 26 evaluation; the fixed share under `--no-scheduler`
+    (MBPO's real ratio)."""
     real_only_until: int = 0
     """Env steps before model samples enter agent batches: until then every batch is real, as
     if ξ were 1 (Eq. 26's ξ is still computed and logged). 0 (SPEC): from the first batch."""
@@ -87,11 +87,12 @@ class CMPOSettings:
     model_input: Literal["state_features", "features"] = "state_features"
     """World-model input (Eq. 14): `(s, φ(s).detach(), a)` or, as printed, `(φ(s), a)`."""
     expansion: bool = True
-    """Curiosity expansion (Eqs. 21-24): adapt η; off (`--no-expansion`) keeps η = eta_init."""
+    """Curiosity expansion (Eqs. 21-24): adapt η; off (`--no-expansion`) keeps η at
+    `--cmpo.eta-init`."""
     posneg: bool = True
     """Positive-negative intrinsic (Eq. 20); off (`--no-posneg`) makes every sign +1."""
     scheduler: bool = True
-    """Adaptive buffer schedule (Eq. 26); off (`--no-scheduler`) keeps ξ = xi_init."""
+    """Adaptive buffer schedule (Eq. 26); off (`--no-scheduler`) keeps ξ = `--cmpo.xi-init`."""
 
     def __post_init__(self) -> None:
         """Reject values outside the accepted ranges with the field, value and range."""

@@ -98,10 +98,10 @@ class TaskSettings:
     eval_seed: int = 10_000
     """Disturbance seed of every evaluation, the same each time so that the curve compares."""
     eval_episodes: int = 5
-    """Evaluation episodes on a generic Gymnasium env (the arm: `arm_eval_runs`)."""
+    """Evaluation episodes on a generic Gymnasium env (the arm: `--task.arm-eval-runs`)."""
     arm_eval_runs: int = 1
-    """Runs of the arm's periodic evaluation, on the disturbance seeds `eval_seed`,
-    `eval_seed + 1`, …; their metrics are averaged and `diverged` says whether any run
+    """Runs of the arm's periodic evaluation, on the disturbance seeds `--task.eval-seed`
+    and the next ones; their metrics are averaged and `diverged` says whether any run
     diverged. 1 is the paper's one checkpoint simulation; more make the curve and the
     `best/` selection less dependent on one draw of the disturbance (spec-notes §75)."""
     reward_sigma: float = SPEC_SIGMA
@@ -120,7 +120,7 @@ class TaskSettings:
     reward), in training and evaluation alike. Env steps count agent steps."""
 
     torque_limit: float = 60.0
-    """Actuator limit of Eq. 12 [N·m]: every joint's torque is clipped to ±torque_limit."""
+    """Actuator limit of Eq. 12 [N·m]: every joint's torque is clipped to ±`--task.torque-limit`."""
     arm: ArmSettings = field(default_factory=ArmSettings)
     """Physical parameters replacing the variant's (your own arm); unset ones keep it."""
     gain_ranges: GainRanges = field(default_factory=GainRanges)
@@ -142,9 +142,9 @@ class TaskSettings:
     Evaluations always start at SPEC's state (docs/spec-notes.md §77)."""
     observe_integral: bool = False
     """Append the PID's integral `(I1, I2)` to the arm's observation (off: SPEC §2's 8
-    entries; with `pid_integral="bumpless"` the integral torque `∫Ki·e` over 60 N·m). It is
+    entries; with `--task.pid-integral bumpless` the integral torque `∫Ki·e` over 60 N·m). It is
     plant state that the observation leaves out, so with it on the agent sees what its `Ki`
-    multiplies (docs/spec-notes.md §68); with `agent_inputs="errors"` the agent gets it on a
+    multiplies (docs/spec-notes.md §68); with `--task.agent-inputs errors` the agent gets it on a
     symmetric log scale."""
 
     def __post_init__(self) -> None:
@@ -182,20 +182,20 @@ class TrainSettings:
     """The training schedule shared by every algorithm."""
 
     learning_starts: int = 1000
-    """Env steps of warm-up actions (see `warmup`) before the first gradient step."""
+    """Env steps of warm-up actions (see `--train.warmup`) before the first gradient step."""
     warmup: Literal["uniform", "policy"] = "uniform"
     """Where the warm-up's actions come from: uniformly random in the box (SAC's and MBPO's
-    reference), or samples of the untrained stochastic actor, which with `init_policy="pid"`
+    reference), or samples of the untrained stochastic actor, which with `--train.init-policy pid`
     gathers its data around the tuned PID's gains (spec-notes §74)."""
     updates_per_step: int = 1
     """Agent gradient steps per env step (the update-to-data ratio) of SAC; the model-based
-    loops (MBPO, AMPO, CMPO) read `mbpo.updates_per_step` instead."""
+    loops (MBPO, AMPO, CMPO) read `--mbpo.updates-per-step` instead."""
     eval_every: int = 2500
     """Env steps between periodic evaluations (one more runs at the end)."""
     buffer_size: int = 1_000_000
     """Capacity of the real-data replay buffer."""
     checkpoint_every: int = 1
-    """Episodes between checkpoints at episode ends (and see `checkpoint_every_steps`)."""
+    """Episodes between checkpoints at episode ends (and see `--train.checkpoint-every-steps`)."""
     checkpoint_every_steps: int = 0
     """Also checkpoint every this many env steps (0: only at episode ends), inside an episode
     with the arm's state, so that a run killed mid-episode, or one shorter than an episode,
@@ -204,13 +204,14 @@ class TrainSettings:
     """Checkpoints kept on disk (the newest ones)."""
     init_policy: Literal["random", "pid"] = "random"
     """Where the actor starts on the arm: its random init, or the shipped tuned PID's gains
-    (every action component clipped to ±`init_policy_bound`, spec-notes §72) in every state."""
+    (every action component clipped to ±`--train.init-policy-bound`, spec-notes §72) in every
+    state."""
     init_policy_bound: float = 0.95
-    """How far inside the box `init_policy="pid"` puts the PID's action, in (0, 1): tanh
+    """How far inside the box `--train.init-policy pid` puts the PID's action, in (0, 1): tanh
     reaches the box's corner, where four of the PID's gains sit, only at infinity. Constant
     gains track at 2.09 mrad at 0.95, 1.80 at 0.999 (the corner 1.79; spec-notes §72). The
     temperature pulls the actor off the corner by `2 α tanh(u)`: to keep it there, make α
-    small (`sac.init_alpha` 1e-5 and a target entropy of about −60 on the arm)."""
+    small (`--sac.init-alpha` 1e-5 and a target entropy of about −60 on the arm)."""
     keep_best: bool = True
     """Keep the policy of the periodic evaluation with the highest return in `RUN_DIR/best/`,
     a folder `cmpo evaluate --controller agent --run RUN_DIR/best` reads (Stable-Baselines3's
@@ -263,10 +264,10 @@ class MBPOSettings:
     """Rounds of rollouts the model buffer keeps (FIFO), across retrains."""
     real_ratio: float = 0.05
     """Share of real transitions in every agent batch of MBPO and AMPO; CMPO's share is ξ
-    (`cmpo.xi_init`, then Eq. 26)."""
+    (`--cmpo.xi-init`, then Eq. 26)."""
     updates_per_step: int = 5
     """Agent gradient steps per env step once model data exist (MBPO uses 20), for MBPO,
-    AMPO and CMPO (SAC reads `train.updates_per_step`)."""
+    AMPO and CMPO (SAC reads `--train.updates-per-step`)."""
     propagation: Literal["ts1", "member", "mean"] = "ts1"
     """How rollouts pick members: a random elite per sample per step (TS1), one member, or the
     elite mean."""

@@ -76,7 +76,7 @@ class AdaptationConfig:
     """Real and model (s, a) pairs per member per critic or feature step."""
     stop_after: int = 10_000
     """Env steps after which adaptation stops (the configured epoch of SPEC.md section 6): a
-    phase follows every model retrain at `env_steps <= stop_after`."""
+    phase follows every model retrain until then."""
     holdout_size: int = 1000
     """Newest real transitions on which the elites' MSE is measured before and after a phase."""
 

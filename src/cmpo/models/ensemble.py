@@ -58,7 +58,7 @@ class EnsembleConfig:
     ensemble_size: int = 7
     """Number of members B (MBPO's 7)."""
     num_elites: int = 5
-    """Members with the lowest hold-out MSE used for prediction, in [1, ensemble_size]."""
+    """Members with the lowest hold-out MSE used for prediction, in [1, `--model.ensemble-size`]."""
     hidden_sizes: tuple[int, ...] = (200, 200, 200, 200)
     """Widths of the hidden layers of every member (MBPO's 4 x 200)."""
     activation: Literal["silu", "relu", "tanh"] = "silu"

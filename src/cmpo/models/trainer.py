@@ -43,7 +43,7 @@ class TrainerConfig:
     batch_size: int = 256
     """Rows per member per gradient step."""
     max_epochs: int | None = None
-    """Upper limit on epochs per call; None stops only by `patience`."""
+    """Upper limit on epochs per call; None stops only by `--model-trainer.patience`."""
     patience: int = 5
     """Consecutive epochs without a member's improvement after which training stops."""
     min_improvement: float = 0.01
