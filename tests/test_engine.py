@@ -72,6 +72,8 @@ TINY_MBPO = [
     "3",
     "--model-trainer.max-epochs",
     "5",
+    "--mbpo.retain-rollouts",  # fewer than the runs' rounds: the oldest are dropped
+    "4",
 ]
 TINY_CMPO = [
     *TINY_MBPO,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from collections.abc import Callable
@@ -318,6 +319,26 @@ def test_load_of_a_missing_file_or_a_single_array_names_it(tmp_path: Path) -> No
     np.save(tmp_path / "one.npy", np.zeros(3))
     with pytest.raises(ValueError, match=r"one\.npy is not a ReplayBuffer file: a single array"):
         ReplayBuffer.load(tmp_path / "one.npy")
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "shown"),
+    [("next_obs", math.nan, "nan"), ("reward", math.inf, "inf"), ("action", 1e39, "inf")],
+)
+def test_add_refuses_a_non_finite_transition(field: str, value: float, shown: str) -> None:
+    # A NaN stored is a NaN in some later critic loss, far from where it came from; 1e39 is
+    # inf once float32. The whole batch is refused, naming the field and the transition.
+    buf = ReplayBuffer(8, obs_shape=(3,), action_shape=(2,))
+    batch = _batch_of(range(4))
+    batch[field] = batch[field].astype(np.float64)
+    batch[field][2] = value
+    with pytest.raises(ValueError, match=rf"{field} of transition 2 is not finite \(.*{shown}"):
+        buf.add(**batch)
+    assert len(buf) == 0 and buf.total_added == 0
+    single = _transition(0)
+    single["obs"] = np.array([0.0, math.nan, 0.0])
+    with pytest.raises(ValueError, match=r"obs of transition 0 is not finite \(\[0\.0, nan"):
+        buf.add(**single)
 
 
 def test_load_needs_every_counter(tmp_path: Path) -> None:

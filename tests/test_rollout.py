@@ -1,6 +1,7 @@
 """Rollouts over a learned model: termination, NaN safety, schedule, branched rollouts."""
 
 import numpy as np
+import pytest
 import torch
 
 from cmpo.models.rollout import ModelEnv, branched_rollout, rollout_length
@@ -193,3 +194,55 @@ def test_world_model_retrains_from_learning_starts_and_keeps_its_rounds(tmp_path
         run.env_steps = step
         due.append(world.due(run))
     assert due == [False, False, False, True, False, True, True]  # not before learning starts
+
+
+def test_the_model_buffer_holds_exactly_its_last_rounds_while_k_grows(tmp_path):
+    # SPEC §6: the model buffer keeps the last retain-epochs of rollouts. Sized for the
+    # longest rollouts, a plain ring would hold more, older rounds while k is still short.
+    from dataclasses import replace
+
+    from cmpo.engine.checkpoint import load_tensors, save_tensors
+    from cmpo.engine.config import MBPOSettings, preset_config
+    from cmpo.engine.run import Run, RunError
+    from cmpo.models.world import WorldModel
+    from cmpo.replay import ReplayBuffer
+
+    settings = MBPOSettings(rollout_batch_size=10, rollout_schedule=(0, 4, 1, 5), retain_rollouts=2)
+    quick = preset_config("quick")
+    run = Run.start(tmp_path / "run", replace(quick, algo="mbpo", mbpo=settings))
+    world = WorldModel(run, run.make_env())
+    rng = np.random.default_rng(0)
+    real = ReplayBuffer(100, (8,), (6,))
+    obs = rng.normal(scale=0.1, size=(100, 8)).astype(np.float32)
+    real.add(obs, np.zeros((100, 6)), np.zeros(100), obs, np.zeros(100), np.zeros(100))
+
+    def policy(o: np.ndarray) -> np.ndarray:
+        return rng.uniform(-1, 1, size=(len(o), 6)).astype(np.float32)
+
+    counts, before = [], None
+    for step in range(5):  # k = 1, 2, 3, 4, 5
+        run.env_steps = step
+        k, count, _ = world.rollout(run, real, policy)
+        assert k == step + 1 and count > 0
+        counts.append(count)
+        assert world.rounds == counts[-2:] and len(world.buffer) == sum(counts[-2:])
+        held = world.buffer.data()["obs"]
+        if before is not None:  # the previous round is kept as it was, now first
+            np.testing.assert_array_equal(held[: counts[-2]], before[-counts[-2] :])
+        before = held
+        serials = world.buffer.serials(np.arange(len(world.buffer)))
+        total = world.buffer.total_added
+        np.testing.assert_array_equal(serials, np.arange(total - len(world.buffer), total))
+    assert len(world.buffer) < world.buffer.capacity == 10 * 5 * 2
+    tensors = world.tensors()
+    assert tensors["model_rounds"].tolist() == counts[-2:]
+    # A checkpoint written without the rounds (an older version) is refused, not guessed.
+    env = run.make_env()
+    env.reset(seed=0)
+    run.save(tensors, world.buffers(real), env)
+    ckpt = sorted((tmp_path / "run" / "checkpoint").glob("ckpt-*"))[-1]
+    saved = load_tensors(ckpt / "state.pt")
+    del saved["model_rounds"]
+    save_tensors(saved, ckpt / "state.pt")
+    with pytest.raises(RunError, match="has no model_rounds: it was written by a version"):
+        WorldModel(Run.resume(tmp_path / "run"), env)

@@ -417,6 +417,12 @@ def test_act_shapes_bounds_and_determinism() -> None:
     assert not np.array_equal(agent.act(np.zeros(4)), agent.act(np.zeros(4)))
     with pytest.raises(ValueError, match="shape"):
         agent.act(np.zeros(3))
+    # A NaN observation would give a NaN action, which check_action would blame on the
+    # learning rates: refused here, where it is the input's fault.
+    with pytest.raises(ValueError, match=r"obs \[0\.0, nan, 0\.0, 0\.0\] is not finite"):
+        agent.act(np.array([0.0, np.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="obs batch is not finite"):
+        agent.act(np.full((3, 4), np.inf))
 
 
 def test_update_returns_the_fixed_metric_names() -> None:

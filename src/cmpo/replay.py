@@ -127,9 +127,12 @@ class ReplayBuffer:
             truncated: Whether the episode was cut by a time limit (bootstrapped).
 
         Raises:
-            ValueError: If a shape does not match the buffer's shapes or the batch size.
+            ValueError: If a shape does not match the buffer's shapes or the batch size, or
+                an observation, action or reward is not finite (NaN, ±inf, or beyond
+                float32's range).
         """
-        obs_a = np.asarray(obs, dtype=np.float32)
+        with np.errstate(over="ignore"):
+            obs_a = np.asarray(obs, dtype=np.float32)
         if obs_a.shape == self.obs_shape:
             single, n = True, 1
         elif obs_a.ndim == len(self.obs_shape) + 1 and obs_a.shape[1:] == self.obs_shape:
@@ -148,11 +151,19 @@ class ReplayBuffer:
         }
         checked: dict[str, np.ndarray] = {}
         for name, (value, shape, dtype) in fields.items():
-            arr: np.ndarray = np.asarray(value, dtype=dtype)
+            with np.errstate(over="ignore"):  # a value beyond float32 is refused just below
+                arr: np.ndarray = np.asarray(value, dtype=dtype)
             expected = shape if single else (n, *shape)
             if arr.shape != expected:
                 raise ValueError(f"{name} must have shape {expected}, got {arr.shape}")
             checked[name] = arr.reshape(n, *shape)
+            if dtype is np.float32 and not np.isfinite(arr).all():
+                bad = int(np.flatnonzero(~np.isfinite(checked[name].reshape(n, -1)).all(1))[0])
+                raise ValueError(
+                    f"{name} of transition {bad} is not finite ({checked[name][bad].tolist()}; "
+                    "as float32): a buffer holds finite transitions only, so that a NaN is "
+                    "stopped where it enters, not in a later loss"
+                )
         if n == 0:
             return
         if n > self.capacity:
@@ -231,6 +242,49 @@ class ReplayBuffer:
         """
         rows = np.asarray(idx, dtype=np.int64)
         return self._total_added - 1 - (self._pos - 1 - rows) % self.capacity
+
+    def newest(self, count: int) -> np.ndarray:
+        """Storage rows of the newest ``min(count, len(self))`` transitions, oldest first.
+
+        >>> buf = ReplayBuffer(3, obs_shape=(1,), action_shape=(1,))
+        >>> for r in range(4):
+        ...     buf.add([float(r)], [0.0], 0.0, [0.0], terminated=False, truncated=False)
+        >>> buf.newest(2).tolist()  # the ring wrote the fourth transition into row 0
+        [2, 0]
+        """
+        k = min(max(count, 0), self._size)
+        return (self._pos - k + np.arange(k)) % self.capacity
+
+    def keep_newest(self, count: int) -> None:
+        """Forget every transition but the newest ``count`` (a model buffer's oldest rounds).
+
+        The kept rows move to storage rows ``0 … count − 1`` in insertion order, so that
+        sampling, :meth:`data` and :meth:`serials` read them as if only they had been stored
+        (serials, and so :class:`~cmpo.replay_memo.RowMemo` entries, stay those of the
+        transitions); ``total_added`` is unchanged.
+
+        >>> buf = ReplayBuffer(3, obs_shape=(1,), action_shape=(1,))
+        >>> for r in range(4):
+        ...     buf.add([float(r)], [0.0], 0.0, [0.0], terminated=False, truncated=False)
+        >>> buf.keep_newest(2)
+        >>> len(buf), buf.data()["obs"].ravel().tolist(), buf.serials(np.array([0, 1])).tolist()
+        (2, [2.0, 3.0], [2, 3])
+
+        Raises:
+            ValueError: If ``count`` is not in ``[0, len(self)]``.
+        """
+        if isinstance(count, bool) or not isinstance(count, int | np.integer):
+            raise ValueError(f"count={count!r}: expected an int in [0, {self._size}]")
+        if not 0 <= count <= self._size:
+            raise ValueError(f"count={count!r}: expected an int in [0, {self._size}]")
+        if count == self._size:
+            return
+        rows = self.newest(int(count))
+        for key in _ARRAY_KEYS:
+            store = getattr(self, f"_{key}")
+            store[: rows.size] = store[rows]  # fancy indexing copies before the write
+        self._size = int(count)
+        self._pos = int(count) % self.capacity
 
     def data(self) -> dict[str, np.ndarray]:
         """Copies of every stored transition (in storage order), e.g. to fit a world model.

@@ -653,13 +653,18 @@ class SAC:
             Float32 action(s) of ``action_space.shape`` (or ``[N, *shape]`` for a batch).
 
         Raises:
-            ValueError: If ``obs`` has neither shape.
+            ValueError: If ``obs`` has neither shape, or is not finite (its action would be NaN).
         """
         obs_a = np.asarray(obs, dtype=np.float32)
         single = obs_a.shape == self.obs_shape
         if not single and obs_a.shape[1:] != self.obs_shape:
             raise ValueError(
                 f"obs must have shape {self.obs_shape} or (N, *{self.obs_shape}), got {obs_a.shape}"
+            )
+        if not np.isfinite(obs_a).all():
+            raise ValueError(
+                f"obs {obs_a.tolist() if single else 'batch'} is not finite (as float32): "
+                "the agent acts on finite observations only"
             )
         x = torch.from_numpy(obs_a.reshape(-1, self.obs_dim))
         # Acting needs no log-probability: sample u and squash, nothing more (it runs once per

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch
 
 from cmpo.algos import mbpo
@@ -70,7 +69,7 @@ def adaptation_phase(
     """
     real_inputs, real_targets = model_data(real)
     model_inputs, _ = model_data(world.buffer)
-    rows = newest_rows(real, run.config.ampo.holdout_size)
+    rows = real.newest(run.config.ampo.holdout_size)
     hold_x = torch.from_numpy(real_inputs[rows])
     hold_y = torch.from_numpy(real_targets[rows])
     mse_before = elite_mse(world.model, hold_x, hold_y)
@@ -90,20 +89,3 @@ def adaptation_phase(
     record("adapt/adapt_time_s", report.wall_time_s)
     run.logger.dump(run.env_steps)
     return report
-
-
-def newest_rows(buffer: ReplayBuffer, count: int) -> np.ndarray:
-    """Storage indices of the newest ``min(count, len(buffer))`` transitions, oldest first.
-
-    The buffer is a ring: the ``k``-th transition ever added sits at ``k % capacity``.
-
-    Example:
-        >>> buf = ReplayBuffer(3, (1,), (1,))
-        >>> for i in range(4):
-        ...     buf.add(np.full(1, i), np.zeros(1), 0.0, np.zeros(1), False, False)
-        >>> newest_rows(buf, 2).tolist()
-        [2, 0]
-    """
-    total = buffer.total_added
-    k = min(count, len(buffer))
-    return np.arange(total - k, total) % buffer.capacity

@@ -261,7 +261,8 @@ class MBPOSettings:
     rollout_schedule: tuple[int, int, int, int] = (5_000, 15_000, 1, 5)
     """Rollout length k: (start step, end step, k at start, k at end), linear in between."""
     retain_rollouts: int = 20
-    """Rounds of rollouts the model buffer keeps (FIFO), across retrains."""
+    """Rounds of rollouts the model buffer keeps (the last ones, whatever their length k),
+    across retrains (SPEC §6: retain-epochs)."""
     real_ratio: float = 0.05
     """Share of real transitions in every agent batch of MBPO and AMPO; CMPO's share is ξ
     (`--cmpo.xi-init`, then Eq. 26)."""
@@ -290,7 +291,11 @@ class MBPOSettings:
 
     @property
     def model_buffer_size(self) -> int:
-        """Capacity that keeps ``retain_rollouts`` rounds of the longest rollouts."""
+        """Capacity that holds ``retain_rollouts`` rounds of the longest rollouts.
+
+        The model buffer keeps exactly the last ``retain_rollouts`` rounds (SPEC §6): while
+        rollouts are shorter, fewer rows than this (``WorldModel.rounds``).
+        """
         return self.rollout_batch_size * max(self.rollout_schedule[2:]) * self.retain_rollouts
 
 

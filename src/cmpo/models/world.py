@@ -20,6 +20,7 @@ import torch
 from torch import Tensor
 
 from cmpo.engine.run import Run
+from cmpo.engine.run_folder import RunError
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
 from cmpo.models.ensemble import GaussianEnsemble
 from cmpo.models.rollout import ModelEnv, Termination, branched_rollout, rollout_length
@@ -97,6 +98,9 @@ class WorldModel:
         self.trainer = ModelTrainer(self.model, cfg.model_trainer, seed=cfg.seed)
         self.rollout_generator = torch.Generator().manual_seed(cfg.seed + 1)
         self.buffer = ReplayBuffer(self.settings.model_buffer_size, obs_shape, act_shape)
+        # Transitions of each of the last `retain_rollouts` rounds, oldest first: the model
+        # buffer holds these rounds and nothing older (SPEC §6), whatever their length k.
+        self.rounds: list[int] = []
         if run.checkpoint is not None:
             tensors = run.checkpoint.tensors
             self.model.load_state_dict(tensors["model"])
@@ -104,6 +108,7 @@ class WorldModel:
             self.trainer.generator.set_state(tensors["model_generator"])
             self.rollout_generator.set_state(tensors["rollout_generator"])
             self.buffer = ReplayBuffer.load(run.checkpoint.buffers["model"])
+            self.rounds = _saved_rounds(run, tensors, len(self.buffer))
         self.env = ModelEnv(
             self.model,
             termination_for(env),
@@ -154,6 +159,8 @@ class WorldModel:
             rollouts.terminated,
             np.zeros(len(rollouts), dtype=bool),
         )
+        self.rounds = [*self.rounds, len(rollouts)][-m.retain_rollouts :]
+        self.buffer.keep_newest(sum(self.rounds))
         return k, len(rollouts), time.perf_counter() - start
 
     def retrain_and_rollout(
@@ -221,4 +228,24 @@ class WorldModel:
             "model_optimizer": self.trainer.optimizer.state_dict(),
             "model_generator": self.trainer.generator.get_state(),
             "rollout_generator": self.rollout_generator.get_state(),
+            "model_rounds": torch.tensor(self.rounds, dtype=torch.int64),
         }
+
+
+def _saved_rounds(run: Run, tensors: dict[str, Any], held: int) -> list[int]:
+    """The checkpoint's model-buffer rounds, or a clear error for one written without them."""
+    if "model_rounds" not in tensors:
+        raise RunError(
+            f"the checkpoint of {str(run.folder)!r} has no model_rounds: it was written by a "
+            "version whose model buffer kept transitions, not rounds (before 2026-12-15); "
+            "finish the run with that version, or delete the folder to train it again"
+        )
+    rounds = [int(n) for n in tensors["model_rounds"].tolist()]
+    if sum(rounds) != held or len(rounds) > run.config.mbpo.retain_rollouts:
+        raise RunError(
+            f"the checkpoint of {str(run.folder)!r} has model_rounds={rounds}, which do not "
+            f"add up to the {held} transitions of its model buffer (or exceed "
+            f"retain_rollouts={run.config.mbpo.retain_rollouts}): it is damaged; delete the "
+            "run folder to train it again"
+        )
+    return rounds
