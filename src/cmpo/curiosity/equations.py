@@ -15,6 +15,7 @@ __all__ = [
     "curiosity_loss",
     "eta_loss",
     "forward_error",
+    "intrinsic_reward",
     "inverse_loss",
     "novelty_distance",
     "novelty_ratio",

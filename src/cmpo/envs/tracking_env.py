@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cmpo.control.gains import log_scaled_gains
+from cmpo.control.pid import saturate
 from cmpo.envs.closed_loop import (
     SCALAR_OPS,
     LoopConstants,
@@ -358,8 +359,8 @@ def _blown_up(c: LoopConstants, s: LoopState, command: tuple[Any, ...]) -> tuple
     """The step's result when the integration itself failed: a diverged, non-finite state."""
     nan = math.nan
     tau_u1, tau_u2, _, _, f1, f2 = command
-    tau1 = min(max(tau_u1, c.tau_min), c.tau_max)
-    tau2 = min(max(tau_u2, c.tau_min), c.tau_max)
+    tau1 = saturate(tau_u1, c.tau_min, c.tau_max)
+    tau2 = saturate(tau_u2, c.tau_min, c.tau_max)
     new = s._replace(
         q1=nan, q2=nan, qd1=nan, qd2=nan, e1=nan, e2=nan, ed1=nan, ed2=nan, step=s.step + 1
     )

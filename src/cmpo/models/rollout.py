@@ -73,7 +73,11 @@ class ModelEnv:
 
     @torch.no_grad()
     def step(self, obs: Tensor, action: Tensor) -> ModelStep:
-        """Predict the next observation, reward and termination of every sample."""
+        """Predict the next observation, reward and termination of every sample (Eq. 14).
+
+        ``ŝ_{t+1} = s_t + Δŝ`` and ``r̂_t`` from the ensemble's ``(Δs, r)`` (SPEC §6: the
+        prediction is a change of state), drawn from the Gaussian when ``noise`` is on.
+        """
         mean, var = self.model.predict(
             torch.cat([obs, action], dim=-1), self.mode, self.member, self.generator
         )
