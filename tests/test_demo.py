@@ -1,6 +1,8 @@
 """The demo's shipped agent and policy export."""
 
 import json
+import sys
+import types
 
 import numpy as np
 import pytest
@@ -101,4 +103,8 @@ def test_the_readmes_python_snippets_run(tmp_path, monkeypatch):
     assert len(blocks) >= 2
     monkeypatch.chdir(tmp_path)
     for block in blocks:
-        exec(compile(block, "README.md", "exec"), {"__name__": "readme"})
+        # Each block as a script's module of its own, importable as a script's __main__ is
+        # (a learner class it defines is named `readme:Class`).
+        module = types.ModuleType("readme")
+        monkeypatch.setitem(sys.modules, "readme", module)
+        exec(compile(block, "README.md", "exec"), module.__dict__)

@@ -16,6 +16,7 @@ from conftest import kill_after_first_checkpoint
 import cmpo
 from cmpo.cli import main
 from cmpo.control.gains import GainRanges
+from cmpo.curiosity.learner import CuriosityLearner
 from cmpo.engine.checkpoint import latest_checkpoint
 from cmpo.engine.config import (
     PRESETS,
@@ -486,47 +487,73 @@ def test_resume_refuses_a_folder_its_checkpoint_does_not_match(tmp_path, capsys)
     assert sorted(p.name for p in (run / "checkpoint").iterdir() if p.name.startswith(".")) == []
 
 
-def test_a_cmpo_variant_runs_from_python_and_resumes_only_with_its_learner(tmp_path, capsys):
+class PlainCuriosity(CuriosityLearner):
+    """A CMPO variant for the tests: plain forward-error curiosity, no sign rule."""
+
+    def intrinsic(self, error, extrinsic, predicted, is_real):
+        return error
+
+
+def test_a_cmpo_variant_is_named_in_its_config_and_resumes_only_as_itself(tmp_path, capsys):
     # The extension point: a CuriosityLearner whose intrinsic() is plain forward-error
-    # curiosity (no sign), run with the CMPO loop as it is.
-    import tyro
-
+    # curiosity, named by --cmpo.learner and run with the CMPO loop as it is.
     from cmpo.algos import cmpo as cmpo_loop
-    from cmpo.cli import Train
-    from cmpo.curiosity.learner import CuriosityLearner
+    from cmpo.curiosity.learner import learner_path
 
-    class PlainCuriosity(CuriosityLearner):
-        def intrinsic(self, error, extrinsic, predicted, is_real):
-            return error
-
+    path = learner_path(PlainCuriosity)
+    assert path.endswith("test_engine:PlainCuriosity")
     folder = tmp_path / "variant"
-    args = tyro.cli(
-        Train, args=[*TINY, *TINY_CMPO, "--total-steps", "400", "--train.no-progress", "--out",
-                     str(folder)],
-        default=Train(config=preset_config("quick")),
-    )  # fmt: skip
-    cmpo_loop.train(Run.start(folder, args.config), learner=PlainCuriosity)
+    train(folder, *TINY_CMPO, "--total-steps", "400", "--cmpo.learner", path)
+    assert json.loads((folder / "config.json").read_text())["cmpo"]["learner"] == path
     rows = read_csv(folder / "curiosity.csv")
     shaped = [r for r in rows if r["negative_share"] not in ("", "nan")]
     assert shaped and all(float(r["negative_share"]) == 0.0 for r in shaped)  # no sign rule
     assert all(float(r["ro_real"]) > 0 for r in shaped)
-    # A stock resume of the variant's run is refused, naming the learner, not run as CMPO.
     (folder / "summary.json").unlink()
     (folder / "agent.pt").unlink()
     # From its first checkpoint, so that a resume would cut the CSVs back to its rows.
     first = sorted((folder / "checkpoint").glob("ckpt-*"))[0]
     (folder / "checkpoint" / "latest.json").write_text(json.dumps({"name": first.name}))
     before = {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+    # Python handing the loop another class than the config names: refused, nothing changed.
+    with pytest.raises(ValueError, match=r"learner=cmpo\.curiosity\.learner:CuriosityLearner but"):
+        cmpo_loop.train(Run.resume(folder), learner=CuriosityLearner)
+    # config.json edited back to stock CMPO: the checkpoint's own config says otherwise.
+    stock = json.loads((folder / "config.json").read_text())
+    stock["cmpo"]["learner"] = "cmpo.curiosity.learner:CuriosityLearner"
+    edited = tmp_path / "edited"
+    shutil.copytree(folder, edited)
+    (edited / "config.json").write_text(json.dumps(stock))
     with pytest.raises(SystemExit):
-        main(["train", "--resume", str(folder)])
+        main(["train", "--resume", str(edited)])
+    assert "cmpo.learner: checkpoint" in capsys.readouterr().err
+    # ... and with the checkpoint's config edited too, the learner's own record refuses it.
+    for ckpt in (edited / "checkpoint").glob("ckpt-*"):
+        state = json.loads((ckpt / "state.json").read_text())
+        state["config"]["cmpo"]["learner"] = stock["cmpo"]["learner"]
+        (ckpt / "state.json").write_text(json.dumps(state))
+    with pytest.raises(SystemExit):
+        main(["train", "--resume", str(edited)])
     err = capsys.readouterr().err
     assert "this run's curiosity was trained by" in err and "PlainCuriosity" in err
-    # The refused resume changed nothing: no CSV cut back, no new TensorBoard file.
     assert {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()} == before
-    with pytest.raises(ValueError, match=r"trained by .*PlainCuriosity, not .*\.CuriosityLearner"):
-        cmpo_loop.train(Run.resume(folder))
-    cmpo_loop.train(Run.resume(folder), learner=PlainCuriosity)  # its own learner resumes it
+    main(["train", "--resume", str(folder)])  # config.json's learner resumes it
     assert (folder / "summary.json").is_file()
+    assert (folder / "curiosity.csv").read_text().count("\n") == len(rows) + 1
+    # A learner that cannot be imported stops before a folder exists; one in a script is
+    # found only where that script runs.
+    for bad, reason in (
+        ("no_such_pkg.mod:X", "cannot import 'no_such_pkg.mod' (No module"),
+        ("cmpo.curiosity.learner:Nope", "cmpo.curiosity.learner has no Nope"),
+        ("cmpo.replay:ReplayBuffer", "is not a subclass of cmpo.curiosity.learner.Curiosity"),
+        ("__main__:PlainCuriosity", "found only when that script runs the loop"),
+    ):
+        with pytest.raises(SystemExit):
+            train(tmp_path / "bad", *TINY_CMPO, "--cmpo.learner", bad)
+        assert reason in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    with pytest.raises(SystemExit):
+        train(tmp_path / "bad", *TINY_CMPO, "--cmpo.learner", "PlainCuriosity")
+    assert "learner='PlainCuriosity'; accepted: 'module:Class'" in capsys.readouterr().err
 
 
 def test_the_presets_hold_their_documented_values():

@@ -481,6 +481,44 @@ def test_real_tiny_experiment_killed_resumed_and_replotted(tmp_path):
     assert (first / "summary.json").stat().st_mtime_ns == stamp
 
 
+def test_an_own_experiment_registers_and_runs_with_its_report(tmp_path):
+    # docs/experiments.md "Your own experiment": declare the jobs, analyse them into claims,
+    # register, run by name; the runner, layout and reports are the built-in ones'.
+    from cmpo.experiments.base import Context, Experiment, classical_eval, plan_of
+    from cmpo.experiments.registry import EXPERIMENTS, register_experiment
+    from cmpo.experiments.report import ClaimResult, at_most
+
+    class PidOnly(Experiment):
+        name = "pid-only"
+        claims = ("X1",)
+        default_seeds = 2
+        summary = "the tuned PID tracks basic within 10 mrad"
+
+        def declare(self, seeds, budget):
+            evals = [classical_eval(budget, "pid", "basic", s) for s in range(seeds)]
+            return plan_of([], {"pid": evals})
+
+        def analyse(self, ctx: Context) -> list[ClaimResult]:
+            evals = [classical_eval(ctx.budget, "pid", "basic", s) for s in range(ctx.seeds)]
+            rmse = ctx.eval_values(evals, "rmse")
+            condition = at_most("rmse at most 10 mrad", rmse, 0.01, "PID", 1e3, " mrad")
+            return [ClaimResult("X1", self.summary, "none", [condition])]
+
+    with pytest.raises(ValueError, match="exists already"):
+        register_experiment(type("Again", (PidOnly,), {"name": "training"})())
+    with pytest.raises(ValueError, match=r"is not a cmpo\.experiments\.base\.Experiment"):
+        register_experiment("pid-only")  # type: ignore[arg-type]
+    register_experiment(PidOnly())
+    try:
+        result = run_experiment("pid-only", tmp_path, overrides=TINY, jobs=2, echo=lambda m: None)
+        assert not result.failed and len(result.outcomes) == 2
+        report = (tmp_path / "pid-only" / "report.md").read_text()
+        assert "rmse at most 10 mrad" in report and "(n=2)" in report
+        assert "| X1 |" in (tmp_path / "REPORT.md").read_text()
+    finally:
+        del EXPERIMENTS["pid-only"]
+
+
 # ============================================================================ ray backend
 # Ray's start-up and its trial processes take minutes when both cores already train.
 @pytest.mark.timeout(1500)

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from cmpo.curiosity.learner import BatchStats, CuriosityLearner
+from cmpo.curiosity.learner import BatchStats, CuriosityLearner, import_learner, learner_path
 from cmpo.engine.episodes import (
     EpisodeLog,
     checkpoint_if_due,
@@ -43,15 +43,28 @@ EPISODE_KEYS = (
 )
 
 
-def train(run: Run, learner: type[CuriosityLearner] = CuriosityLearner) -> None:
+def train(run: Run, learner: type[CuriosityLearner] | None = None) -> None:
     """Train CMPO for ``run.config.total_steps`` env steps (resuming where ``run`` stopped).
 
-    ``learner`` builds the curiosity part; a subclass of :class:`CuriosityLearner` that
-    overrides :meth:`~CuriosityLearner.intrinsic` is a CMPO variant with another intrinsic
-    reward (its checkpoints record it, so that a resume needs the same class).
+    The config's ``cmpo.learner`` (``module:Class``) builds the curiosity part; a subclass of
+    :class:`CuriosityLearner` that overrides :meth:`~CuriosityLearner.intrinsic` is a CMPO
+    variant with another intrinsic reward (config.json and its checkpoints record it, so that
+    a resume needs the same class). ``learner``, if given, must be that class.
+
+    Raises:
+        ValueError: If ``cmpo.learner`` cannot be imported, or ``learner`` is another class.
     """
     cfg, c = run.config, run.config.cmpo
     assert cfg.seed is not None
+    named = import_learner(c.learner)
+    if learner is None:
+        learner = named
+    elif learner is not named:
+        raise ValueError(
+            f"learner={learner_path(learner)} but the run's config has cmpo.learner="
+            f"{c.learner!r}: set cmpo.learner={learner_path(learner)!r} in its RunConfig "
+            "(config.json records it, so that a resume and the experiments know the variant)"
+        )
     env, eval_env = run.make_env(), run.make_env(evaluation=True)
     agent = run.make_agent(env)
     real = run.real_buffer(env)

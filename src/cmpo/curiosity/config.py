@@ -7,12 +7,17 @@ recorded with their reasons in docs/spec-notes.md.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Literal
 
 from cmpo.validation import is_int, is_real
 
-__all__ = ["CMPOSettings", "CuriosityConfig"]
+__all__ = ["DEFAULT_LEARNER", "CMPOSettings", "CuriosityConfig"]
+
+#: CMPO's own curiosity learner (``cmpo.curiosity.learner.CuriosityLearner``).
+DEFAULT_LEARNER = "cmpo.curiosity.learner:CuriosityLearner"
+_LEARNER_PATH = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 
 @dataclass(frozen=True)
@@ -93,6 +98,11 @@ class CMPOSettings:
     """Positive-negative intrinsic (Eq. 20); off (`--no-posneg`) makes every sign +1."""
     scheduler: bool = True
     """Adaptive buffer schedule (Eq. 26); off (`--no-scheduler`) keeps ξ = `--cmpo.xi-init`."""
+    learner: str = DEFAULT_LEARNER
+    """The curiosity learner, as `module:Class`: a CMPO variant is a subclass of
+    CuriosityLearner (e.g. with its own `intrinsic`) in a module the run can import
+    (`--cmpo.learner mypkg.curiosity:PlainCuriosity`). Recorded in config.json, so that a
+    resume and the experiments know the variant."""
 
     def __post_init__(self) -> None:
         """Reject values outside the accepted ranges with the field, value and range."""
@@ -121,3 +131,5 @@ class CMPOSettings:
         for name in ("expansion", "posneg", "scheduler"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "a bool")
+        if not isinstance(self.learner, str) or not _LEARNER_PATH.fullmatch(self.learner):
+            raise bad("learner", "'module:Class', e.g. 'mypkg.curiosity:PlainCuriosity'")

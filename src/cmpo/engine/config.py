@@ -311,8 +311,10 @@ class RunConfig:
     seed: int | None = 0
     """Seeds the env, numpy, torch and every sampler (`--seed None`: draw one, in config.json)."""
     preset: Preset = "quick"
-    """Named preset the defaults came from: quick (fits a 2-core laptop), paper, or pid-start
-    (quick's budget, started at the tuned PID: `pid_start_preset`)."""
+    """The preset this config was built from, recorded in config.json: quick (fits a 2-core
+    laptop), paper, or pid-start (quick's budget, started at the tuned PID). A label: the
+    fields are what a run uses; `--preset` (or `preset_config(name)` in Python) sets both,
+    and `RunConfig()` itself is quick's config."""
     total_steps: int = 20_000
     """Env steps of training."""
     init_from: str | None = None
@@ -320,9 +322,11 @@ class RunConfig:
     task: TaskSettings = field(default_factory=TaskSettings)
     train: TrainSettings = field(default_factory=TrainSettings)
     sac: SACConfig = field(default_factory=SACConfig)
-    mbpo: MBPOSettings = field(default_factory=MBPOSettings)
-    model: EnsembleConfig = field(default_factory=EnsembleConfig)
-    model_trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    # The world model's sections default to quick's lighter schedule (quick_preset), their
+    # classes to SPEC §6's reference (paper_preset), so that RunConfig() is the quick preset.
+    mbpo: MBPOSettings = field(default_factory=lambda: QUICK_MBPO)
+    model: EnsembleConfig = field(default_factory=lambda: QUICK_MODEL)
+    model_trainer: TrainerConfig = field(default_factory=lambda: QUICK_MODEL_TRAINER)
     curiosity: CuriosityConfig = field(default_factory=CuriosityConfig)
     cmpo: CMPOSettings = field(default_factory=CMPOSettings)
     ampo: AdaptationConfig = field(default_factory=AdaptationConfig)
@@ -410,6 +414,12 @@ def _check(obj: object, name: str, ok: bool, accepted: str) -> None:
         raise ValueError(f"{type(obj).__name__}.{name}={value!r}: expected {accepted}")
 
 
+#: The quick preset's world-model schedule (docs/spec-notes.md §23): RunConfig's defaults.
+QUICK_MBPO: MBPOSettings = MBPOSettings(model_train_freq=500, updates_per_step=3)
+QUICK_MODEL: EnsembleConfig = EnsembleConfig(hidden_sizes=(128, 128, 128))
+QUICK_MODEL_TRAINER: TrainerConfig = TrainerConfig(max_epochs=10)
+
+
 def quick_preset() -> RunConfig:
     """Fits this 2-core machine: 20k env steps (4 training episodes of 50 s).
 
@@ -418,12 +428,7 @@ def quick_preset() -> RunConfig:
     one core: 3 x 128 members, at most 10 warm-started epochs per retrain every 500 env steps,
     and 3 agent updates per env step. Measured in BENCHMARKS.md; docs/spec-notes.md records it.
     """
-    return RunConfig(
-        preset="quick",
-        mbpo=MBPOSettings(model_train_freq=500, updates_per_step=3),
-        model=EnsembleConfig(hidden_sizes=(128, 128, 128)),
-        model_trainer=TrainerConfig(max_epochs=10),
-    )
+    return RunConfig(preset="quick")  # RunConfig's defaults are quick's
 
 
 def paper_preset() -> RunConfig:
@@ -432,7 +437,14 @@ def paper_preset() -> RunConfig:
     The paper's Appendix B with its budgets is not available; 100 training episodes
     (500k env steps) is our choice, recorded in docs/spec-notes.md.
     """
-    return RunConfig(preset="paper", total_steps=500_000, train=TrainSettings(eval_every=5000))
+    return RunConfig(
+        preset="paper",
+        total_steps=500_000,
+        train=TrainSettings(eval_every=5000),
+        mbpo=MBPOSettings(),  # SPEC §6's reference world model and schedule
+        model=EnsembleConfig(),
+        model_trainer=TrainerConfig(),
+    )
 
 
 def pid_start_preset() -> RunConfig:

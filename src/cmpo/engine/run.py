@@ -261,7 +261,8 @@ def check_start(config: RunConfig, replacing: Path | None = None) -> None:
     The source run of ``init_from`` (it must be a run folder, act in this run's gain box
     with the same PID loop, have an agent that loads and whose networks fit this env, and
     must not be ``replacing``, the folder ``--overwrite`` is about to delete, or lie inside
-    it), the env, and the agent itself (e.g. the length of ``sac.init_action``).
+    it), CMPO's ``cmpo.learner`` (it must import), the env, and the agent itself (e.g. the
+    length of ``sac.init_action``).
     :meth:`Run.start` calls it before it deletes or creates anything. It builds throwaway
     envs and agents only; the run's own generators are seeded later, so training is the same.
     """
@@ -290,6 +291,13 @@ def check_start(config: RunConfig, replacing: Path | None = None) -> None:
                     f"task.{name}={theirs!r}, this run has {ours!r}; its policy means the "
                     "same only in the loop it learned (docs/spec-notes.md §68, §69)"
                 )
+    if config.algo == "cmpo":  # a learner that does not import fails here, not in the loop
+        from cmpo.curiosity.learner import import_learner
+
+        try:
+            import_learner(config.cmpo.learner)
+        except ValueError as err:
+            raise RunError(str(err)) from None
     env = make_env(config)  # a wrong --env fails here
     try:
         if config.seed is None:
