@@ -559,6 +559,7 @@ def test_a_cmpo_variant_is_named_in_its_config_and_resumes_only_as_itself(tmp_pa
 def test_the_presets_hold_their_documented_values():
     # docs/spec-notes.md §23 and SPEC §6: the quick preset's lighter schedule, paper's MBPO's
     quick, paper = preset_config("quick"), preset_config("paper")
+    assert RunConfig() == quick  # what Python builds is what `cmpo train` starts from
     assert (quick.total_steps, paper.total_steps) == (20_000, 500_000)
     assert (quick.mbpo.model_train_freq, paper.mbpo.model_train_freq) == (500, 250)
     assert (quick.mbpo.updates_per_step, paper.mbpo.updates_per_step) == (3, 5)
