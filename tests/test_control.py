@@ -89,6 +89,61 @@ def test_sliding_mode_tracks_and_degrades_with_model_error():
     assert rmse[0] < rmse[1] < rmse[2]
 
 
+def test_a_sliding_mode_controller_on_another_reference_is_refused():
+    # Its feed-forward q̈_d comes from its own trajectory: on an env tracking another one it
+    # would silently track worse (a first user's 3.9 against 0.21 mrad).
+    other = SinusoidTrajectory(
+        amplitude=(0.5, 0.8), frequency=(2, 0.5), phase=(0, 0), offset=(0.3, -0.2)
+    )
+    config = TrackingConfig(duration=6.0, trajectory=other)
+    with pytest.raises(ValueError, match=r"the controller follows the reference .* the env tracks"):
+        rollout(SlidingModeController(), config, 0)
+    assert not rollout(SlidingModeController(trajectory=other), config, 0).diverged
+
+
+def test_metrics_json_records_every_task_change(tmp_path):
+    # Two evaluations on different references, start states or actuators never read the
+    # same: what metrics.json has no key of its own for goes under "task", and an asymmetric
+    # actuator records both limits (torque_limit alone is tau_max).
+    other = SinusoidTrajectory(offset=(0.3, -0.2))
+    config = TrackingConfig(
+        duration=6.0, tau_min=-20.0, trajectory=other, q0=(0.0, 0.0), anti_windup=False
+    )
+    metrics = evaluate(FixedGainPID(), config, 0, tmp_path / "own")
+    assert metrics["torque_limits"] == [-20.0, 60.0] and metrics["torque_limit"] == 60.0
+    assert metrics["task"] == {
+        "q0": [0.0, 0.0],
+        "trajectory": {
+            "amplitude": [1.0, 1.0],
+            "frequency": [1.0, 1.0],
+            "phase": [0.0, math.pi / 2],
+            "offset": [0.3, -0.2],
+        },
+        "anti_windup": False,
+    }
+    spec = evaluate(FixedGainPID(), TrackingConfig(duration=6.0), 0, tmp_path / "spec")
+    assert "task" not in spec and "torque_limits" not in spec
+
+
+def test_evaluate_names_a_controller_without_name_or_mode_before_it_runs(tmp_path):
+    class Nameless:
+        mode = "gains"
+
+        def reset(self):
+            pass
+
+        def act(self, obs, t):
+            return np.zeros(6)
+
+    with pytest.raises(ValueError, match=r"Nameless\.name=None: a controller needs name = a str"):
+        evaluate(Nameless(), TrackingConfig(duration=6.0), 0, tmp_path / "x")
+    assert not (tmp_path / "x").exists()  # refused before the episode and the folder
+    named = Nameless()
+    named.name, named.mode = "mine", "force"
+    with pytest.raises(ValueError, match=r"Nameless\.mode='force': .* 'gains' or 'torque'"):
+        evaluate(named, TrackingConfig(duration=6.0), 0, tmp_path / "x")
+
+
 def test_shipped_pid_gains_track_and_need_antiwindup():
     gains = default_gains()
     ranges = GainRanges()

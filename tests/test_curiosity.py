@@ -35,8 +35,8 @@ def batch_of(obs, action, next_obs, reward=None):
     return Batch(obs, action, zeros if reward is None else reward, next_obs, zeros, zeros)
 
 
-def learner(settings=None, config=SMALL, obs_dim=4, act_dim=2, seed=0):
-    return CuriosityLearner(
+def learner(settings=None, config=SMALL, obs_dim=4, act_dim=2, seed=0, cls=CuriosityLearner):
+    return cls(
         obs_dim, -np.ones(act_dim), np.ones(act_dim), config, settings or CMPOSettings(), seed
     )
 
@@ -648,6 +648,31 @@ def test_shape_batch_rejects_an_error_of_the_wrong_shape():
     s, a, s_next = toy_linear_data(8, seed=3)
     with pytest.raises(ValueError, match=r"error has shape \(7,\); expected \(8,\)"):
         lrn.shape_batch(batch_of(s, a, s_next), 3, torch.zeros(3), error=torch.zeros(7))
+
+
+def test_shape_batch_names_an_intrinsic_override_that_returns_a_bad_value():
+    # A variant's intrinsic() of the wrong shape failed deep inside SAC's critic loss, and a
+    # NaN one was blamed on the learning rates; both are named at the override now.
+    s, a, s_next = toy_linear_data(8, seed=3)
+    batch = batch_of(s, a, s_next)
+
+    class Column(CuriosityLearner):
+        def intrinsic(self, error, extrinsic, predicted, is_real):
+            return error[:, None]
+
+    class Nan(CuriosityLearner):
+        def intrinsic(self, error, extrinsic, predicted, is_real):
+            return error * float("nan")
+
+    with pytest.raises(
+        ValueError, match=r"Column\.intrinsic returned \(8, 1\): expected a tensor of shape \(8,\)"
+    ):
+        learner(cls=Column).shape_batch(batch, 3, torch.zeros(3))
+    with pytest.raises(
+        FloatingPointError,
+        match=r"Nan\.intrinsic returned a non-finite r\^o \(first: nan\) for a batch of finite",
+    ):
+        learner(cls=Nan).shape_batch(batch, 3, torch.zeros(3))
 
 
 def test_every_agent_batch_of_a_cmpo_run_equals_the_recomputed_one(tmp_path, monkeypatch):

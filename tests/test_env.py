@@ -29,6 +29,7 @@ from cmpo.envs.closed_loop import (
 from cmpo.envs.config import TrackingConfig
 from cmpo.envs.reward import tracking_reward
 from cmpo.envs.tracking_env import ManipulatorTrackingEnv
+from cmpo.envs.trajectory import SinusoidTrajectory
 from cmpo.envs.vector_env import ManipulatorTrackingVectorEnv
 from cmpo.models.termination import arm_termination
 
@@ -343,6 +344,33 @@ def test_reset_options_set_initial_state(basic_env_factory):
         env.reset(options={"q0": [np.inf, 0.0]})
     with pytest.raises(ValueError, match="unknown reset option"):
         env.reset(options={"speed": 1})
+    # Beyond the observation box (clipped there) or the divergence limit: named.
+    with pytest.raises(ValueError, match=r"q0=\[100\.0, 0\.0\]: expected .* ±position_bound=32"):
+        env.reset(options={"q0": [100.0, 0.0]})
+    with pytest.raises(ValueError, match=r"qd0=\[0\.0, -60\.0\]: .* ±velocity_limit=50"):
+        env.reset(options={"qd0": [0.0, -60.0]})
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        (
+            {"trajectory": SinusoidTrajectory(offset=(40.0, 0.0))},
+            r"\|q_d\| = 41 rad .* below position_bound=32",
+        ),
+        (
+            {"trajectory": SinusoidTrajectory(frequency=(100.0, 1.0))},
+            r"\|q̇_d\| = 100 rad/s .* velocity_limit=50",
+        ),
+        ({"q0": (0.0, -33.0)}, r"q0=\(0\.0, -33\.0\): expected angles within ±position_bound=32"),
+        ({"qd0": (51.0, 0.0)}, r"qd0=\(51\.0, 0\.0\): expected speeds below velocity_limit=50"),
+    ],
+)
+def test_a_task_outside_the_observation_box_or_the_divergence_limit_is_refused(changes, message):
+    # Accepted before, such a task was clipped silently in the observation (offset 40, q0 100)
+    # or ended every episode at its first step (a 100 rad/s reference).
+    with pytest.raises(ValueError, match=message):
+        TrackingConfig(**changes)
 
 
 def single_envs_like_vector(num, seed, actions, **overrides):

@@ -84,7 +84,7 @@ def test_bad_torque_limit_and_arm_on_a_gymnasium_env():
 def test_train_evaluate_and_tune_on_your_own_arm(tmp_path, capsys):
     run = tmp_path / "run"
     main(["train", *TINY, "--task.arm.payload", "0.5", "--task.torque-limit", "40",
-          "--out", str(run)])  # fmt: skip
+          "--task.reward-sigma", "0.05", "--out", str(run)])  # fmt: skip
     config = read_config(run)
     assert config.task.arm.payload == 0.5 and config.task.torque_limit == 40.0
     saved = json.loads((run / "config.json").read_text())["task"]
@@ -96,12 +96,15 @@ def test_train_evaluate_and_tune_on_your_own_arm(tmp_path, capsys):
           "--out", str(tmp_path / "ev-basic")])  # fmt: skip
     err = capsys.readouterr().err
     assert "another arm" in err and "payload 0.5 -> 0" in err and "torque limit 40 -> 60" in err
-    # ... and on its own arm it is not; metrics.json records the plant.
+    # (its return sums SPEC's reward, not the run's: said too, as metrics.json's return and
+    # eval.csv's would not compare)
+    assert "sums another reward than" in err and "--reward-sigma 0.05 -> 0.35" in err
+    # ... and on its own arm and reward it is not; metrics.json records the plant.
     main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "6",
-          "--arm.payload", "0.5", "--torque-limit", "40",
+          "--arm.payload", "0.5", "--torque-limit", "40", "--reward-sigma", "0.05",
           "--out", str(tmp_path / "ev")])  # fmt: skip
     captured = capsys.readouterr()
-    assert "another arm" not in captured.err
+    assert "another arm" not in captured.err and "another reward" not in captured.err
     assert "agent on basic (payload 0.5, torque limit 40 N·m)" in captured.out
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert metrics["arm"]["payload"] == 0.5 and metrics["torque_limit"] == 40.0

@@ -424,12 +424,31 @@ def _note_unfinished(run: Path, option: str) -> None:
 
 
 def _note_other_task(run: Path, config: TrackingConfig) -> None:
-    """Say so on stderr when an agent is evaluated on another arm than it was trained on."""
+    """Say so on stderr when an agent is evaluated on another arm or reward than it trained on.
+
+    The return of metrics.json sums the evaluation's reward; the run's eval.csv sums its own.
+    """
     from cmpo.engine.run import arm_task, read_config
 
     trained = arm_task(read_config(run), evaluation=True)
     _note_other_arm(f"evaluating {run} on another arm than it was trained on", trained.arm,
                     trained.tau_max, config, "the run's")  # fmt: skip
+    reward = [
+        f"{flag} {theirs:g} -> {ours:g}"
+        for flag, theirs, ours in (
+            ("--reward-sigma", trained.sigma, config.sigma),
+            ("--reward-varsigma", trained.varsigma, config.varsigma),
+            ("--reward-tail", trained.reward_tail, config.reward_tail),
+        )
+        if theirs != ours
+    ]
+    if reward:
+        print(
+            f"cmpo: note: the return of this evaluation sums another reward than {run} trained "
+            f"and evaluated on ({', '.join(reward)}); give evaluate the run's values to "
+            "compare it with the run's eval.csv (tracking metrics do not depend on it)",
+            file=sys.stderr,
+        )
 
 
 def _note_other_tuning_arm(gains: Path, config: TrackingConfig) -> None:

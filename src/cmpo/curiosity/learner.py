@@ -10,6 +10,7 @@ step.
 from __future__ import annotations
 
 import copy
+import importlib
 import math
 from dataclasses import dataclass, replace
 from typing import Any, ClassVar
@@ -33,7 +34,7 @@ from cmpo.curiosity.equations import (
 from cmpo.curiosity.networks import CuriosityModule, FeatureNetwork
 from cmpo.replay import Batch
 
-__all__ = ["BatchStats", "CuriosityLearner"]
+__all__ = ["BatchStats", "CuriosityLearner", "import_learner", "learner_path"]
 
 
 @dataclass(frozen=True)
@@ -208,6 +209,22 @@ class CuriosityLearner:
         full = torch.zeros(n)
         full[:n_real] = predicted_reward
         curiosity = self.intrinsic(error, batch.reward, full, is_real)
+        if not isinstance(curiosity, Tensor) or curiosity.shape != (n,):
+            got = tuple(curiosity.shape) if isinstance(curiosity, Tensor) else type(curiosity)
+            raise ValueError(
+                f"{type(self).__name__}.intrinsic returned {got}: expected a tensor of shape "
+                f"({n},), one r^o per row of the agent batch"
+            )
+        if not torch.isfinite(curiosity).all():
+            raise FloatingPointError(
+                f"{type(self).__name__}.intrinsic returned a non-finite r^o (first: "
+                f"{curiosity[~torch.isfinite(curiosity)][0].item()}) for a batch of finite "
+                "forward errors and rewards"
+                if torch.isfinite(error).all() and torch.isfinite(batch.reward).all()
+                else f"{type(self).__name__}.intrinsic returned a non-finite r^o: the forward "
+                "errors or rewards it got are not finite (the curiosity network's weights may "
+                "no longer be usable: check --curiosity.lr)"
+            )
         reward = total_reward(batch.reward, curiosity, self.eta)
         nan = float("nan")
         real_part, model_part = curiosity[:n_real], curiosity[n_real:]
@@ -296,3 +313,47 @@ class CuriosityLearner:
         self.snapshot.load_state_dict(state["snapshot"])
         self.eta = float(state["eta"])
         self.xi = float(state["xi"])
+
+
+def learner_path(cls: type[CuriosityLearner]) -> str:
+    """The ``cmpo.learner`` value that names ``cls``: ``module:Class``.
+
+    >>> learner_path(CuriosityLearner)
+    'cmpo.curiosity.learner:CuriosityLearner'
+    """
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def import_learner(path: str) -> type[CuriosityLearner]:
+    """The learner class ``cmpo.learner`` names (``module:Class``), or a clear ValueError.
+
+    A class defined in a script (``__main__:Class``) is found only in that script's process:
+    such a run starts and resumes from the script (``cmpo.algos.cmpo.train``).
+
+    >>> import_learner("cmpo.curiosity.learner:CuriosityLearner") is CuriosityLearner
+    True
+    """
+    module_name, _, qualname = path.partition(":")
+    where = f"cmpo.learner={path!r}"
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except ImportError as err:
+        raise ValueError(
+            f"{where}: cannot import {module_name!r} ({err}); expected 'module:Class' of a "
+            "module on this Python's path"
+        ) from None
+    for part in qualname.split("."):
+        if not hasattr(obj, part):
+            script = (
+                "; a learner defined in a script is found only when that script runs the "
+                "loop (cmpo.algos.cmpo.train(Run.resume(folder)) there)"
+                if module_name == "__main__"
+                else ""
+            )
+            raise ValueError(f"{where}: {module_name} has no {qualname}{script}") from None
+        obj = getattr(obj, part)
+    if not (isinstance(obj, type) and issubclass(obj, CuriosityLearner)):
+        raise ValueError(
+            f"{where}: {obj!r} is not a subclass of cmpo.curiosity.learner.CuriosityLearner"
+        )
+    return obj

@@ -143,6 +143,28 @@ class TrackingConfig:
         s11, s22, s12 = a[0][0], a[1][1], 0.5 * (a[0][1] + a[1][0])
         if s11 < 0 or s22 < 0 or s11 * s22 - s12 * s12 < -1e-12:
             raise ValueError(f"velocity_weight={a!r}: expected positive semi-definite")
+        # The task inside the observation box and the divergence limits: a reference or start
+        # state beyond them would be clipped in the observation, or end every episode at once.
+        traj = self.trajectory
+        reach = max(abs(o) + abs(r) for o, r in zip(traj.offset, traj.amplitude, strict=True))
+        if not reach < self.position_bound:
+            raise ValueError(
+                f"trajectory reaches |q_d| = {reach:g} rad (offset + amplitude): expected below "
+                f"position_bound={self.position_bound:g}, the observation's angle bound"
+            )
+        if not traj.max_speed() < self.velocity_limit:
+            raise ValueError(
+                f"trajectory reaches |q̇_d| = {traj.max_speed():g} rad/s (amplitude · frequency): "
+                f"expected below velocity_limit={self.velocity_limit:g}, where an episode diverges"
+            )
+        if not max(abs(v) for v in self.q0) < self.position_bound:
+            raise ValueError(
+                f"q0={self.q0!r}: expected angles within ±position_bound={self.position_bound:g}"
+            )
+        if not max(abs(v) for v in self.qd0) < self.velocity_limit:
+            raise ValueError(
+                f"qd0={self.qd0!r}: expected speeds below velocity_limit={self.velocity_limit:g}"
+            )
 
     @property
     def arm(self) -> ArmParams:

@@ -351,6 +351,15 @@ def initial_state(
         value = np.asarray(options.get(name, getattr(config, name)), dtype=np.float64)
         if value.shape != (2,) or not np.all(np.isfinite(value)):
             raise ValueError(f"reset option {name}={value.tolist()}: expected two finite numbers")
+        bound, what = (
+            (config.position_bound, "position_bound")
+            if name == "q0"
+            else (config.velocity_limit, "velocity_limit")
+        )
+        if not np.all(np.abs(value) < bound):
+            raise ValueError(
+                f"reset option {name}={value.tolist()}: expected values within ±{what}={bound:g}"
+            )
         out.append((float(value[0]), float(value[1])))
     return out[0], out[1]
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -137,6 +138,33 @@ def smc_model(config: TrackingConfig) -> ArmParams:
     return dataclasses.replace(BASIC, **arm_changes(config))
 
 
+#: Task fields metrics.json records on their own (or that every evaluation sets itself).
+_RECORDED_APART = frozenset(
+    {"variant", "params", "duration", "tau_min", "tau_max", "disturbance_prob", "gains",
+     "sigma", "varsigma", "reward_tail", "observe_integral", "integral"}
+)  # fmt: skip
+
+
+def task_changes(config: TrackingConfig) -> dict[str, Any]:
+    """The task's fields that differ from SPEC's and metrics.json has no key of its own for.
+
+    E.g. another reference (``trajectory``), start state, step, disturbance bound or velocity
+    weight: recorded under ``task`` so that two evaluations on different tasks never read the
+    same. The PID's integral form is the controller's (``loop``).
+
+    >>> task_changes(dataclasses.replace(SPEC_TASK, q0=(0.0, 0.0), duration=6.0))
+    {'q0': [0.0, 0.0]}
+    """
+    changed = {}
+    for f in dataclasses.fields(TrackingConfig):
+        value = getattr(config, f.name)
+        if f.name not in _RECORDED_APART and value != getattr(SPEC_TASK, f.name):
+            is_record = dataclasses.is_dataclass(value) and not isinstance(value, type)
+            plain = dataclasses.asdict(value) if is_record else value
+            changed[f.name] = json.loads(json.dumps(plain))  # tuples as lists, as written
+    return changed
+
+
 def plant_label(config: TrackingConfig, gain_box: bool = True) -> str:
     """``basic``, or e.g. ``basic (payload 0.5, torque limit 80 N·m)`` for your own arm.
 
@@ -144,7 +172,9 @@ def plant_label(config: TrackingConfig, gain_box: bool = True) -> str:
     sliding mode, does not: its label never says "own gain box").
     """
     changes = [f"{name} {value:g}" for name, value in arm_changes(config).items()]
-    if (config.tau_min, config.tau_max) != (SPEC_TASK.tau_min, SPEC_TASK.tau_max):
+    if config.tau_min != -config.tau_max:
+        changes.append(f"torque limits [{config.tau_min:g}, {config.tau_max:g}] N·m")
+    elif config.tau_max != SPEC_TASK.tau_max:
         changes.append(f"torque limit {config.tau_max:g} N·m")
     if gain_box and config.gains != SPEC_TASK.gains:
         changes.append("own gain box")
@@ -191,6 +221,13 @@ def evaluate(
             or a folder holding other files (:func:`check_evaluation_folder`).
     """
     out = Path(out)
+    for attribute, accepted in (("name", "a str naming it"), ("mode", "'gains' or 'torque'")):
+        value = getattr(controller, attribute, None)
+        if not isinstance(value, str) or (attribute == "mode" and value not in ("gains", "torque")):
+            raise ValueError(
+                f"{type(controller).__name__}.{attribute}={value!r}: a controller needs "
+                f"{attribute} = {accepted} (cmpo.evaluation.rollout.Controller)"
+            )
     check_evaluation_folder(out)
     out.mkdir(parents=True, exist_ok=True)
     record = rollout(controller, config, seed)
@@ -208,6 +245,11 @@ def evaluate(
         disturbance_prob=config.disturbance_prob,
         diverged=record.diverged,
     )
+    if config.tau_min != -config.tau_max:  # an asymmetric actuator: both limits
+        metrics["torque_limits"] = [config.tau_min, config.tau_max]
+    other = task_changes(config)
+    if other:
+        metrics["task"] = other
     if (config.sigma, config.varsigma, config.reward_tail) != SPEC_REWARD:
         metrics["reward"] = {
             "sigma": config.sigma,

@@ -116,7 +116,17 @@ def rollout(controller: Controller, config: TrackingConfig, seed: int) -> Episod
 
     The controller's :func:`loop_options` replace the config's (the env observes the PID's
     integral exactly when the controller asks for it); the plant is the config's.
+
+    Raises:
+        ValueError: If the controller follows a reference of its own (a ``trajectory``, as
+            the sliding-mode controller's feed-forward acceleration) other than the config's.
     """
+    own = getattr(controller, "trajectory", None)
+    if own is not None and own != config.trajectory:
+        raise ValueError(
+            f"the controller follows the reference {own}, the env tracks {config.trajectory}: "
+            "build it on the env's (e.g. SlidingModeController(trajectory=config.trajectory))"
+        )
     wanted = {"observe_integral": False, **loop_options(controller)}
     if any(getattr(config, k) != v for k, v in wanted.items()):
         config = config.replace(**wanted)
