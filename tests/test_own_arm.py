@@ -234,3 +234,45 @@ def test_gain_box_overrides_name_what_was_given():
         Budget("quick", (("task.gain_ranges", "abc"),))
     with pytest.raises(ValueError, match="sets a whole section"):
         Budget("quick", (("task.arm", "abc"),))
+
+
+OWN_REFERENCE = ["--task.trajectory.amplitude", "0.5", "0.8", "--task.trajectory.offset", "0.3",
+                 "-0.2"]  # fmt: skip
+
+
+def test_train_evaluate_and_tune_on_your_own_reference(tmp_path, capsys):
+    from test_engine import read_csv
+
+    from cmpo.envs.trajectory import SinusoidTrajectory
+
+    own = SinusoidTrajectory(amplitude=(0.5, 0.8), offset=(0.3, -0.2))
+    run = tmp_path / "run"
+    main(["train", *TINY, *OWN_REFERENCE, "--out", str(run)])
+    assert "sac on basic (own reference): " in capsys.readouterr().out
+    config = read_config(run)
+    assert config.task.trajectory == own
+    for evaluation in (False, True):  # trained and evaluated on it
+        assert arm_task(config, evaluation).trajectory == own
+    assert make_env(config).unwrapped.config.trajectory == own
+    # Evaluated on SPEC's reference: noted. On its own, with the run's evaluation seed and
+    # duration, it reproduces eval.csv's last return: the run's evaluations tracked it too.
+    main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "5.5",
+          "--out", str(tmp_path / "spec")])  # fmt: skip
+    assert "on another reference than it was trained on" in capsys.readouterr().err
+    main(["evaluate", "--controller", "agent", "--run", str(run), "--duration", "5.5",
+          "--seed", "10000", "--trajectory.amplitude", "0.5", "0.8", "--trajectory.offset",
+          "0.3", "-0.2", "--out", str(tmp_path / "own")])  # fmt: skip
+    captured = capsys.readouterr()
+    assert "another reference" not in captured.err and "(own reference)" in captured.out
+    metrics = json.loads((tmp_path / "own" / "metrics.json").read_text())
+    assert metrics["task"]["trajectory"]["offset"] == [0.3, -0.2]
+    last = read_csv(run / "eval.csv")[-1]
+    assert metrics["return"] == pytest.approx(float(last["return"]), rel=1e-9)
+    # The PID tuned on it records it; a Gymnasium env refuses it as an arm-task option.
+    main(["tune-pid", "--population", "4", "--iterations", "1", "--starts", "1",
+          "--duration", "6", "--trajectory.offset", "0.3", "-0.2",
+          "--out", str(tmp_path / "tune")])  # fmt: skip
+    gains = json.loads((tmp_path / "tune" / "gains.json").read_text())
+    assert gains["trajectory"]["offset"] == [0.3, -0.2]
+    with pytest.raises(ValueError, match=r"task\.trajectory=.*options of the arm task"):
+        RunConfig(env="Pendulum-v1", task=TaskSettings(trajectory=own))

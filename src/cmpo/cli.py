@@ -24,6 +24,7 @@ from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
 from cmpo.envs.dynamics import ArmParams
 from cmpo.envs.presets import VARIANTS
 from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
+from cmpo.envs.trajectory import SinusoidTrajectory
 
 Variant = Literal["basic", "small-change", "large-change"]
 assert set(Variant.__args__) == set(VARIANTS)  # type: ignore[attr-defined]
@@ -70,6 +71,9 @@ class Evaluate:
     """ς of that reward (its steepness)."""
     reward_tail: float = 0.0
     """Weight of the gentle tail of that reward (docs/spec-notes.md §70; 0: SPEC's)."""
+    trajectory: SinusoidTrajectory = field(default_factory=SinusoidTrajectory)
+    """The reference the arm tracks (SPEC's `q_d = (sin t, cos t)` by default); give a run's
+    --task.trajectory.* to evaluate its agent on the task it trained on."""
 
 
 @dataclass(frozen=True)
@@ -97,6 +101,8 @@ class TunePid:
     """Your own arm: physical parameters replacing --env's (unset ones keep it)."""
     gain_ranges: GainRanges = field(default_factory=GainRanges)
     """The gain box (SPEC §2) the search stays in."""
+    trajectory: SinusoidTrajectory = field(default_factory=SinusoidTrajectory)
+    """The reference to tune on (SPEC's `q_d = (sin t, cos t)` by default)."""
 
 
 ExperimentName = Literal[
@@ -354,6 +360,7 @@ def run_evaluate(args: Evaluate) -> None:
         args.torque_limit,
         ranges,
         (args.reward_sigma, args.reward_varsigma, args.reward_tail),
+        args.trajectory,
     )
     controller = build_controller(args.controller, config, args.run, args.gains, args.model_error)
     if args.run is not None:
@@ -442,6 +449,13 @@ def _note_other_task(run: Path, config: TrackingConfig) -> None:
         )
         if theirs != ours
     ]
+    if trained.trajectory != config.trajectory:
+        print(
+            f"cmpo: note: evaluating {run} on another reference than it was trained on "
+            f"({config.trajectory} instead of {trained.trajectory}); give evaluate the run's "
+            "--task.trajectory.* as --trajectory.* to evaluate it on its own task",
+            file=sys.stderr,
+        )
     if reward:
         print(
             f"cmpo: note: the return of this evaluation sums another reward than {run} trained "
@@ -517,6 +531,7 @@ def run_tune_pid(args: TunePid) -> None:
         params=args.arm.params(args.env),
         torque_limit=args.torque_limit,
         gain_ranges=args.gain_ranges,
+        trajectory=args.trajectory,
     )
     result = tune_pid(config, tune, progress=lambda msg: print(msg, file=sys.stderr))
     result = {
@@ -525,6 +540,11 @@ def run_tune_pid(args: TunePid) -> None:
         "arm": dataclasses.asdict(config.arm),
         "torque_limit": args.torque_limit,
         "gain_ranges": dataclasses.asdict(config.gains),
+        **(
+            {"trajectory": dataclasses.asdict(config.trajectory)}
+            if config.trajectory != SinusoidTrajectory()
+            else {}
+        ),
         "command": "cmpo " + " ".join(sys.argv[1:]),
     }
     path = atomic_write_json(args.out / "gains.json", result)

@@ -21,6 +21,7 @@ from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
 from cmpo.envs.dynamics import ArmParams
 from cmpo.envs.presets import arm_params
 from cmpo.envs.reward import SPEC_SIGMA, SPEC_VARSIGMA
+from cmpo.envs.trajectory import SinusoidTrajectory
 from cmpo.models.adaptation import AdaptationConfig
 from cmpo.models.ensemble import EnsembleConfig
 from cmpo.models.trainer import TrainerConfig
@@ -125,6 +126,10 @@ class TaskSettings:
     """Physical parameters replacing the variant's (your own arm); unset ones keep it."""
     gain_ranges: GainRanges = field(default_factory=GainRanges)
     """The gain box of the action (SPEC §2): per gain, joint 1's then joint 2's (low, high)."""
+    trajectory: SinusoidTrajectory = field(default_factory=SinusoidTrajectory)
+    """The reference the arm tracks in training and evaluation: per joint
+    `offset + amplitude · sin(frequency · t + phase)` (SPEC's `q_d = (sin t, cos t)` by
+    default; your own task)."""
 
     agent_inputs: Literal["observation", "errors"] = "observation"
     """What the agent's networks (and a world model) see on the arm: SPEC's observation
@@ -385,6 +390,7 @@ class RunConfig:
                     ("arm", self.task.arm.changes(), {}),
                     ("torque_limit", self.task.torque_limit, TaskSettings().torque_limit),
                     ("gain_ranges", self.task.gain_ranges, GainRanges()),
+                    ("trajectory", self.task.trajectory, SinusoidTrajectory()),
                 )
                 if value != default
             ]

@@ -71,6 +71,7 @@ def arm_task(config: RunConfig, evaluation: bool = False) -> TrackingConfig:
         tau_min=-task.torque_limit,
         tau_max=task.torque_limit,
         gains=task.gain_ranges,
+        trajectory=task.trajectory,
         duration=task.eval_duration if evaluation else task.train_duration,
         disturbance_prob=task.disturbance_prob,
         sigma=task.reward_sigma,

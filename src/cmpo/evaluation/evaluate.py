@@ -19,6 +19,7 @@ from cmpo.envs.config import EVALUATION_DURATION, TrackingConfig
 from cmpo.envs.dynamics import ArmParams, arm_coefficients
 from cmpo.envs.presets import BASIC, arm_params
 from cmpo.envs.reward import SPEC_REWARD
+from cmpo.envs.trajectory import SinusoidTrajectory
 from cmpo.evaluation.metrics import record_metrics, to_jsonable
 from cmpo.evaluation.plots import plot_tracking
 from cmpo.evaluation.rollout import Controller, EpisodeRecord, loop_options, rollout
@@ -178,6 +179,8 @@ def plant_label(config: TrackingConfig, gain_box: bool = True) -> str:
         changes.append(f"torque limit {config.tau_max:g} N·m")
     if gain_box and config.gains != SPEC_TASK.gains:
         changes.append("own gain box")
+    if config.trajectory != SPEC_TASK.trajectory:
+        changes.append("own reference")
     return config.variant + (f" ({', '.join(changes)})" if changes else "")
 
 
@@ -284,13 +287,15 @@ def evaluation_config(
     torque_limit: float = 60.0,
     gain_ranges: GainRanges | None = None,
     reward: tuple[float, float, float] = SPEC_REWARD,
+    trajectory: SinusoidTrajectory | None = None,
 ) -> TrackingConfig:
     """The evaluation task ("checkpoint simulation", 30 s by default) on variant ``env``.
 
     ``params`` replaces the variant's physical parameters (your own arm); ``torque_limit`` is
     Eq. 12's symmetric actuator limit [N·m]; ``gain_ranges`` the gain box (SPEC §2's default);
     ``reward`` the ``(σ, ς, tail)`` of the reward whose sum is the ``return`` metric (SPEC
-    §3's by default; a run's ``task.reward_*`` to compare with its periodic evaluations).
+    §3's by default; a run's ``task.reward_*`` to compare with its periodic evaluations);
+    ``trajectory`` the reference (SPEC's by default).
     """
     sigma, varsigma, tail = reward
     if not (math.isfinite(torque_limit) and torque_limit > 0):
@@ -303,6 +308,7 @@ def evaluation_config(
         tau_min=-torque_limit,
         tau_max=torque_limit,
         gains=gain_ranges if gain_ranges is not None else GainRanges(),
+        trajectory=trajectory if trajectory is not None else SinusoidTrajectory(),
         sigma=sigma,
         varsigma=varsigma,
         reward_tail=tail,
