@@ -195,6 +195,21 @@ def test_mean_mode_is_the_elite_mixture() -> None:
     torch.testing.assert_close(var, expected_var)
 
 
+def test_mean_mode_on_hand_values() -> None:
+    # Members predict means b and variances b + 1 for every input (log-variance bounds of
+    # ±50, whose soft clamp is the identity here to float32); elites 4, 0, 2: mixture mean
+    # (4 + 0 + 2)/3 = 2, variance mean(5, 1, 3) + population variance of (4, 0, 2) = 3 + 8/3.
+    config = dataclasses.replace(SMALL, max_logvar=50.0, min_logvar=-50.0)
+    model = _index_model(config)
+    with torch.no_grad():
+        for b in range(config.ensemble_size):
+            model.output.bias[b, 0, 2:] = math.log(b + 1.0)
+    model.elites = [4, 0, 2]
+    mean, var = model.predict(torch.randn(7, 3), "mean")
+    torch.testing.assert_close(mean, torch.full((7, 2), 2.0))
+    torch.testing.assert_close(var, torch.full((7, 2), 3.0 + 8.0 / 3.0))
+
+
 def test_predict_rejects_bad_arguments() -> None:
     model = GaussianEnsemble(3, 2, SMALL, seed=0)
     x = torch.zeros(4, 3)
