@@ -179,7 +179,7 @@ class Train:
     been checked)."""
 
 
-#: Options that a loop never reads although their section is read (beyond UNREAD_SECTIONS):
+#: Options that a loop never reads although their section is read (beyond the unread sections):
 #: ``(section, field) -> {algorithm: what it reads instead}``.
 UNREAD_OPTIONS = {
     ("train", "updates_per_step"): {
@@ -195,13 +195,14 @@ UNREAD_OPTIONS = {
 def unread_option_notes(config: RunConfig, argv: list[str]) -> list[str]:
     """One note per option of ``argv`` that ``config``'s algorithm never reads.
 
-    Options of a section in :data:`~cmpo.engine.config.UNREAD_SECTIONS` (e.g. ``--cmpo.kappa``
-    with ``--algo sac``) and those of :data:`UNREAD_OPTIONS`; also a budget under which no
+    Options of a section the algorithm never reads (``Algorithm.unread``: ``--cmpo.kappa`` with
+    ``--algo sac``) and those of :data:`UNREAD_OPTIONS`; also a budget under which no
     gradient step is taken. They are notes, not errors: experiments pass whole configs.
     """
-    from cmpo.engine.config import UNREAD_SECTIONS
+    from cmpo.algorithms import get_algorithm
 
-    unread = UNREAD_SECTIONS.get(config.algo, frozenset())
+    algorithm = get_algorithm(config.algo)
+    unread = algorithm.unread
     notes: list[str] = []
     seen: set[str] = set()
     for arg in argv:
@@ -221,7 +222,7 @@ def unread_option_notes(config: RunConfig, argv: list[str]) -> list[str]:
             f"--total-steps {config.total_steps} is below --train.learning-starts "
             f"{config.train.learning_starts}: no gradient step will be taken"
         )
-    model_based = config.algo != "sac"
+    model_based = algorithm.model_based
     utd_option = "--mbpo.updates-per-step" if model_based else "--train.updates-per-step"
     utd = config.mbpo.updates_per_step if model_based else config.train.updates_per_step
     if utd == 0:

@@ -13,9 +13,10 @@ import types
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from cmpo.agents.sac import SACConfig
+from cmpo.algorithms import algorithm_names, get_algorithm
 from cmpo.control.gains import GainRanges
 from cmpo.curiosity.config import CMPOSettings, CuriosityConfig
 from cmpo.envs.dynamics import ArmParams
@@ -27,17 +28,25 @@ from cmpo.models.ensemble import EnsembleConfig
 from cmpo.models.trainer import TrainerConfig
 from cmpo.validation import is_real, is_seed
 
+#: The paper's algorithms; :func:`cmpo.algorithms.algorithm_names` adds installed ones.
 ALGORITHMS = ("sac", "mbpo", "ampo", "cmpo")
-Algo = Literal["sac", "mbpo", "ampo", "cmpo"]
+if TYPE_CHECKING:
+    Algo = str
+else:  # --algo's choices: the built-in four and any installed package's (cmpo.algorithms)
+    Algo = Literal[algorithm_names()]
 Preset = Literal["quick", "paper", "pid-start"]
-#: Config sections an algorithm's loop never reads: two runs that differ only there compute
-#: the same thing (the experiment runner compares folders without them).
-UNREAD_SECTIONS: dict[str, frozenset[str]] = {
-    "sac": frozenset({"mbpo", "model", "model_trainer", "curiosity", "cmpo", "ampo"}),
-    "mbpo": frozenset({"curiosity", "cmpo", "ampo"}),
-    "ampo": frozenset({"curiosity", "cmpo"}),
-    "cmpo": frozenset({"ampo"}),
-}
+
+
+def unread_sections(algo: str) -> frozenset[str]:
+    """Config sections ``algo``'s loop never reads.
+
+    Two runs that differ only there compute the same thing (the experiment runner compares
+    folders without them; ``cmpo train`` notes such options).
+
+    >>> sorted(unread_sections("mbpo"))
+    ['ampo', 'cmpo', 'curiosity']
+    """
+    return get_algorithm(algo).unread
 
 
 @dataclass(frozen=True)
@@ -309,7 +318,8 @@ class RunConfig:
     """Everything that defines a training run."""
 
     algo: Algo = "sac"
-    """Algorithm: sac, mbpo, ampo or cmpo."""
+    """Algorithm: sac, mbpo, ampo, cmpo, or one an installed package registers (entry-point
+    group cmpo.algorithms)."""
     env: str = "basic"
     """Arm variant (basic, small-change, large-change) or a Gymnasium id with a Box action
     space (e.g. Pendulum-v1)."""
@@ -337,7 +347,8 @@ class RunConfig:
     ampo: AdaptationConfig = field(default_factory=AdaptationConfig)
 
     def __post_init__(self) -> None:
-        _check(self, "algo", self.algo in ALGORITHMS, f"one of {', '.join(ALGORITHMS)}")
+        names = algorithm_names()
+        _check(self, "algo", self.algo in names, f"one of {', '.join(names)}")
         _check(self, "preset", self.preset in PRESETS, f"one of {', '.join(PRESETS)}")
         _check(
             self, "seed", self.seed is None or is_seed(self.seed),
@@ -569,6 +580,10 @@ def coerce(hint: Any, value: Any, where: str) -> Any:
             return None
         inner = [a for a in typing.get_args(hint) if a is not type(None)]
         return coerce(inner[0], value, where)
+    if hint is Algo:  # the names now: also one registered in this process since import
+        if value not in algorithm_names():
+            raise ValueError(f"{where}={value!r}: expected one of {list(algorithm_names())}")
+        return value
     if origin is Literal:
         choices = typing.get_args(hint)
         if value not in choices:

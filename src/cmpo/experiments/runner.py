@@ -36,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from cmpo.engine.config import UNREAD_SECTIONS, dict_differences, to_dict
+from cmpo.engine.config import dict_differences, to_dict, unread_sections
 from cmpo.experiments.results import read_json
 from cmpo.experiments.spec import (
     Layout,
@@ -259,17 +259,17 @@ def config_differences(
     """``(dotted key, found value, expected value)`` for every field two run configs differ in.
 
     Both are :func:`~cmpo.engine.config.to_dict` dicts. The sections that ``expected``'s
-    algorithm never reads (``UNREAD_SECTIONS``) and the :data:`DISPLAY_ONLY` fields are left
-    out; lists and tuples compare by their items.
+    algorithm never reads (:func:`~cmpo.engine.config.unread_sections`) and the
+    :data:`DISPLAY_ONLY` fields are left out; lists and tuples compare by their items.
     """
-    unread = UNREAD_SECTIONS.get(str(expected.get("algo")), frozenset())
+    unread = unread_sections(str(expected.get("algo")))
     return dict_differences(found, expected, lambda key: key in DISPLAY_ONLY or key in unread)
 
 
 def check_existing(plan: Plan, layout: Layout) -> None:
     """Fail if a training folder that exists holds a different config than declared.
 
-    Sections its algorithm never reads (``UNREAD_SECTIONS``) and display-only fields are not
+    Sections its algorithm never reads (``unread_sections``) and display-only fields are not
     compared.
 
     Guards against mixing runs of another code version or budget into a report; the fix is to

@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cmpo.engine.config import ALGORITHMS, PRESETS, RunConfig, coerce, preset_config
+from cmpo.algorithms import algorithm_names
+from cmpo.engine.config import PRESETS, RunConfig, coerce, preset_config
 from cmpo.envs.config import EVALUATION_DURATION
 from cmpo.envs.presets import VARIANTS, arm_params
 from cmpo.envs.reward import SPEC_REWARD
@@ -404,8 +405,10 @@ class RunSpec:
     """Run whose trained networks start this one (fine-tuning); it must finish first."""
 
     def __post_init__(self) -> None:
-        if self.algo not in ALGORITHMS:
-            raise ValueError(f"unknown algorithm {self.algo!r}: expected one of {ALGORITHMS}")
+        if self.algo not in algorithm_names():
+            raise ValueError(
+                f"unknown algorithm {self.algo!r}: expected one of {', '.join(algorithm_names())}"
+            )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed={self.seed!r}: expected an integer >= 0")
         object.__setattr__(self, "overrides", normalize_overrides(self.overrides))
@@ -435,7 +438,7 @@ class RunSpec:
             if source_folder is None:
                 raise ValueError(f"run {self.name}: its source run's folder is needed")
             init = str(source_folder)
-        algo: Any = self.algo  # validated in __post_init__ against ALGORITHMS
+        algo: Any = self.algo  # validated in __post_init__ against algorithm_names()
         return dataclasses.replace(config, algo=algo, env=self.env, seed=self.seed, init_from=init)
 
     def describe(self) -> str:
