@@ -210,12 +210,14 @@ def _config_field_names() -> set[str]:
 
     from cmpo.engine.config import RunConfig
 
-    names, todo = set(), [RunConfig]
+    names, todo = set(), [RunConfig()]
     while todo:
-        for f in dataclasses.fields(todo.pop()):
+        config = todo.pop()
+        for f in dataclasses.fields(config):
             names.add(f.name)
-            if isinstance(f.default_factory, type) and dataclasses.is_dataclass(f.default_factory):
-                todo.append(f.default_factory)
+            value = getattr(config, f.name)
+            if dataclasses.is_dataclass(value):  # a section, however its default is built
+                todo.append(value)
     return names
 
 
@@ -230,7 +232,13 @@ def test_help_names_options_not_config_fields_or_sphinx_markup(command, capsys, 
     text = capsys.readouterr().out
     assert "--help" in text and "``" not in text and not re.search(r":(func|class|meth):", text)
     fields = {n for n in _config_field_names() if "_" in n}
-    assert {"pid_integral", "arm_eval_runs", "init_policy_bound"} <= fields
+    assert {
+        "pid_integral",
+        "arm_eval_runs",
+        "ensemble_size",
+        "max_epochs",
+        "holdout_ratio",
+    } <= fields
     named = [
         quoted
         for quoted in re.findall(r"`([^`]+)`", text)

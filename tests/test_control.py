@@ -99,6 +99,15 @@ def test_a_sliding_mode_controller_on_another_reference_is_refused():
     with pytest.raises(ValueError, match=r"the controller follows the reference .* the env tracks"):
         rollout(SlidingModeController(), config, 0)
     assert not rollout(SlidingModeController(trajectory=other), config, 0).diverged
+    # Wrapped (held, with loop options), it is checked all the same; SPEC's reference given
+    # as lists of ints is SPEC's reference.
+    from cmpo.envs.hold import HeldController
+
+    with pytest.raises(ValueError, match="the controller follows the reference"):
+        rollout(HeldController(SlidingModeController(), 2), config, 0)
+    spec_as_lists = SinusoidTrajectory(amplitude=[1, 1], phase=[0, math.pi / 2])
+    assert spec_as_lists == SinusoidTrajectory() and spec_as_lists.amplitude == (1.0, 1.0)
+    rollout(SlidingModeController(trajectory=spec_as_lists), TrackingConfig(duration=0.5), 0)
 
 
 def test_metrics_json_records_every_task_change(tmp_path):
@@ -111,6 +120,9 @@ def test_metrics_json_records_every_task_change(tmp_path):
     )
     metrics = evaluate(FixedGainPID(), config, 0, tmp_path / "own")
     assert metrics["torque_limits"] == [-20.0, 60.0] and metrics["torque_limit"] == 60.0
+    from cmpo.evaluation.evaluate import plant_label
+
+    assert plant_label(config) == "basic (torque limits [-20, 60] N·m, own reference)"
     assert metrics["task"] == {
         "q0": [0.0, 0.0],
         "trajectory": {

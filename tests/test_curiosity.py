@@ -670,9 +670,16 @@ def test_shape_batch_names_an_intrinsic_override_that_returns_a_bad_value():
         learner(cls=Column).shape_batch(batch, 3, torch.zeros(3))
     with pytest.raises(
         FloatingPointError,
-        match=r"Nan\.intrinsic returned a non-finite r\^o \(first: nan\) for a batch of finite",
+        match=r"Nan\.intrinsic returned a non-finite r\^o: \(first: nan\) for a batch of finite",
     ):
         learner(cls=Nan).shape_batch(batch, 3, torch.zeros(3))
+    # torch.sign(nan) is 0: a NaN r̂ would silently give no curiosity; the world model is named.
+    nan_r = torch.tensor([0.0, float("nan"), 0.0])
+    with pytest.raises(FloatingPointError, match=r"predicted rewards r̂ .* check --model\.lr"):
+        learner().shape_batch(batch, 3, nan_r)
+    errors = torch.full((8,), float("inf"))
+    with pytest.raises(FloatingPointError, match=r"forward errors or rewards .* --curiosity\.lr"):
+        learner().shape_batch(batch, 3, torch.zeros(3), error=errors)
 
 
 def test_every_agent_batch_of_a_cmpo_run_equals_the_recomputed_one(tmp_path, monkeypatch):

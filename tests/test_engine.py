@@ -27,7 +27,7 @@ from cmpo.engine.config import (
     to_dict,
 )
 from cmpo.engine.logger import Logger
-from cmpo.engine.run import Run, export_policy
+from cmpo.engine.run import Run, RunError, export_policy, read_config
 from cmpo.engine.tensorboard import crc32c, read_scalars
 from cmpo.experiments.results import read_csv as read_table
 
@@ -551,6 +551,19 @@ def test_a_cmpo_variant_is_named_in_its_config_and_resumes_only_as_itself(tmp_pa
         with pytest.raises(SystemExit):
             train(tmp_path / "bad", *TINY_CMPO, "--cmpo.learner", bad)
         assert reason in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    # Checked before a folder is touched: --overwrite keeps the run it would replace, and
+    # Run.start from Python creates nothing.
+    kept = {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+    with pytest.raises(SystemExit):
+        train(folder, *TINY_CMPO, "--overwrite", "--cmpo.learner", "nope:X")
+    assert "cannot import 'nope'" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()} == kept
+    config = dataclasses.replace(
+        read_config(folder), cmpo=dataclasses.replace(read_config(folder).cmpo, learner="nope:X")
+    )
+    with pytest.raises(RunError, match="cannot import 'nope'"):
+        Run.start(tmp_path / "fresh", config)
+    assert not (tmp_path / "fresh").exists()
     with pytest.raises(SystemExit):
         train(tmp_path / "bad", *TINY_CMPO, "--cmpo.learner", "PlainCuriosity")
     assert "learner='PlainCuriosity'; accepted: 'module:Class'" in capsys.readouterr().err
@@ -572,6 +585,13 @@ def test_the_presets_hold_their_documented_values():
             7, 5
         )  # fmt: skip
     assert quick.model.hidden_sizes == (128,) * 3 and quick.model_trainer.max_epochs == 10
+    # Everything else of the world model is SPEC §6's reference (the classes' defaults).
+    from cmpo.models.ensemble import EnsembleConfig
+    from cmpo.models.trainer import TrainerConfig
+
+    assert quick.model_trainer == TrainerConfig(max_epochs=10)
+    assert quick.model == EnsembleConfig(hidden_sizes=(128, 128, 128))
+    assert quick.mbpo == dataclasses.replace(paper.mbpo, model_train_freq=500, updates_per_step=3)
     assert paper.model.hidden_sizes == (200,) * 4 and paper.model_trainer.max_epochs is None
     assert (quick.train.eval_every, paper.train.eval_every) == (2500, 5000)
 

@@ -362,6 +362,7 @@ def test_reset_options_set_initial_state(basic_env_factory):
             {"trajectory": SinusoidTrajectory(frequency=(100.0, 1.0))},
             r"\|q̇_d\| = 100 rad/s .* velocity_limit=50",
         ),
+        ({"trajectory": SinusoidTrajectory(offset=(31.0, 0.0))}, r"\|q_d\| = 32 rad"),  # on it
         ({"q0": (0.0, -33.0)}, r"q0=\(0\.0, -33\.0\): expected angles within ±position_bound=32"),
         ({"qd0": (51.0, 0.0)}, r"qd0=\(51\.0, 0\.0\): expected speeds below velocity_limit=50"),
     ],

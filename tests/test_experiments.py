@@ -610,6 +610,8 @@ def test_conditions_say_which_samples_they_left_out():
     assert missing.status == "missing" and missing.numbers.endswith("2 of 2 samples of A")
     spread = compare_statistic("", lambda g: 1.0, [[1.0, math.nan], [2.0, 3.0]], True, "d")
     assert spread.numbers.endswith("1 of 2 samples of group 1")
+    none = compare_statistic("", lambda g: 1.0, [[math.nan], [2.0]], True, "d")
+    assert none.status == "missing" and none.numbers.endswith("1 of 1 samples of group 1")
     assert "left out" not in compare("", [1.0, 2.0], [3.0, 3.0], "lower", ("A", "B")).numbers
 
 

@@ -274,5 +274,11 @@ def test_train_evaluate_and_tune_on_your_own_reference(tmp_path, capsys):
           "--out", str(tmp_path / "tune")])  # fmt: skip
     gains = json.loads((tmp_path / "tune" / "gains.json").read_text())
     assert gains["trajectory"]["offset"] == [0.3, -0.2]
+    pid = ["evaluate", "--controller", "pid", "--gains", str(tmp_path / "tune" / "gains.json"),
+           "--duration", "6"]  # fmt: skip
+    main([*pid, "--out", str(tmp_path / "pid-spec")])
+    assert "was tuned on another reference than this evaluation's" in capsys.readouterr().err
+    main([*pid, "--trajectory.offset", "0.3", "-0.2", "--out", str(tmp_path / "pid-own")])
+    assert "another reference" not in capsys.readouterr().err
     with pytest.raises(ValueError, match=r"task\.trajectory=.*options of the arm task"):
         RunConfig(env="Pendulum-v1", task=TaskSettings(trajectory=own))

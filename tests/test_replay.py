@@ -341,6 +341,29 @@ def test_add_refuses_a_non_finite_transition(field: str, value: float, shown: st
         buf.add(**single)
 
 
+def test_newest_and_keep_newest_across_the_ring() -> None:
+    # Capacity 4, six rows added: the ring holds rows 2..5 at storage rows 2, 3, 0, 1.
+    buf = ReplayBuffer(4, obs_shape=(1,), action_shape=(1,))
+    for r in range(6):
+        buf.add([float(r)], [0.0], 0.0, [0.0], terminated=False, truncated=False)
+    assert buf.newest(3).tolist() == [3, 0, 1] and buf.newest(10).tolist() == [2, 3, 0, 1]
+    assert buf.newest(0).tolist() == [] and buf.newest(-2).tolist() == []
+    buf.keep_newest(3)  # rows 3, 4, 5, now stored first
+    assert buf.data()["obs"].ravel().tolist() == [3.0, 4.0, 5.0] and buf.total_added == 6
+    assert buf.serials(np.arange(3)).tolist() == [3, 4, 5]
+    buf.add([6.0], [0.0], 0.0, [0.0], terminated=False, truncated=False)  # fills the ring
+    buf.add([7.0], [0.0], 0.0, [0.0], terminated=False, truncated=False)  # overwrites row 3
+    assert sorted(buf.data()["obs"].ravel().tolist()) == [4.0, 5.0, 6.0, 7.0]
+    assert buf.newest(1).tolist() == [0] and buf.serials(np.array([0])).tolist() == [7]
+    buf.keep_newest(4)  # all: nothing moves
+    assert buf.newest(4).tolist() == [1, 2, 3, 0]
+    buf.keep_newest(0)
+    assert len(buf) == 0 and buf.newest(2).tolist() == []
+    for bad in (5, -1, True, 1.0):
+        with pytest.raises(ValueError, match=rf"count={bad!r}: expected an int in \[0, 0\]"):
+            buf.keep_newest(bad)  # type: ignore[arg-type]
+
+
 def test_load_needs_every_counter(tmp_path: Path) -> None:
     # total_added numbers the rows (serials of the shaping memo, AMPO's newest rows): a file
     # without it, or with fewer rows added than it holds, is damaged, not defaulted.

@@ -242,7 +242,14 @@ def test_the_model_buffer_holds_exactly_its_last_rounds_while_k_grows(tmp_path):
     run.save(tensors, world.buffers(real), env)
     ckpt = sorted((tmp_path / "run" / "checkpoint").glob("ckpt-*"))[-1]
     saved = load_tensors(ckpt / "state.pt")
-    del saved["model_rounds"]
+    rounds = saved.pop("model_rounds")
     save_tensors(saved, ckpt / "state.pt")
     with pytest.raises(RunError, match="has no model_rounds: it was written by a version"):
         WorldModel(Run.resume(tmp_path / "run"), env)
+    # Round counts that do not add up to the buffer's rows, or more rounds than it keeps.
+    for damaged in ([1, 2], [*rounds.tolist(), 0]):
+        save_tensors({**saved, "model_rounds": torch.tensor(damaged)}, ckpt / "state.pt")
+        with pytest.raises(RunError, match=r"model_rounds=\[.*\], which do not add up .* damaged"):
+            WorldModel(Run.resume(tmp_path / "run"), env)
+    save_tensors({**saved, "model_rounds": rounds}, ckpt / "state.pt")
+    assert WorldModel(Run.resume(tmp_path / "run"), env).rounds == counts[-2:]

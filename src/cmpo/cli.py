@@ -467,18 +467,25 @@ def _note_other_task(run: Path, config: TrackingConfig) -> None:
 
 
 def _note_other_tuning_arm(gains: Path, config: TrackingConfig) -> None:
-    """Say so on stderr when a gains.json was tuned on another arm than the one evaluated.
+    """Say so on stderr when a gains.json was tuned on another arm or reference than evaluated.
 
-    ``cmpo tune-pid`` records its arm and torque limit; older files (and the shipped gains,
-    meant for every variant) record none, and get no note.
+    ``cmpo tune-pid`` records its arm and torque limit, and a reference other than SPEC's;
+    older files (and the shipped gains, meant for every variant) record none, and get no note.
     """
     try:
         tuned = json.loads(gains.read_text())
         arm, limit = ArmParams(**tuned["arm"]), float(tuned["torque_limit"])
+        reference = SinusoidTrajectory(**tuned.get("trajectory", {}))
     except (OSError, ValueError, KeyError, TypeError):
         return  # no record of its arm (or load_gains has said what is wrong with the file)
     _note_other_arm(f"{gains} was tuned on another arm than this evaluation's", arm, limit,
                     config, "the")  # fmt: skip
+    if reference != config.trajectory:
+        print(
+            f"cmpo: note: {gains} was tuned on another reference than this evaluation's "
+            f"({reference}); give evaluate its --trajectory.* to evaluate it on its own task",
+            file=sys.stderr,
+        )
 
 
 def _note_other_arm(

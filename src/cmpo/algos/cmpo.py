@@ -60,10 +60,15 @@ def train(run: Run, learner: type[CuriosityLearner] | None = None) -> None:
     if learner is None:
         learner = named
     elif learner is not named:
+        fix = (
+            "a resumed run keeps its recorded learner: resume it with train(Run.resume(folder))"
+            if run.checkpoint is not None
+            else f"set cmpo.learner={learner_path(learner)!r} in its RunConfig (config.json "
+            "records it, so that a resume and the experiments know the variant)"
+        )
         raise ValueError(
             f"learner={learner_path(learner)} but the run's config has cmpo.learner="
-            f"{c.learner!r}: set cmpo.learner={learner_path(learner)!r} in its RunConfig "
-            "(config.json records it, so that a resume and the experiments know the variant)"
+            f"{c.learner!r}: {fix}"
         )
     env, eval_env = run.make_env(), run.make_env(evaluation=True)
     agent = run.make_agent(env)

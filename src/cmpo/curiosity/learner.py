@@ -201,6 +201,12 @@ class CuriosityLearner:
             raise ValueError(
                 f"predicted_reward has shape {tuple(predicted_reward.shape)}; expected ({n_real},)"
             )
+        if not torch.isfinite(predicted_reward).all():
+            # torch.sign(nan) is 0: Eq. 20 would silently give such rows no curiosity.
+            raise FloatingPointError(
+                "the world model's predicted rewards r̂ of the real rows are not finite (its "
+                "weights may no longer be usable: check --model.lr)"
+            )
         if error is None:
             error = self.error(batch.obs, batch.action, batch.next_obs)
         elif error.shape != (n,):
@@ -216,15 +222,16 @@ class CuriosityLearner:
                 f"({n},), one r^o per row of the agent batch"
             )
         if not torch.isfinite(curiosity).all():
-            raise FloatingPointError(
-                f"{type(self).__name__}.intrinsic returned a non-finite r^o (first: "
-                f"{curiosity[~torch.isfinite(curiosity)][0].item()}) for a batch of finite "
-                "forward errors and rewards"
-                if torch.isfinite(error).all() and torch.isfinite(batch.reward).all()
-                else f"{type(self).__name__}.intrinsic returned a non-finite r^o: the forward "
-                "errors or rewards it got are not finite (the curiosity network's weights may "
-                "no longer be usable: check --curiosity.lr)"
-            )
+            name = f"{type(self).__name__}.intrinsic"
+            if not (torch.isfinite(error).all() and torch.isfinite(batch.reward).all()):
+                cause = (
+                    "the forward errors or rewards it got are not finite (the curiosity "
+                    "network's weights may no longer be usable: check --curiosity.lr)"
+                )
+            else:
+                first = curiosity[~torch.isfinite(curiosity)][0].item()
+                cause = f"(first: {first}) for a batch of finite forward errors and rewards"
+            raise FloatingPointError(f"{name} returned a non-finite r^o: {cause}")
         reward = total_reward(batch.reward, curiosity, self.eta)
         nan = float("nan")
         real_part, model_part = curiosity[:n_real], curiosity[n_real:]

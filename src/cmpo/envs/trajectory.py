@@ -46,6 +46,9 @@ class SinusoidTrajectory:
                 )
             ):
                 raise ValueError(f"trajectory {name}={value!r}: expected two finite numbers")
+            # As floats in a tuple, so that a reference given as lists (or ints) equals the
+            # same reference given as SPEC's tuples (controllers and notes compare them).
+            object.__setattr__(self, name, (float(value[0]), float(value[1])))
 
     def position(self, t: Any, sin: Trig = math.sin) -> tuple[Any, Any]:
         """Desired angles ``q_d(t)``; ``t`` may be a float or an array (pass ``np.sin``)."""

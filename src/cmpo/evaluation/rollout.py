@@ -45,6 +45,8 @@ class ControllerWrapper:
         self.mode = controller.mode
         self.run = getattr(controller, "run", None)  # a trained agent's run folder, if any
         self.loop_options = loop_options(controller)
+        # The reference the inner controller follows, if it has its own (rollout checks it).
+        self.trajectory = getattr(controller, "trajectory", None)
 
     def reset(self) -> None:
         """Reset the inner controller."""

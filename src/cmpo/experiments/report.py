@@ -390,12 +390,12 @@ def compare_statistic(
     'holds'
     """
     arrays = [_arr(g) for g in groups]
+    dropped = _left_out(groups, arrays, [f"group {i + 1}" for i in range(len(arrays))])
     if any(a.size == 0 for a in arrays):
-        return Condition(text, "missing", "no finished runs for one of the groups")
+        return Condition(text, "missing", f"no finished runs for one of the groups{dropped}")
     value = float(statistic(arrays))
     low, high = bootstrap_statistic_ci(statistic, arrays)
     status = _side(low, high, value, positive, min(a.size for a in arrays))
-    dropped = _left_out(groups, arrays, [f"group {i + 1}" for i in range(len(arrays))])
     return Condition(
         text, status, f"{description} = {fmt(value)} [{fmt(low)}, {fmt(high)}]{dropped}"
     )
