@@ -99,7 +99,9 @@ def _plugin(site: Path, value: str) -> dict[str, str]:
     info = site / "myplug-0.1.dist-info"
     info.mkdir(exist_ok=True)
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: myplug\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(f"[cmpo.algorithms]\nmy-sac = {value}\n")
+    (info / "entry_points.txt").write_text(
+        f"[cmpo.algorithms]\nmy-sac = {value}\nsac = myplug:ALGORITHM\n"
+    )
     return {**os.environ, "PYTHONPATH": f"{site}{os.pathsep}{SRC}"}
 
 
@@ -110,6 +112,10 @@ def test_an_installed_package_adds_an_algorithm_to_cmpo_train(tmp_path):
     cli = [sys.executable, "-m", "cmpo.cli", "train"]
     helped = subprocess.run([*cli, "--help"], env=env, capture_output=True, text=True)
     assert "--algo {sac,mbpo,ampo,cmpo,my-sac}" in helped.stdout
+    # One named like a built-in is left out, and said so: the built-in one runs.
+    assert "entry point 'sac' = 'myplug:ALGORITHM' of group 'cmpo.algorithms' is ignored" in (
+        helped.stderr
+    )
     out = tmp_path / "run"
     done = subprocess.run(
         [*cli, *TINY, "--algo", "my-sac", "--total-steps", "300", "--cmpo.kappa", "2",
@@ -120,6 +126,12 @@ def test_an_installed_package_adds_an_algorithm_to_cmpo_train(tmp_path):
     assert "myplug: training" in done.stdout and "my-sac on basic: 300 env steps" in done.stdout
     assert "cmpo: note: --cmpo.kappa is not read by --algo my-sac" in done.stderr
     assert json.loads((out / "config.json").read_text())["algo"] == "my-sac"
+    # Without the package, its run's config names an algorithm this Python does not know.
+    (out / "summary.json").unlink()
+    bare = {**os.environ, "PYTHONPATH": str(SRC)}
+    lost = subprocess.run([*cli, "--resume", str(out)], env=bare, capture_output=True, text=True)
+    assert lost.returncode != 0 and "config.algo='my-sac': expected one of" in lost.stderr
+    assert "known only while that package is installed" in lost.stderr
     # A package whose entry point does not load is named, before any run folder.
     env = _plugin(tmp_path, "myplug_gone:ALGORITHM")
     failed = subprocess.run(

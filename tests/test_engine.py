@@ -494,7 +494,9 @@ class PlainCuriosity(CuriosityLearner):
         return error
 
 
-def test_a_cmpo_variant_is_named_in_its_config_and_resumes_only_as_itself(tmp_path, capsys):
+def test_a_cmpo_variant_is_named_in_its_config_and_resumes_only_as_itself(
+    tmp_path, capsys, monkeypatch
+):
     # The extension point: a CuriosityLearner whose intrinsic() is plain forward-error
     # curiosity, named by --cmpo.learner and run with the CMPO loop as it is.
     from cmpo.algos import cmpo as cmpo_loop
@@ -542,7 +544,10 @@ def test_a_cmpo_variant_is_named_in_its_config_and_resumes_only_as_itself(tmp_pa
     assert (folder / "curiosity.csv").read_text().count("\n") == len(rows) + 1
     # A learner that cannot be imported stops before a folder exists; one in a script is
     # found only where that script runs.
+    (tmp_path / "boom_learner.py").write_text("raise RuntimeError('boom')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
     for bad, reason in (
+        ("boom_learner:X", "importing 'boom_learner' failed (RuntimeError: boom)"),
         ("no_such_pkg.mod:X", "cannot import 'no_such_pkg.mod' (No module"),
         ("cmpo.curiosity.learner:Nope", "cmpo.curiosity.learner has no Nope"),
         ("cmpo.replay:ReplayBuffer", "is not a subclass of cmpo.curiosity.learner.Curiosity"),

@@ -351,6 +351,13 @@ def test_reset_options_set_initial_state(basic_env_factory):
         env.reset(options={"qd0": [0.0, -60.0]})
 
 
+def test_a_reference_whose_acceleration_overflows_is_refused():
+    # amplitude · frequency = 0 passes the speed bound; q̈_d = −a·ω²·sin(·) would be 0·inf.
+    with pytest.raises(ValueError, match=r"amplitude·frequency² overflows"):
+        SinusoidTrajectory(frequency=(1e308, 1.0), amplitude=(1e-300, 1.0))
+    assert SinusoidTrajectory(amplitude=[1, 1]).amplitude == (1.0, 1.0)
+
+
 @pytest.mark.parametrize(
     ("changes", "message"),
     [

@@ -515,6 +515,14 @@ def test_an_own_experiment_registers_and_runs_with_its_report(tmp_path):
         report = (tmp_path / "pid-only" / "report.md").read_text()
         assert "rmse at most 10 mrad" in report and "(n=2)" in report
         assert "| X1 |" in (tmp_path / "REPORT.md").read_text()
+        # An own reference reaches every evaluation of an experiment, as an own arm does.
+        own = (*TINY, ("task.trajectory.offset", (0.3, -0.2)))
+        result = run_experiment("pid-only", tmp_path / "own", overrides=own, echo=lambda m: None)
+        assert not result.failed
+        written = list((tmp_path / "own" / "evals").rglob("metrics.json"))
+        assert len(written) == 2
+        for path in written:
+            assert json.loads(path.read_text())["task"]["trajectory"]["offset"] == [0.3, -0.2]
     finally:
         del EXPERIMENTS["pid-only"]
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import functools
 import importlib
 import re
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -89,8 +90,12 @@ class Algorithm:
         where = f"algorithm {self.name!r} (loop {self.loop!r})"
         try:
             obj: Any = importlib.import_module(module_name)
-        except ImportError as err:
+        except ModuleNotFoundError as err:
             raise ValueError(f"{where}: cannot import {module_name!r} ({err})") from None
+        except Exception as err:  # the module was found; importing it failed
+            raise ValueError(
+                f"{where}: importing {module_name!r} failed ({type(err).__name__}: {err})"
+            ) from None
         for part in qualname.split("."):
             if not hasattr(obj, part):
                 raise ValueError(f"{where}: {module_name} has no {qualname}")
@@ -113,8 +118,22 @@ _REGISTERED: dict[str, Algorithm] = {}
 
 @functools.cache
 def _entry_points() -> dict[str, Any]:
-    """The installed packages' ``cmpo.algorithms`` entry points by name (not loaded)."""
-    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+    """The installed packages' ``cmpo.algorithms`` entry points by name (not loaded).
+
+    One named like a built-in algorithm is left out, with a warning: the built-in one runs.
+    """
+    builtin = {a.name for a in BUILTIN}
+    found = {}
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name in builtin:
+            warnings.warn(
+                f"entry point {ep.name!r} = {ep.value!r} of group {ENTRY_POINT_GROUP!r} is "
+                f"ignored: {ep.name!r} is a built-in algorithm (give it another name)",
+                stacklevel=2,
+            )
+            continue
+        found[ep.name] = ep
+    return found
 
 
 def algorithm_names() -> tuple[str, ...]:

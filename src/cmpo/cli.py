@@ -223,6 +223,8 @@ def unread_option_notes(config: RunConfig, argv: list[str]) -> list[str]:
             f"{config.train.learning_starts}: no gradient step will be taken"
         )
     model_based = algorithm.model_based
+    # What the notes below say of the world model's schedule holds for the built-in loops.
+    builtin_model_based = model_based and config.algo in ("mbpo", "ampo", "cmpo")
     utd_option = "--mbpo.updates-per-step" if model_based else "--train.updates-per-step"
     utd = config.mbpo.updates_per_step if model_based else config.train.updates_per_step
     if utd == 0:
@@ -230,7 +232,7 @@ def unread_option_notes(config: RunConfig, argv: list[str]) -> list[str]:
     # The first retrain: the first multiple of the frequency once learning has started.
     freq = config.mbpo.model_train_freq
     first_retrain = max(freq, math.ceil(config.train.learning_starts / freq) * freq)
-    if model_based and config.total_steps < first_retrain:
+    if builtin_model_based and config.total_steps < first_retrain:
         notes.append(
             f"--total-steps {config.total_steps} ends before the world model's first retrain "
             f"(at {first_retrain} env steps: --mbpo.model-train-freq {freq}, "
@@ -453,8 +455,8 @@ def _note_other_task(run: Path, config: TrackingConfig) -> None:
     if trained.trajectory != config.trajectory:
         print(
             f"cmpo: note: evaluating {run} on another reference than it was trained on "
-            f"({config.trajectory} instead of {trained.trajectory}); give evaluate the run's "
-            "--task.trajectory.* as --trajectory.* to evaluate it on its own task",
+            f"({', '.join(trained.trajectory.differences(config.trajectory))}); give evaluate "
+            "the run's --task.trajectory.* as --trajectory.* to evaluate it on its own task",
             file=sys.stderr,
         )
     if reward:
@@ -483,7 +485,8 @@ def _note_other_tuning_arm(gains: Path, config: TrackingConfig) -> None:
     if reference != config.trajectory:
         print(
             f"cmpo: note: {gains} was tuned on another reference than this evaluation's "
-            f"({reference}); give evaluate its --trajectory.* to evaluate it on its own task",
+            f"({', '.join(reference.differences(config.trajectory))}); give evaluate its "
+            "--trajectory.* to evaluate it on its own task",
             file=sys.stderr,
         )
 

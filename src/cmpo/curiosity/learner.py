@@ -254,8 +254,8 @@ class CuriosityLearner:
         with ``--no-posneg``, the error itself. The extension point for another intrinsic
         reward: a subclass that overrides this changes the ``r^o`` of the agent's rewards
         (Eq. 25) and of the curiosity log, and nothing else of CMPO (η's update, Eq. 24, and
-        ξ, Eq. 26, keep reading Eq. 17's forward error); it runs with
-        ``cmpo.algos.cmpo.train(run, learner=Subclass)``.
+        ξ, Eq. 26, keep reading Eq. 17's forward error); a run uses it when its config names
+        it (``cmpo.learner = "module:Subclass"``, :func:`learner_path`).
 
         Args:
             error: Eq. 17's forward error of every row, ``[N]``.
@@ -313,7 +313,8 @@ class CuriosityLearner:
         if written != self.qualified_name():
             raise ValueError(
                 f"this run's curiosity was trained by {written}, not {self.qualified_name()}: "
-                f"resume it with cmpo.algos.cmpo.train(run, learner=<{written}>) from Python"
+                f"resume it with that learner (its config's cmpo.learner names the class; "
+                "config.json may have been edited)"
             )
         self.module.load_state_dict(state["module"])
         self.optimizer.load_state_dict(state["optimizer"])
@@ -344,10 +345,14 @@ def import_learner(path: str) -> type[CuriosityLearner]:
     where = f"cmpo.learner={path!r}"
     try:
         obj: Any = importlib.import_module(module_name)
-    except ImportError as err:
+    except ModuleNotFoundError as err:
         raise ValueError(
             f"{where}: cannot import {module_name!r} ({err}); expected 'module:Class' of a "
             "module on this Python's path"
+        ) from None
+    except Exception as err:  # the module was found; importing it failed
+        raise ValueError(
+            f"{where}: importing {module_name!r} failed ({type(err).__name__}: {err})"
         ) from None
     for part in qualname.split("."):
         if not hasattr(obj, part):

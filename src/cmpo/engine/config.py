@@ -582,7 +582,11 @@ def coerce(hint: Any, value: Any, where: str) -> Any:
         return coerce(inner[0], value, where)
     if hint is Algo:  # the names now: also one registered in this process since import
         if value not in algorithm_names():
-            raise ValueError(f"{where}={value!r}: expected one of {list(algorithm_names())}")
+            raise ValueError(
+                f"{where}={value!r}: expected one of {list(algorithm_names())} (an algorithm "
+                "of another package is known only while that package is installed: its "
+                "entry point in the group cmpo.algorithms)"
+            )
         return value
     if origin is Literal:
         choices = typing.get_args(hint)

@@ -49,6 +49,24 @@ class SinusoidTrajectory:
             # As floats in a tuple, so that a reference given as lists (or ints) equals the
             # same reference given as SPEC's tuples (controllers and notes compare them).
             object.__setattr__(self, name, (float(value[0]), float(value[1])))
+        peak = [abs(a) * w * w for a, w in zip(self.amplitude, self.frequency, strict=True)]
+        if not all(math.isfinite(v) for v in peak):
+            raise ValueError(
+                f"trajectory amplitude={self.amplitude} with frequency={self.frequency}: the "
+                "desired acceleration amplitude·frequency² overflows; expected finite"
+            )
+
+    def differences(self, other: SinusoidTrajectory) -> list[str]:
+        """``name old -> new`` for each field in which ``other`` differs, for notes.
+
+        >>> SinusoidTrajectory().differences(SinusoidTrajectory(offset=(0.3, 0.0)))
+        ['offset (0, 0) -> (0.3, 0)']
+        """
+        return [
+            f"{name} ({mine[0]:g}, {mine[1]:g}) -> ({theirs[0]:g}, {theirs[1]:g})"
+            for name in ("amplitude", "frequency", "phase", "offset")
+            if (mine := getattr(self, name)) != (theirs := getattr(other, name))
+        ]
 
     def position(self, t: Any, sin: Trig = math.sin) -> tuple[Any, Any]:
         """Desired angles ``q_d(t)``; ``t`` may be a float or an array (pass ``np.sin``)."""

@@ -240,6 +240,7 @@ PLANT_OPTIONS = {
     "task.arm.": "--arm.",
     "task.torque_limit": "--torque-limit",
     "task.gain_ranges.": "--gain-ranges.",
+    "task.trajectory.": "--trajectory.",
 }
 
 
@@ -283,14 +284,17 @@ def check_plant_overrides(overrides: Iterable[tuple[str, Any]], variants: Iterab
 
 
 def plant_args(overrides: Iterable[tuple[str, Any]]) -> list[str]:
-    """``cmpo evaluate`` options for the overrides that change the plant (your own arm).
+    """``cmpo evaluate`` options for the overrides that change the plant (your own arm or task).
 
-    Training takes them as ``task.arm.*``, ``task.torque_limit`` and ``task.gain_ranges.*``;
-    every evaluation of an experiment gets them too, so that its agents, PID and sliding mode
-    all meet the arm the agents were trained on. Other overrides do not reach evaluations.
+    Training takes them as ``task.arm.*``, ``task.torque_limit``, ``task.gain_ranges.*`` and
+    ``task.trajectory.*``; every evaluation of an experiment gets them too, so that its
+    agents, PID and sliding mode all meet the arm and reference the agents were trained on.
+    Other overrides do not reach evaluations.
 
     >>> plant_args([("task.arm.payload", 0.5), ("task.torque_limit", 80), ("sac.lr_actor", 1e-3)])
     ['--arm.payload', '0.5', '--torque-limit', '80']
+    >>> plant_args([("task.trajectory.offset", (0.3, -0.2))])
+    ['--trajectory.offset', '0.3', '-0.2']
     """
     args: list[str] = []
     for key, value in overrides:
