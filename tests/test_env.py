@@ -336,6 +336,17 @@ def test_gain_mapping_round_trip_and_bad_gains_file(tmp_path):
         load_gains(tmp_path / "missing.json")
 
 
+def test_a_step_whose_integration_blows_up_ends_as_a_saturated_divergence():
+    # 1e305 N·m on a 1e300 actuator: RK4 overflows (math.cos(inf)); the step reports the
+    # torque as saturated by Eq. 12, the reward's lower bound and a divergence, no NaN.
+    env = ManipulatorTrackingEnv(TrackingConfig(tau_min=-1e300, tau_max=1e300, duration=1.0))
+    env.reset(seed=0)
+    obs, reward, terminated, _, info = env.step_torque(np.array([1e305, -1e305]))
+    assert terminated and info["diverged"] and reward == env.config.reward_lower_bound
+    np.testing.assert_array_equal(info["torque"], [1e300, -1e300])
+    assert info["saturated"].all() and np.all(np.isfinite(obs))
+
+
 def test_reset_options_set_initial_state(basic_env_factory):
     env = basic_env_factory()
     obs, _ = env.reset(seed=0, options={"q0": [0.1, 0.2], "qd0": [0.0, 0.5]})
