@@ -8,8 +8,9 @@ value an :class:`Algorithm`, e.g. in that package's ``pyproject.toml``::
     [project.entry-points."cmpo.algorithms"]
     my-sac = "mypkg.algo:ALGORITHM"  # ALGORITHM = Algorithm("my-sac", "mypkg.algo:train")
 
-Names come from the installed packages' metadata without importing them, so this module
-imports nothing of ``cmpo``'s: the config can validate ``--algo`` against them at import.
+Names come from the installed packages' metadata without importing them, and this module
+imports nothing of ``cmpo``'s but ``cmpo.plugins``: the config validates ``--algo`` against
+them at import.
 :func:`register_algorithm` adds one to this process only (Python use; the experiments run
 every training in its own ``cmpo train`` process, which sees entry points only).
 """
@@ -17,13 +18,14 @@ every training in its own ``cmpo train`` process, which sees entry points only).
 from __future__ import annotations
 
 import functools
-import importlib
 import re
 import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any
+
+from cmpo.plugins import PATH_PATTERN, import_object
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -40,7 +42,6 @@ ENTRY_POINT_GROUP = "cmpo.algorithms"
 OPTIONAL_SECTIONS = frozenset({"mbpo", "model", "model_trainer", "curiosity", "cmpo", "ampo"})
 _WORLD_MODEL = frozenset({"mbpo", "model", "model_trainer"})
 _NAME = re.compile(r"[a-z][a-z0-9_-]*")
-_PATH = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,7 @@ class Algorithm:
                 f"Algorithm.name={self.name!r}: expected lower-case letters, digits, '-' and "
                 "'_', starting with a letter"
             )
-        if not isinstance(self.loop, str) or not _PATH.fullmatch(self.loop):
+        if not isinstance(self.loop, str) or not PATH_PATTERN.fullmatch(self.loop):
             raise ValueError(
                 f"Algorithm.loop={self.loop!r}: expected 'module:function' of its train(run)"
             )
@@ -86,20 +87,8 @@ class Algorithm:
 
     def train_function(self) -> Callable[[Any], None]:
         """Its ``train(run)``, imported; a clear ValueError if it cannot be."""
-        module_name, _, qualname = self.loop.partition(":")
         where = f"algorithm {self.name!r} (loop {self.loop!r})"
-        try:
-            obj: Any = importlib.import_module(module_name)
-        except ModuleNotFoundError as err:
-            raise ValueError(f"{where}: cannot import {module_name!r} ({err})") from None
-        except Exception as err:  # the module was found; importing it failed
-            raise ValueError(
-                f"{where}: importing {module_name!r} failed ({type(err).__name__}: {err})"
-            ) from None
-        for part in qualname.split("."):
-            if not hasattr(obj, part):
-                raise ValueError(f"{where}: {module_name} has no {qualname}")
-            obj = getattr(obj, part)
+        obj = import_object(self.loop, where)
         if not callable(obj):
             raise ValueError(f"{where}: {obj!r} is not a function")
         loop: Callable[[Any], None] = obj

@@ -7,17 +7,16 @@ recorded with their reasons in docs/spec-notes.md.
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 from typing import Literal
 
+from cmpo.plugins import PATH_PATTERN
 from cmpo.validation import is_int, is_real
 
 __all__ = ["DEFAULT_LEARNER", "CMPOSettings", "CuriosityConfig"]
 
 #: CMPO's own curiosity learner (``cmpo.curiosity.learner.CuriosityLearner``).
 DEFAULT_LEARNER = "cmpo.curiosity.learner:CuriosityLearner"
-_LEARNER_PATH = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 
 @dataclass(frozen=True)
@@ -131,5 +130,5 @@ class CMPOSettings:
         for name in ("expansion", "posneg", "scheduler"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "a bool")
-        if not isinstance(self.learner, str) or not _LEARNER_PATH.fullmatch(self.learner):
+        if not isinstance(self.learner, str) or not PATH_PATTERN.fullmatch(self.learner):
             raise bad("learner", "'module:Class', e.g. 'mypkg.curiosity:PlainCuriosity'")

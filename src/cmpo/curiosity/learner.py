@@ -10,7 +10,6 @@ step.
 from __future__ import annotations
 
 import copy
-import importlib
 import math
 from dataclasses import dataclass, replace
 from typing import Any, ClassVar
@@ -32,6 +31,7 @@ from cmpo.curiosity.equations import (
     update_eta,
 )
 from cmpo.curiosity.networks import CuriosityModule, FeatureNetwork
+from cmpo.plugins import import_object
 from cmpo.replay import Batch
 
 __all__ = ["BatchStats", "CuriosityLearner", "import_learner", "learner_path"]
@@ -341,29 +341,14 @@ def import_learner(path: str) -> type[CuriosityLearner]:
     >>> import_learner("cmpo.curiosity.learner:CuriosityLearner") is CuriosityLearner
     True
     """
-    module_name, _, qualname = path.partition(":")
+    script = (
+        "; a learner defined in a script is found only when that script runs the loop "
+        "(cmpo.algos.cmpo.train(Run.resume(folder)) there)"
+        if path.startswith("__main__:")
+        else ""
+    )
     where = f"cmpo.learner={path!r}"
-    try:
-        obj: Any = importlib.import_module(module_name)
-    except ModuleNotFoundError as err:
-        raise ValueError(
-            f"{where}: cannot import {module_name!r} ({err}); expected 'module:Class' of a "
-            "module on this Python's path"
-        ) from None
-    except Exception as err:  # the module was found; importing it failed
-        raise ValueError(
-            f"{where}: importing {module_name!r} failed ({type(err).__name__}: {err})"
-        ) from None
-    for part in qualname.split("."):
-        if not hasattr(obj, part):
-            script = (
-                "; a learner defined in a script is found only when that script runs the "
-                "loop (cmpo.algos.cmpo.train(Run.resume(folder)) there)"
-                if module_name == "__main__"
-                else ""
-            )
-            raise ValueError(f"{where}: {module_name} has no {qualname}{script}") from None
-        obj = getattr(obj, part)
+    obj = import_object(path, where, script)
     if not (isinstance(obj, type) and issubclass(obj, CuriosityLearner)):
         raise ValueError(
             f"{where}: {obj!r} is not a subclass of cmpo.curiosity.learner.CuriosityLearner"
