@@ -434,7 +434,7 @@ def _note_unfinished(run: Path, option: str) -> None:
 
 
 def _note_other_task(run: Path, config: TrackingConfig) -> None:
-    """Say so on stderr when an agent is evaluated on another arm or reward than it trained on.
+    """Say so on stderr when an agent meets another arm, reference or reward than it trained on.
 
     The return of metrics.json sums the evaluation's reward; the run's eval.csv sums its own.
     """

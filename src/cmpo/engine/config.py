@@ -28,8 +28,6 @@ from cmpo.models.ensemble import EnsembleConfig
 from cmpo.models.trainer import TrainerConfig
 from cmpo.validation import is_real, is_seed
 
-#: The paper's algorithms; :func:`cmpo.algorithms.algorithm_names` adds installed ones.
-ALGORITHMS = ("sac", "mbpo", "ampo", "cmpo")
 if TYPE_CHECKING:
     Algo = str
 else:  # --algo's choices: the built-in four and any installed package's (cmpo.algorithms)
