@@ -515,6 +515,8 @@ def test_an_own_experiment_registers_and_runs_with_its_report(tmp_path):
         report = (tmp_path / "pid-only" / "report.md").read_text()
         assert "rmse at most 10 mrad" in report and "(n=2)" in report
         assert "| X1 |" in (tmp_path / "REPORT.md").read_text()
+        verdicts = (tmp_path / "VERDICTS.md").read_text()
+        assert "| claim | statement | verdict |" in verdicts and "SPEC §8" not in verdicts
         # An own reference reaches every evaluation of an experiment, as an own arm does.
         own = (*TINY, ("task.trajectory.offset", (0.3, -0.2)))
         result = run_experiment("pid-only", tmp_path / "own", overrides=own, echo=lambda m: None)

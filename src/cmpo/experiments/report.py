@@ -575,7 +575,8 @@ def verdict_table(out: Path, link_prefix: str = "") -> str:
     fail, the finished runs and seeds, and a link ``{link_prefix}{experiment}/report.md``.
     """
     rows = []
-    for exp, data, c in _claim_entries(out):
+    entries = _claim_entries(out)
+    for exp, data, c in entries:
         counts = status_counts(c.conditions)
         budget = data.get("budget", {})
         rows.append(
@@ -587,8 +588,11 @@ def verdict_table(out: Path, link_prefix: str = "") -> str:
                 f"[{exp}]({link_prefix}{exp}/report.md)",
             ]
         )
+    # The paper's claims are SPEC §8's C1-C11; an own experiment's claims are its own.
+    spec_only = all(re.fullmatch(r"C([1-9]|1[01])", c.claim) for _, _, c in entries)
+    statement = "statement (SPEC §8)" if spec_only else "statement"
     return markdown_table(
-        ["claim", "statement (SPEC §8)", "verdict", "runs of its experiment", "experiment"], rows
+        ["claim", statement, "verdict", "runs of its experiment", "experiment"], rows
     )
 
 
