@@ -515,6 +515,8 @@ def test_an_own_experiment_registers_and_runs_with_its_report(tmp_path):
         report = (tmp_path / "pid-only" / "report.md").read_text()
         assert "rmse at most 10 mrad" in report and "(n=2)" in report
         assert "| X1 |" in (tmp_path / "REPORT.md").read_text()
+        # The report says how to make it again: the Python call, as the CLI lists built-ins.
+        assert "run_experiment('pid-only', " in report and "cmpo experiment pid-only" not in report
         verdicts = (tmp_path / "VERDICTS.md").read_text()
         assert "| claim | statement | verdict |" in verdicts and "SPEC §8" not in verdicts
         # An own reference reaches every evaluation of an experiment, as an own arm does.

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from cmpo.experiments.base import Context, Experiment
-from cmpo.experiments.registry import get_experiment
+from cmpo.experiments.registry import BUILTIN_EXPERIMENTS, get_experiment
 from cmpo.experiments.report import ClaimResult, write_experiment_report, write_top_report
 from cmpo.experiments.runner import (
     BACKENDS,
@@ -76,6 +76,18 @@ def _check_int(name: str, value: Any, minimum: int, maximum: int | None = None) 
 def _command_text(
     name: str, seeds: int, budget: Budget, out: str, backend: str | None = None
 ) -> str:
+    """The command that reproduces a report: ``cmpo experiment …`` or ``run_experiment(…)``.
+
+    The call is for an experiment added with ``register_experiment``: the command line lists
+    only the built-in ones.
+    """
+    if name not in BUILTIN_EXPERIMENTS:
+        options = [f"seeds={seeds}", f"preset={budget.preset!r}"]
+        if budget.overrides:
+            options.append(f"overrides={list(budget.overrides)!r}")
+        if backend is not None and backend != "local":
+            options.append(f"backend={backend!r}")
+        return f"run_experiment({name!r}, {out!r}, {', '.join(options)})"
     parts = ["cmpo", "experiment", name, "--seeds", str(seeds), "--preset", budget.preset]
     if budget.overrides:
         parts.append("--override")

@@ -8,6 +8,8 @@ from cmpo.experiments.suite import MEMBERS
 
 #: Name → experiment, in claim order, ``all`` last.
 EXPERIMENTS: dict[str, Experiment] = {m.name: m for m in (*MEMBERS, ALL)}
+#: The experiments ``cmpo experiment`` runs; :func:`register_experiment` adds others.
+BUILTIN_EXPERIMENTS = frozenset(EXPERIMENTS)
 
 
 def register_experiment(experiment: Experiment) -> None:
