@@ -335,8 +335,6 @@ class RunConfig:
     task: TaskSettings = field(default_factory=TaskSettings)
     train: TrainSettings = field(default_factory=TrainSettings)
     sac: SACConfig = field(default_factory=SACConfig)
-    # The world model's sections default to quick's lighter schedule (quick_preset), their
-    # classes to SPEC §6's reference (paper_preset), so that RunConfig() is the quick preset.
     mbpo: MBPOSettings = field(default_factory=lambda: QUICK_MBPO)
     model: EnsembleConfig = field(default_factory=lambda: QUICK_MODEL)
     model_trainer: TrainerConfig = field(default_factory=lambda: QUICK_MODEL_TRAINER)
@@ -429,7 +427,9 @@ def _check(obj: object, name: str, ok: bool, accepted: str) -> None:
         raise ValueError(f"{type(obj).__name__}.{name}={value!r}: expected {accepted}")
 
 
-#: The quick preset's world-model schedule (docs/spec-notes.md §23): RunConfig's defaults.
+#: The quick preset's world-model schedule (docs/spec-notes.md §23): RunConfig's defaults for
+#: its world-model sections, whose classes default to SPEC §6's reference (paper_preset), so
+#: that RunConfig() is the quick preset.
 QUICK_MBPO: MBPOSettings = MBPOSettings(model_train_freq=500, updates_per_step=3)
 QUICK_MODEL: EnsembleConfig = EnsembleConfig(hidden_sizes=(128, 128, 128))
 QUICK_MODEL_TRAINER: TrainerConfig = TrainerConfig(max_epochs=10)
