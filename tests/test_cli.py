@@ -248,6 +248,18 @@ def test_help_names_options_not_config_fields_or_sphinx_markup(command, capsys, 
     assert named == []
 
 
+def test_help_texts_are_reflowed_into_paragraphs(capsys, monkeypatch):
+    # Docstring lines stayed separate lines in tyro's own reflow where the next one starts
+    # with a backtick or a parenthesis: "a subclass" / "of" / "CuriosityLearner (…" at 80
+    # columns. Reflowed, the wrap runs on through the paragraph.
+    monkeypatch.setenv("COLUMNS", "80")
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    lines = [line.strip("│ ") for line in capsys.readouterr().out.splitlines()]
+    assert any(line.startswith("of CuriosityLearner (e.g. with its own") for line in lines)
+    assert "of" not in lines
+
+
 def test_configure_torch_uses_one_thread_and_flushes_subnormals():
     import torch
 

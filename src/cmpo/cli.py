@@ -633,9 +633,23 @@ def _config_error_as_ours(event: object) -> None:
         raise ValueError(event.message)
 
 
+def reflow_help_text(helptext: str) -> str:
+    r"""A help text as paragraphs: its lines joined, blank lines kept as paragraph breaks.
+
+    The options' texts are the config fields' docstrings, wrapped at 100 columns in the
+    source; tyro's own reflow keeps the break before a line that starts with a backtick or a
+    parenthesis, which then shows as a ragged, half-empty line.
+
+    >>> reflow_help_text("a\n`b` c\n\n(d)\n")
+    'a `b` c\n\n(d)'
+    """
+    return "\n\n".join(" ".join(p.split()) for p in helptext.split("\n\n")).rstrip()
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``cmpo`` command."""
     configure_torch()
+    tyro._strings.remove_single_line_breaks = reflow_help_text  # tyro < 1.1, pinned
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["train"]:  # the paper's ablation names (Fig. 11) as short flags
         argv = [ABLATION_FLAGS.get(a, a) for a in argv]
