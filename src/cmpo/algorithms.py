@@ -131,9 +131,8 @@ def algorithm_names() -> tuple[str, ...]:
     >>> algorithm_names()[:4]
     ('sac', 'mbpo', 'ampo', 'cmpo')
     """
-    builtin = tuple(a.name for a in BUILTIN)
-    more = [n for n in (*_entry_points(), *_REGISTERED) if n not in builtin]
-    return builtin + tuple(dict.fromkeys(more))
+    # Disjoint: an entry point named like a built-in is left out, a registration is refused.
+    return (*(a.name for a in BUILTIN), *_entry_points(), *_REGISTERED)
 
 
 def get_algorithm(name: str) -> Algorithm:

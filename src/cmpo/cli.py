@@ -199,7 +199,7 @@ def unread_option_notes(config: RunConfig, argv: list[str]) -> list[str]:
     ``--algo sac``) and those of :data:`UNREAD_OPTIONS`; also a budget under which no
     gradient step is taken. They are notes, not errors: experiments pass whole configs.
     """
-    from cmpo.algorithms import get_algorithm
+    from cmpo.algorithms import BUILTIN, get_algorithm
 
     algorithm = get_algorithm(config.algo)
     unread = algorithm.unread
@@ -224,7 +224,7 @@ def unread_option_notes(config: RunConfig, argv: list[str]) -> list[str]:
         )
     model_based = algorithm.model_based
     # What the notes below say of the world model's schedule holds for the built-in loops.
-    builtin_model_based = model_based and config.algo in ("mbpo", "ampo", "cmpo")
+    builtin_model_based = model_based and algorithm in BUILTIN
     utd_option = "--mbpo.updates-per-step" if model_based else "--train.updates-per-step"
     utd = config.mbpo.updates_per_step if model_based else config.train.updates_per_step
     if utd == 0:
